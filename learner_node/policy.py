@@ -1,0 +1,125 @@
+"""Actor and critic networks, and the one weight format the sim and the learner share.
+
+The actor is the Gaussian MLP policy of TRPO (Schulman et al. 2015, appendix A of the GOID paper):
+two hidden layers of 32 tanh units and a state-independent log standard deviation. Weights travel
+as safetensors bytes (on `/learner/policy` and in `/sim/collect` requests) with the architecture
+and version in the safetensors metadata, so a reader needs nothing else to rebuild the network.
+"""
+
+from __future__ import annotations
+
+import json
+
+import torch
+from safetensors.torch import load as load_safetensors
+from safetensors.torch import save as save_safetensors
+from torch import nn
+
+HIDDEN_SIZES = (32, 32)
+FORMAT = "goid_curriculum.actor.v1"
+
+
+class PolicyFormatError(ValueError):
+    """Bytes that are not an actor written by `actor_to_bytes`."""
+
+
+def mlp(in_dim: int, out_dim: int, hidden_sizes: tuple[int, ...]) -> nn.Sequential:
+    """A tanh MLP with a linear output layer."""
+    layers: list[nn.Module] = []
+    last = in_dim
+    for size in hidden_sizes:
+        layers += [nn.Linear(last, size), nn.Tanh()]
+        last = size
+    layers.append(nn.Linear(last, out_dim))
+    return nn.Sequential(*layers)
+
+
+class GaussianActor(nn.Module):
+    """pi(a | s, g) = N(mu(s, g), diag(exp(log_std))^2); the log-std is a free parameter."""
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: tuple[int, ...] = HIDDEN_SIZES,
+                 init_log_std: float = 0.0):
+        super().__init__()
+        self.obs_dim, self.act_dim, self.hidden_sizes = obs_dim, act_dim, tuple(hidden_sizes)
+        self.mean = mlp(obs_dim, act_dim, self.hidden_sizes)
+        # A small last layer keeps the initial policy close to zero-mean noise.
+        with torch.no_grad():
+            self.mean[-1].weight.mul_(0.01)
+            self.mean[-1].bias.zero_()
+        self.log_std = nn.Parameter(torch.full((act_dim,), float(init_log_std)))
+
+    def distribution(self, obs: torch.Tensor) -> torch.distributions.Normal:
+        """The action distribution for a batch of observations (independent per dimension)."""
+        mean = self.mean(obs)
+        return torch.distributions.Normal(mean, self.log_std.exp().expand_as(mean))
+
+    def log_prob(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Log-density of whole action vectors, shape (batch,)."""
+        return self.distribution(obs).log_prob(actions).sum(-1)
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, generator: torch.Generator | None = None,
+            deterministic: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """Sample actions and their log-probabilities for a batch of observations."""
+        mean = self.mean(obs)
+        std = self.log_std.exp().expand_as(mean)
+        if deterministic:
+            actions = mean
+        else:
+            actions = mean + std * torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
+        log_prob = torch.distributions.Normal(mean, std).log_prob(actions).sum(-1)
+        return actions, log_prob
+
+
+class ValueFunction(nn.Module):
+    """V(s, g): a separate tanh MLP, fitted by regression each update."""
+
+    def __init__(self, obs_dim: int, hidden_sizes: tuple[int, ...] = (64, 64)):
+        super().__init__()
+        self.net = mlp(obs_dim, 1, tuple(hidden_sizes))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """Values, shape (batch,)."""
+        return self.net(obs).squeeze(-1)
+
+
+def actor_to_bytes(actor: GaussianActor, version: int = 0) -> bytes:
+    """Serialise an actor to safetensors bytes carrying its architecture and version."""
+    metadata = {
+        "format": FORMAT,
+        "obs_dim": str(actor.obs_dim),
+        "act_dim": str(actor.act_dim),
+        "hidden_sizes": json.dumps(list(actor.hidden_sizes)),
+        "version": str(int(version)),
+    }
+    tensors = {name: t.detach().contiguous().cpu() for name, t in actor.state_dict().items()}
+    return save_safetensors(tensors, metadata=metadata)
+
+
+def actor_metadata(data: bytes) -> dict[str, str]:
+    """The metadata of actor bytes, without building the network."""
+    if len(data) < 8:
+        raise PolicyFormatError(f"policy bytes too short ({len(data)} bytes); expected safetensors")
+    header_len = int.from_bytes(data[:8], "little")
+    if header_len <= 0 or 8 + header_len > len(data):
+        raise PolicyFormatError("policy bytes are not safetensors (bad header length)")
+    try:
+        header = json.loads(data[8 : 8 + header_len])
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise PolicyFormatError(f"policy bytes are not safetensors ({exc})") from None
+    metadata = header.get("__metadata__") or {}
+    if metadata.get("format") != FORMAT:
+        raise PolicyFormatError(f"policy format {metadata.get('format')!r} is not {FORMAT!r}")
+    return metadata
+
+
+def actor_from_bytes(data: bytes) -> tuple[GaussianActor, int]:
+    """Rebuild an actor from `actor_to_bytes` output; returns (actor, version)."""
+    metadata = actor_metadata(bytes(data))
+    actor = GaussianActor(int(metadata["obs_dim"]), int(metadata["act_dim"]),
+                          tuple(json.loads(metadata["hidden_sizes"])))
+    try:
+        actor.load_state_dict(load_safetensors(bytes(data)))
+    except Exception as exc:  # safetensors and torch raise several types for corrupt data
+        raise PolicyFormatError(f"policy weights do not load: {exc}") from None
+    return actor, int(metadata["version"])
