@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/RequestGoals.srv"
   "srv/Collect.srv"
   "srv/Evaluate.srv"
+  "srv/Checkpoint.srv"
   DEPENDENCIES sensor_msgs
 )
 
