@@ -1,0 +1,383 @@
+"""Trust Region Policy Optimization with Generalized Advantage Estimation, as small pure functions.
+
+The learner of the GOID paper's appendix A: TRPO (Schulman et al. 2015, https://arxiv.org/abs/1502.05477)
+with GAE (Schulman et al. 2016, https://arxiv.org/abs/1506.02438), gamma 0.998, lambda 0.995, max KL 0.01.
+Reads top to bottom: the math (GAE, flat parameters, conjugate gradient, Fisher-vector product, line
+search), the config, then `trpo_update`, which runs them in order. No ROS here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+from torch import nn
+
+from learner_node.batch import ExperienceBatch, as_experience_batch
+from learner_node.policy import GaussianActor, ValueFunction
+
+# ---------------------------------------------------------------------------------------------
+# Generalized Advantage Estimation
+# ---------------------------------------------------------------------------------------------
+
+
+def gae(rewards: np.ndarray, values: np.ndarray, terminated: np.ndarray, truncated: np.ndarray,
+        bootstrap_values: np.ndarray, gamma: float = 0.998, lam: float = 0.995
+        ) -> tuple[np.ndarray, np.ndarray]:
+    """Generalized Advantage Estimation (Schulman et al. 2016, https://arxiv.org/abs/1506.02438, eq. 16).
+
+    All arrays are time-major, shape (num_steps, num_envs). `values[t, b]` is V(s_t) of env b.
+    `bootstrap_values[t, b]` is V(s_{t+1}) where the episode goes on but the env's next row is not its
+    successor: at truncations (time limit) and at the batch's last step; it is ignored elsewhere.
+    A terminated step has no successor value (the sparse reward episode ended there); a truncated one
+    is bootstrapped, so a time limit is not mistaken for the end of the task.
+    Returns (advantages, returns) with returns = advantages + values (the lambda-returns), float64.
+    """
+    rewards = np.asarray(rewards, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    terminated = np.asarray(terminated, dtype=bool)
+    truncated = np.asarray(truncated, dtype=bool)
+    bootstrap_values = np.asarray(bootstrap_values, dtype=np.float64)
+    num_steps = rewards.shape[0]
+
+    next_values = np.empty_like(values)
+    next_values[:-1] = values[1:]
+    next_values[-1] = bootstrap_values[-1]
+    next_values = np.where(truncated, bootstrap_values, next_values)
+    next_values = np.where(terminated, 0.0, next_values)
+    # The advantage recursion runs on only while the env's next row continues the same episode.
+    continues = ~(terminated | truncated)
+    continues[-1] = False
+
+    deltas = rewards + gamma * next_values - values
+    advantages = np.zeros_like(values)
+    running = np.zeros(values.shape[1:], dtype=np.float64)
+    for t in reversed(range(num_steps)):
+        running = deltas[t] + gamma * lam * continues[t] * running
+        advantages[t] = running
+    return advantages, advantages + values
+
+
+def explained_variance(predicted: torch.Tensor, target: torch.Tensor) -> float:
+    """1 - Var(target - predicted) / Var(target): 1 is a perfect value function, 0 a constant one."""
+    variance = target.var()
+    if variance.item() == 0:
+        return float("nan")
+    return float(1.0 - (target - predicted).var() / variance)
+
+
+# ---------------------------------------------------------------------------------------------
+# Flat parameter vectors
+# ---------------------------------------------------------------------------------------------
+
+
+def flat_params(params: Sequence[torch.Tensor]) -> torch.Tensor:
+    """All parameters as one detached vector, in order (the TRPO search space, Schulman et al. 2015)."""
+    return torch.cat([p.detach().reshape(-1) for p in params])
+
+
+def set_flat_params(params: Sequence[torch.Tensor], flat: torch.Tensor) -> None:
+    """Write a vector made by `flat_params` back into the parameters, in place."""
+    offset = 0
+    with torch.no_grad():
+        for p in params:
+            count = p.numel()
+            p.copy_(flat[offset : offset + count].view_as(p))
+            offset += count
+    if offset != flat.numel():
+        raise ValueError(f"flat vector has {flat.numel()} values, parameters need {offset}")
+
+
+def flat_grad(output: torch.Tensor, params: Sequence[torch.Tensor], create_graph: bool = False,
+              retain_graph: bool | None = None) -> torch.Tensor:
+    """Gradient d output / d params as one vector; parameters that do not affect the output get zeros."""
+    grads = torch.autograd.grad(output, list(params), create_graph=create_graph, retain_graph=retain_graph,
+                                allow_unused=True)
+    return torch.cat([(torch.zeros_like(p) if g is None else g).reshape(-1) for g, p in zip(grads, params)])
+
+
+# ---------------------------------------------------------------------------------------------
+# Natural gradient: conjugate gradient on Fisher-vector products
+# ---------------------------------------------------------------------------------------------
+
+
+def conjugate_gradient(Avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Tensor, iters: int = 10,
+                       residual_tol: float = 1e-10) -> torch.Tensor:
+    """Solve A x = b for symmetric positive-definite A given only x -> A x (Schulman et al. 2015, app. C).
+
+    Hestenes-Stiefel conjugate gradient from x = 0; stops after `iters` steps or once the squared
+    residual falls below `residual_tol`. TRPO uses it to get F^-1 g without forming the Fisher F.
+    """
+    x = torch.zeros_like(b)
+    residual = b.clone()
+    direction = b.clone()
+    residual_sq = residual @ residual
+    for _ in range(iters):
+        if residual_sq <= residual_tol:
+            break
+        a_direction = Avp(direction)
+        alpha = residual_sq / (direction @ a_direction)
+        x += alpha * direction
+        residual -= alpha * a_direction
+        new_residual_sq = residual @ residual
+        direction = residual + (new_residual_sq / residual_sq) * direction
+        residual_sq = new_residual_sq
+    return x
+
+
+def mean_kl(actor: GaussianActor, obs: torch.Tensor, old: torch.distributions.Normal) -> torch.Tensor:
+    """Mean over the batch of KL(old || actor) for whole action vectors (the TRPO constraint)."""
+    return torch.distributions.kl_divergence(old, actor.distribution(obs)).sum(-1).mean()
+
+
+def make_fisher_vector_product(actor: GaussianActor, obs: torch.Tensor, damping: float
+                               ) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The map v -> (F + damping I) v at the actor's current parameters (Schulman et al. 2015, app. C.1).
+
+    F is the Hessian of the mean KL(pi_old || pi_theta) at theta = theta_old, which equals the Fisher
+    information of the policy. The KL gradient graph is built once; each product is one more backward
+    pass through it (Pearlmutter's trick), so F is never formed. Includes the log-std parameters.
+    """
+    params = list(actor.parameters())
+    with torch.no_grad():
+        old = actor.distribution(obs)
+    old = torch.distributions.Normal(old.loc.detach(), old.scale.detach())
+    kl_grad = flat_grad(mean_kl(actor, obs, old), params, create_graph=True)
+
+    def fisher_vector_product(v: torch.Tensor) -> torch.Tensor:
+        return flat_grad(kl_grad @ v, params, retain_graph=True) + damping * v
+
+    return fisher_vector_product
+
+
+def fisher_vector_product(actor: GaussianActor, obs: torch.Tensor, v: torch.Tensor,
+                          damping: float = 0.0) -> torch.Tensor:
+    """(F + damping I) v for one vector v (Schulman et al. 2015, app. C.1); see make_fisher_vector_product."""
+    return make_fisher_vector_product(actor, obs, damping)(v)
+
+
+# ---------------------------------------------------------------------------------------------
+# Backtracking line search
+# ---------------------------------------------------------------------------------------------
+
+
+class LineSearchResult(NamedTuple):
+    """Outcome of `line_search`; on failure the parameters are back at their old values."""
+
+    accepted: bool
+    backtracks: int  # step halvings (by `ratio`) tried before acceptance, or all of them on failure
+    step_fraction: float  # fraction of the full step taken, 0 on failure
+    objective: float  # surrogate at the final parameters
+    kl: float  # mean KL(old || final), 0 on failure
+
+
+def line_search(params: Sequence[torch.Tensor], full_step: torch.Tensor,
+                evaluate: Callable[[], tuple[float, float]], old_objective: float, max_kl: float,
+                max_backtracks: int = 10, ratio: float = 0.8) -> LineSearchResult:
+    """Backtracking line search on the full natural-gradient step (Schulman et al. 2015, section 6).
+
+    Tries theta_old + ratio^i * full_step for i = 0 .. max_backtracks - 1 and accepts the first that
+    improves the surrogate and keeps the mean KL within `max_kl`. `evaluate()` returns
+    (surrogate, kl) at the current parameters. When no step is accepted the parameters are restored.
+    """
+    old = flat_params(params)
+    for i in range(max_backtracks):
+        fraction = ratio**i
+        set_flat_params(params, old + fraction * full_step)
+        with torch.no_grad():
+            objective, kl = evaluate()
+        if np.isfinite(objective) and np.isfinite(kl) and kl <= max_kl and objective > old_objective:
+            return LineSearchResult(True, i, fraction, float(objective), float(kl))
+    set_flat_params(params, old)
+    return LineSearchResult(False, max_backtracks, 0.0, float(old_objective), 0.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# Config and samples
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TRPOConfig:
+    """TRPO + GAE hyperparameters; defaults from the GOID paper's appendix A where it gives them."""
+
+    gamma: float = 0.998  # discount (paper)
+    lam: float = 0.995  # GAE lambda (paper)
+    max_kl: float = 0.01  # trust region: mean KL(old || new) per step (paper)
+    cg_iters: int = 10  # conjugate gradient iterations (paper)
+    cg_damping: float = 0.1  # added to the Fisher's diagonal for a well-conditioned solve
+    cg_residual_tol: float = 1e-10  # CG stops early below this squared residual
+    fisher_subsample: int = 1  # Fisher-vector products on every k-th sample (1 = all), saves time
+    line_search_backtracks: int = 10  # step shrinkages tried before giving up (and restoring)
+    line_search_ratio: float = 0.8  # each backtrack multiplies the step by this
+    normalize_advantages: bool = True  # zero mean, unit std advantages per update
+    value_lr: float = 1e-3  # Adam learning rate of the value function
+    value_epochs: int = 5  # passes over the batch fitting V to the lambda-returns each update
+    value_minibatch: int = 256  # samples per Adam step of the value fit
+
+    def __post_init__(self) -> None:
+        checks = {
+            "gamma": 0 < self.gamma <= 1, "lam": 0 <= self.lam <= 1, "max_kl": self.max_kl > 0,
+            "cg_iters": self.cg_iters >= 1, "cg_damping": self.cg_damping >= 0,
+            "fisher_subsample": self.fisher_subsample >= 1,
+            "line_search_backtracks": self.line_search_backtracks >= 1,
+            "line_search_ratio": 0 < self.line_search_ratio < 1, "value_lr": self.value_lr > 0,
+            "value_epochs": self.value_epochs >= 0, "value_minibatch": self.value_minibatch >= 1,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ValueError(f"TRPOConfig.{name}={getattr(self, name)!r} is out of range")
+
+
+class RolloutSamples(NamedTuple):
+    """Flat per-sample tensors for one update, advantages computed (SB3's RolloutBufferSamples)."""
+
+    observations: torch.Tensor  # (n, obs_dim)
+    actions: torch.Tensor  # (n, act_dim)
+    log_probs: torch.Tensor  # (n,) log-probabilities stored by the acting sim
+    advantages: torch.Tensor  # (n,) GAE, not normalised
+    returns: torch.Tensor  # (n,) lambda-returns, the value function's regression targets
+    values: torch.Tensor  # (n,) V(s) before this update's fit
+    rewards: torch.Tensor  # (n,)
+
+
+@torch.no_grad()
+def compute_samples(batches: Any, critic: ValueFunction, gamma: float, lam: float) -> RolloutSamples:
+    """GAE for one batch or a list of batches (one per sim node), each on its own time-major grid.
+
+    Batches from different sim nodes may have different num_steps and num_envs, so advantages are
+    computed per batch and only then are the rows concatenated.
+    """
+    if hasattr(batches, "num_steps"):  # one batch (itself a NamedTuple, so not tested as a tuple)
+        batches = [batches]
+    parts: list[tuple[np.ndarray, ...]] = []
+    for raw in batches:
+        batch: ExperienceBatch = as_experience_batch(raw)
+        grid = (batch.num_steps, batch.num_envs)
+        values = critic(torch.from_numpy(batch.observations)).double().numpy()
+        bootstrap_values = np.zeros(batch.observations.shape[0])
+        if batch.bootstrap_rows.size:
+            bootstrap_values[batch.bootstrap_rows] = critic(
+                torch.from_numpy(batch.bootstrap_observations)).double().numpy()
+        advantages, returns = gae(batch.rewards.reshape(grid), values.reshape(grid),
+                                  batch.terminated.reshape(grid), batch.truncated.reshape(grid),
+                                  bootstrap_values.reshape(grid), gamma, lam)
+        parts.append((batch.observations, batch.actions, batch.log_probs, advantages.reshape(-1),
+                      returns.reshape(-1), values, batch.rewards))
+    columns = [np.concatenate(column) for column in zip(*parts)]
+    return RolloutSamples(*(torch.as_tensor(c, dtype=torch.float32) for c in columns))
+
+
+# ---------------------------------------------------------------------------------------------
+# The update
+# ---------------------------------------------------------------------------------------------
+
+
+def trpo_update(actor: GaussianActor, critic: ValueFunction, critic_optimizer: torch.optim.Optimizer,
+                batch: Any, config: TRPOConfig = TRPOConfig(),
+                generator: torch.Generator | None = None) -> dict[str, float]:
+    """One TRPO update of the actor and one value-function fit from one collected batch.
+
+    Trust Region Policy Optimization, Schulman et al. 2015 (https://arxiv.org/abs/1502.05477), with
+    Generalized Advantage Estimation, Schulman et al. 2016 (https://arxiv.org/abs/1506.02438); the
+    structure follows sb3-contrib's TRPO (https://sb3-contrib.readthedocs.io/en/master/modules/trpo.html).
+
+    :param actor: Gaussian policy; all its parameters, the log-std included, move inside the trust region.
+    :param critic: value function V(s, g), fitted to the GAE lambda-returns after the policy step.
+    :param critic_optimizer: optimiser over critic.parameters() (Adam, lr config.value_lr).
+    :param batch: an ExperienceBatch (time-major, see learner_node.batch) or a list of them, one per
+        sim node; collected with exactly this actor's weights.
+    :param config: gamma, lam (GAE); max_kl (trust region); cg_iters, cg_damping (natural gradient);
+        line_search_backtracks, line_search_ratio (step acceptance); value_epochs, value_minibatch
+        (value fit); normalize_advantages.
+    :param generator: random source for the value fit's minibatch order (reproducible runs).
+    :return: stats with stable names: train/kl, train/surrogate, train/entropy,
+        train/line_search_success, train/explained_variance, train/value_loss, and more.
+    """
+    params = list(actor.parameters())
+
+    # Stage 1: advantages. GAE over each batch's time-major grid with the critic before its fit.
+    samples = compute_samples(batch, critic, config.gamma, config.lam)
+    obs, actions = samples.observations, samples.actions
+    advantages = samples.advantages
+    if config.normalize_advantages and advantages.numel() > 1:
+        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+
+    # Stage 2: surrogate objective L(theta) = E[pi_theta(a|s) / pi_old(a|s) * A] and its gradient.
+    with torch.no_grad():
+        old_dist = actor.distribution(obs)
+        old_log_prob = old_dist.log_prob(actions).sum(-1)
+    old_dist = torch.distributions.Normal(old_dist.loc.detach(), old_dist.scale.detach())
+    # The sim acted with these weights, so its stored log-probs should match ours (a wiring check).
+    log_prob_gap = float((old_log_prob - samples.log_probs).abs().mean())
+
+    def surrogate() -> torch.Tensor:
+        ratio = torch.exp(actor.log_prob(obs, actions) - old_log_prob)
+        return (ratio * advantages).mean()
+
+    objective = surrogate()
+    policy_gradient = flat_grad(objective, params)
+    old_objective = float(objective.detach())
+
+    # Stage 3: natural gradient direction s = F^-1 g by conjugate gradient on Fisher-vector products.
+    fisher_obs = obs[:: config.fisher_subsample]
+    fvp = make_fisher_vector_product(actor, fisher_obs, config.cg_damping)
+    search_direction = conjugate_gradient(fvp, policy_gradient, config.cg_iters, config.cg_residual_tol)
+    # Largest step along s with the quadratic KL model 1/2 s^T F s at the bound max_kl.
+    s_f_s = float(search_direction @ fvp(search_direction))
+    step_size = float(np.sqrt(2.0 * config.max_kl / s_f_s)) if s_f_s > 0 else 0.0
+    full_step = step_size * search_direction
+    expected_improvement = float(policy_gradient @ full_step)
+    del fvp  # frees the KL graph before the line search
+
+    # Stage 4: backtracking line search; restores the old parameters when no step is accepted.
+    def evaluate() -> tuple[float, float]:
+        return float(surrogate()), float(mean_kl(actor, obs, old_dist))
+
+    result = line_search(params, full_step, evaluate, old_objective, config.max_kl,
+                         config.line_search_backtracks, config.line_search_ratio)
+
+    # Stage 5: value function regression on the lambda-returns, minibatch Adam.
+    returns = samples.returns
+    explained = explained_variance(samples.values, returns)
+    value_loss_before = float(((samples.values - returns) ** 2).mean())
+    for _ in range(config.value_epochs):
+        order = torch.randperm(len(returns), generator=generator)
+        for start in range(0, len(returns), config.value_minibatch):
+            index = order[start : start + config.value_minibatch]
+            loss = ((critic(obs[index]) - returns[index]) ** 2).mean()
+            critic_optimizer.zero_grad()
+            loss.backward()
+            critic_optimizer.step()
+    with torch.no_grad():
+        value_loss = float(((critic(obs) - returns) ** 2).mean())
+        entropy = float(actor.distribution(obs).entropy().sum(-1).mean())
+
+    # Stage 6: stats with stable names.
+    return {
+        "train/kl": result.kl,
+        "train/surrogate": result.objective,
+        "train/surrogate_improvement": result.objective - old_objective,
+        "train/expected_improvement": expected_improvement,
+        "train/entropy": entropy,
+        "train/line_search_success": float(result.accepted),
+        "train/line_search_backtracks": float(result.backtracks),
+        "train/step_fraction": result.step_fraction,
+        "train/explained_variance": explained,
+        "train/value_loss": value_loss,
+        "train/value_loss_before": value_loss_before,
+        "train/policy_gradient_norm": float(policy_gradient.norm()),
+        "train/std": float(actor.log_std.detach().exp().mean()),
+        "train/advantage_mean": float(samples.advantages.mean()),
+        "train/reward_mean": float(samples.rewards.mean()),
+        "train/log_prob_gap": log_prob_gap,
+        "train/samples": float(len(returns)),
+    }
+
+
+def make_critic_optimizer(critic: nn.Module, config: TRPOConfig) -> torch.optim.Adam:
+    """The value function's Adam optimiser with the config's learning rate."""
+    return torch.optim.Adam(critic.parameters(), lr=config.value_lr)

@@ -1,0 +1,268 @@
+"""TRPO + GAE math against hand-computed answers and independent computations."""
+
+import numpy as np
+import pytest
+import torch
+from torch.func import functional_call
+
+from learner_node.batch import ExperienceBatch, as_experience_batch, stack_envs
+from learner_node.policy import GaussianActor, ValueFunction
+from learner_node.trpo import (
+    TRPOConfig,
+    compute_samples,
+    conjugate_gradient,
+    fisher_vector_product,
+    flat_grad,
+    flat_params,
+    gae,
+    line_search,
+    make_critic_optimizer,
+    set_flat_params,
+    trpo_update,
+)
+
+
+def column(values):
+    return np.asarray(values, dtype=np.float64).reshape(-1, 1)
+
+
+# --- GAE -------------------------------------------------------------------------------------
+
+
+def test_gae_constant_value_reward_at_last_step():
+    # 4 steps, V = 0.5 everywhere, reward 1 at the last step where the episode terminates.
+    # deltas: 0 + 0.9 * 0.5 - 0.5 = -0.05 for t < 3, and 1 - 0.5 = 0.5 at t = 3; gamma*lam = 0.72.
+    rewards = column([0, 0, 0, 1])
+    values = column([0.5] * 4)
+    terminated = column([0, 0, 0, 1]).astype(bool)
+    truncated = np.zeros_like(terminated)
+    advantages, returns = gae(rewards, values, terminated, truncated, np.zeros_like(values), 0.9, 0.8)
+    expected = [0.074704, 0.1732, 0.31, 0.5]  # A3 = .5, A2 = -.05 + .72 * .5, ...
+    np.testing.assert_allclose(advantages[:, 0], expected, atol=1e-12)
+    np.testing.assert_allclose(returns[:, 0], np.asarray(expected) + 0.5, atol=1e-12)
+
+
+def test_gae_lambda_one_gives_discounted_monte_carlo_return():
+    rewards = column([0, 0, 0, 1])
+    terminated = column([0, 0, 0, 1]).astype(bool)
+    _, returns = gae(rewards, column([0.5] * 4), terminated, np.zeros_like(terminated),
+                     np.zeros((4, 1)), gamma=0.9, lam=1.0)
+    np.testing.assert_allclose(returns[:, 0], [0.729, 0.81, 0.9, 1.0], atol=1e-12)
+
+
+def test_gae_bootstraps_on_truncation_not_on_termination():
+    # Episode ends at t = 1, a new one runs at t = 2 (the batch's last step, bootstrapped with 20).
+    # gamma = lam = 0.5. Truncated: delta1 = 0.5 * 10 - 2 = 3, delta0 = 0.5 * 2 - 1 = 0,
+    # delta2 = 0.5 * 20 - 3 = 7; A = [0 + 0.25 * 3, 3, 7]. Terminated: delta1 = -2, A0 = -0.5.
+    rewards = np.zeros((3, 1))
+    values = column([1, 2, 3])
+    bootstrap = column([0, 10, 20])
+    ended = column([0, 1, 0]).astype(bool)
+    none = np.zeros_like(ended)
+    adv_truncated, _ = gae(rewards, values, none, ended, bootstrap, 0.5, 0.5)
+    np.testing.assert_allclose(adv_truncated[:, 0], [0.75, 3.0, 7.0], atol=1e-12)
+    adv_terminated, _ = gae(rewards, values, ended, none, bootstrap, 0.5, 0.5)
+    np.testing.assert_allclose(adv_terminated[:, 0], [-0.5, -2.0, 7.0], atol=1e-12)
+
+
+def test_gae_envs_are_independent_columns():
+    rng = np.random.default_rng(0)
+    rewards, values, bootstrap = rng.normal(size=(3, 5, 2))
+    terminated = rng.random((5, 2)) < 0.2
+    truncated = rng.random((5, 2)) < 0.2
+    both, _ = gae(rewards, values, terminated, truncated, bootstrap, 0.99, 0.95)
+    for b in range(2):
+        one, _ = gae(rewards[:, b:b + 1], values[:, b:b + 1], terminated[:, b:b + 1],
+                     truncated[:, b:b + 1], bootstrap[:, b:b + 1], 0.99, 0.95)
+        np.testing.assert_allclose(both[:, b], one[:, 0])
+
+
+# --- batches ----------------------------------------------------------------------------------
+
+
+def zero_critic(obs_dim):
+    critic = ValueFunction(obs_dim, hidden_sizes=(4,))
+    for p in critic.parameters():
+        torch.nn.init.zeros_(p)
+    return critic
+
+
+def make_batch(num_steps, num_envs, obs_dim=3, act_dim=2, goal_dim=2, seed=0, reward_rows=(),
+               terminated_rows=(), truncated_rows=()):
+    rng = np.random.default_rng(seed)
+    rows = num_steps * num_envs
+    rewards = np.zeros(rows, np.float32)
+    rewards[list(reward_rows)] = 1
+    terminated = np.zeros(rows, np.uint8)
+    terminated[list(terminated_rows)] = 1
+    truncated = np.zeros(rows, np.uint8)
+    truncated[list(truncated_rows)] = 1
+    last = np.arange((num_steps - 1) * num_envs, rows)
+    bootstrap_rows = np.union1d(np.flatnonzero(truncated & ~terminated), last[terminated[last] == 0])
+    return ExperienceBatch(
+        num_steps=num_steps, num_envs=num_envs, obs_dim=obs_dim, act_dim=act_dim, goal_dim=goal_dim,
+        observations=rng.normal(size=rows * obs_dim).astype(np.float32),
+        actions=rng.normal(size=rows * act_dim).astype(np.float32),
+        log_probs=np.zeros(rows, np.float32), rewards=rewards, terminated=terminated, truncated=truncated,
+        achieved_goals=rng.normal(size=rows * goal_dim).astype(np.float32),
+        bootstrap_rows=bootstrap_rows.astype(np.uint32),
+        bootstrap_observations=rng.normal(size=bootstrap_rows.size * obs_dim).astype(np.float32),
+    )
+
+
+def test_compute_samples_reads_the_time_major_layout():
+    # 3 steps x 2 envs: env 1 reaches its goal at t = 2 (row 2 * 2 + 1 = 5); V = 0.
+    batch = make_batch(3, 2, reward_rows=[5], terminated_rows=[5])
+    samples = compute_samples(batch, zero_critic(3), gamma=0.5, lam=1.0)
+    # Env 1's rows 1, 3, 5 get 0.25, 0.5, 1; env 0 never sees a reward.
+    np.testing.assert_allclose(samples.advantages.numpy(), [0, 0.25, 0, 0.5, 0, 1.0], atol=1e-7)
+
+
+def test_several_batches_equal_separate_batches_and_stacking():
+    a = make_batch(4, 2, seed=1, reward_rows=[3], terminated_rows=[3], truncated_rows=[4])
+    b = make_batch(4, 3, seed=2, reward_rows=[7], terminated_rows=[7])
+    c = make_batch(2, 1, seed=3)
+    critic = ValueFunction(3, hidden_sizes=(8,))
+    together = compute_samples([a, b, c], critic, 0.9, 0.9)
+    separate = [compute_samples(x, critic, 0.9, 0.9).advantages for x in (a, b, c)]
+    torch.testing.assert_close(together.advantages, torch.cat(separate))
+    # Same num_steps: stacking along the env axis gives the same per-env advantages.
+    stacked = compute_samples(stack_envs([as_experience_batch(a), as_experience_batch(b)]), critic, 0.9, 0.9)
+    grid = stacked.advantages.reshape(4, 5)
+    torch.testing.assert_close(grid[:, :2].reshape(-1), separate[0])
+    torch.testing.assert_close(grid[:, 2:].reshape(-1), separate[1])
+
+
+def test_missing_bootstrap_observation_is_rejected():
+    batch = make_batch(3, 1, truncated_rows=[1])._replace(bootstrap_rows=np.array([2], np.uint32),
+                                                          bootstrap_observations=np.zeros(3, np.float32))
+    with pytest.raises(ValueError, match="row 1"):
+        as_experience_batch(batch)
+
+
+# --- conjugate gradient and Fisher-vector product ----------------------------------------------
+
+
+def test_conjugate_gradient_solves_spd_system():
+    matrix = torch.tensor([[4.0, 1.0, 0.0], [1.0, 3.0, 1.0], [0.0, 1.0, 2.0]], dtype=torch.float64)
+    b = torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64)
+    x = conjugate_gradient(lambda v: matrix @ v, b, iters=10)
+    np.testing.assert_allclose(x.numpy(), np.linalg.solve(matrix.numpy(), b.numpy()), atol=1e-10)
+    np.testing.assert_allclose((matrix @ x).numpy(), b.numpy(), atol=1e-10)
+
+
+def explicit_fisher(actor, obs):
+    """Closed-form Gaussian Fisher: mean block J^T diag(1/sigma^2) J averaged, log-std block 2 I."""
+    names = [name for name, _ in actor.named_parameters()]
+    shapes = [p.shape for p in actor.parameters()]
+    sizes = [p.numel() for p in actor.parameters()]
+    theta = flat_params(list(actor.parameters())).double()
+    actor.mean.double()
+
+    def mean_of(flat):
+        params, offset = {}, 0
+        for name, shape, size in zip(names, shapes, sizes):
+            if name.startswith("mean."):
+                params[name[len("mean."):]] = flat[offset:offset + size].reshape(shape)
+            offset += size
+        return functional_call(actor.mean, params, (obs.double(),))
+
+    jacobian = torch.autograd.functional.jacobian(mean_of, theta)  # (n, act_dim, params)
+    inv_var = torch.exp(-2 * actor.log_std.double().detach())
+    fisher = torch.einsum("nap,a,naq->pq", jacobian, inv_var, jacobian) / obs.shape[0]
+    # Index of the log-std entries in the flat vector (its position in parameters() order).
+    offsets = np.cumsum([0] + sizes)
+    position = names.index("log_std")
+    idx = torch.arange(int(offsets[position]), int(offsets[position + 1]))
+    fisher[idx, idx] += 2.0  # d^2 KL / d log_std^2 = 2 per dimension; no mean/log-std cross terms
+    actor.float()
+    return fisher
+
+
+def test_fisher_vector_product_equals_explicit_fisher_times_vector():
+    torch.manual_seed(0)
+    actor = GaussianActor(obs_dim=2, act_dim=2, hidden_sizes=(3,), init_log_std=-0.3)
+    with torch.no_grad():
+        actor.mean[-1].weight.normal_()  # undo the small init so every block of F is non-trivial
+        actor.log_std.copy_(torch.tensor([-0.3, 0.2]))
+    obs = torch.randn(7, 2)
+    fisher = explicit_fisher(actor, obs)
+    n = fisher.shape[0]
+    for seed in range(3):
+        v = torch.randn(n, generator=torch.Generator().manual_seed(seed))
+        got = fisher_vector_product(actor, obs, v, damping=0.1).double()
+        torch.testing.assert_close(got, fisher @ v.double() + 0.1 * v.double(), atol=1e-5, rtol=1e-4)
+
+
+# --- line search and the update ---------------------------------------------------------------
+
+
+def test_line_search_restores_parameters_when_no_step_is_accepted():
+    weight = torch.nn.Parameter(torch.tensor([1.0, -2.0]))
+    before = weight.detach().clone()
+    calls = []
+
+    def evaluate():  # every candidate breaks the trust region
+        calls.append(weight.detach().clone())
+        return 5.0, 1.0
+
+    result = line_search([weight], torch.tensor([1.0, 1.0]), evaluate, old_objective=0.0, max_kl=0.01,
+                         max_backtracks=4, ratio=0.5)
+    assert not result.accepted and result.step_fraction == 0.0
+    assert torch.equal(weight.detach(), before)
+    torch.testing.assert_close(torch.stack(calls), before + torch.tensor([[1.0], [0.5], [0.25], [0.125]]))
+
+
+def test_line_search_takes_the_first_acceptable_step():
+    weight = torch.nn.Parameter(torch.tensor([0.0]))
+
+    def evaluate():  # objective = w, KL = w^2: w = 1 and 0.5 break KL 0.3, 0.25 is accepted
+        w = float(weight)
+        return w, w * w
+
+    result = line_search([weight], torch.tensor([1.0]), evaluate, 0.0, max_kl=0.1, max_backtracks=5,
+                         ratio=0.5)
+    assert result.accepted and result.backtracks == 2 and result.step_fraction == 0.25
+    assert float(weight.detach()) == 0.25
+
+
+def gaussian_kl(mu_old, std_old, mu_new, std_new):
+    """KL(old || new) of diagonal Gaussians summed over dims, by the textbook formula."""
+    return (torch.log(std_new / std_old) + (std_old ** 2 + (mu_old - mu_new) ** 2) / (2 * std_new ** 2)
+            - 0.5).sum(-1).mean()
+
+
+def test_trpo_update_step_satisfies_kl_bound_and_improves_surrogate():
+    torch.manual_seed(0)
+    batch = make_batch(50, 4, obs_dim=3, act_dim=2, seed=5, reward_rows=range(0, 200, 7),
+                       terminated_rows=range(0, 200, 7))
+    actor = GaussianActor(3, 2)
+    critic = ValueFunction(3)
+    obs = torch.from_numpy(batch.observations.reshape(-1, 3))
+    with torch.no_grad():
+        mu_old, std_old = actor.mean(obs).clone(), actor.log_std.exp().clone()
+        log_std_old = actor.log_std.clone()
+    config = TRPOConfig(max_kl=0.01)
+    stats = trpo_update(actor, critic, make_critic_optimizer(critic, config), batch, config,
+                        generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        kl = gaussian_kl(mu_old, std_old.expand_as(mu_old), actor.mean(obs),
+                         actor.log_std.exp().expand_as(mu_old))
+    assert stats["train/line_search_success"] == 1.0
+    assert 0 < float(kl) <= config.max_kl
+    assert stats["train/kl"] == pytest.approx(float(kl), rel=1e-4)
+    assert stats["train/surrogate_improvement"] > 0
+    assert not torch.equal(actor.log_std, log_std_old)  # the log-std moves inside the trust region
+    for name in ("train/kl", "train/surrogate", "train/entropy", "train/line_search_success",
+                 "train/explained_variance", "train/value_loss"):
+        assert np.isfinite(stats[name]), name
+
+
+def test_flat_params_round_trip_and_flat_grad_zeros_for_unused():
+    a = torch.nn.Parameter(torch.ones(2, 2))
+    b = torch.nn.Parameter(torch.zeros(3))
+    flat = torch.arange(7, dtype=torch.float32)
+    set_flat_params([a, b], flat)
+    assert torch.equal(flat_params([a, b]), flat)
+    grad = flat_grad((a * 3).sum(), [a, b])
+    assert torch.equal(grad, torch.tensor([3.0, 3, 3, 3, 0, 0, 0]))
