@@ -1,0 +1,368 @@
+"""Read rosbag2 MCAP bags: our own, real rosbag2 ones (metadata versions 1-9), and bare `.mcap` files.
+
+`open_bag(path)` returns a `Bag`: its topics (type, count, offered QoS), time span, and an iterator
+of typed messages. A file without its summary (a recorder killed by SIGKILL) is read up to its last
+complete record and reported as `recovered`.
+"""
+
+from __future__ import annotations
+
+import io
+import struct
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+import yaml
+import zstandard
+from mcap.exceptions import McapError
+from mcap.records import Channel, Footer, Header, Message, Schema, Statistics
+from mcap.stream_reader import CRCValidationError, StreamReader
+from rosbags.typesys import get_types_from_msg
+from rosbags.typesys.store import Typestore
+
+from goid_curriculum.bag import types
+from goid_curriculum.bag.qos import TopicQos, parse_qos_profiles
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+KNOWN_METADATA_VERSIONS = range(1, 10)
+# What a cut-off or damaged MCAP stream raises while being parsed.
+_STREAM_ERRORS = (
+    McapError,
+    CRCValidationError,
+    struct.error,
+    zstandard.ZstdError,
+    UnicodeDecodeError,
+    ValueError,
+    MemoryError,
+)
+
+
+class BagError(Exception):
+    """A bag cannot be read; the message is one line naming the path and what to do."""
+
+
+class BagNotFoundError(BagError):
+    """The path does not exist or holds no bag."""
+
+
+class BagFormatError(BagError):
+    """The file is not MCAP, is cut off before any data, or is damaged."""
+
+
+class BagVersionError(BagError):
+    """metadata.yaml has a version or storage this reader does not know."""
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """One topic of a bag, like a line of `ros2 bag info`."""
+
+    name: str
+    type: str
+    count: int
+    qos: tuple[TopicQos, ...] = ()
+    type_hash: str = ""
+    serialization_format: str = "cdr"
+
+
+@dataclass(frozen=True)
+class BagMessage:
+    """One recorded message: its topic and type, raw CDR bytes, times in ns, and the decoded message."""
+
+    topic: str
+    type: str
+    data: bytes
+    log_time_ns: int
+    publish_time_ns: int
+    message: Any = None
+
+
+@dataclass
+class _FileScan:
+    """What one pass over an MCAP file found."""
+
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    counts: dict[int, int] = field(default_factory=dict)
+    start_ns: int | None = None
+    end_ns: int | None = None
+    complete: bool = False
+    message_count: int = 0
+
+
+class Bag:
+    """An opened bag; iterate it for `BagMessage`s. Build it with `open_bag`."""
+
+    def __init__(self, path: Path, files: list[Path], metadata: dict[str, Any] | None) -> None:
+        """Scan `files` (summary when present, records up to the damage otherwise)."""
+        self.path = path
+        self.files = files
+        self.metadata_version: int | None = None
+        self.storage_identifier = "mcap"
+        self.ros_distro = ""
+        self.compression_format = ""
+        self.compression_mode = ""
+        declared: dict[str, dict[str, Any]] = {}
+        if metadata is not None:
+            self.metadata_version = int(metadata["version"])
+            self.ros_distro = str(metadata.get("ros_distro") or "")
+            self.compression_format = str(metadata.get("compression_format") or "")
+            self.compression_mode = str(metadata.get("compression_mode") or "").lower()
+            for item in metadata.get("topics_with_message_count") or []:
+                topic = item.get("topic_metadata") or {}
+                if "name" in topic:
+                    declared[topic["name"]] = topic
+        self._scans = [self._scan(file) for file in files]
+        self.recovered = not all(scan.complete for scan in self._scans)
+        self.message_count = sum(scan.message_count for scan in self._scans)
+        starts = [scan.start_ns for scan in self._scans if scan.start_ns is not None]
+        ends = [scan.end_ns for scan in self._scans if scan.end_ns is not None]
+        self.start_time_ns = min(starts) if starts else 0
+        self.end_time_ns = max(ends) if ends else 0
+        self.topics = self._topics(declared)
+        self._store: Typestore | None = None
+
+    @property
+    def duration_ns(self) -> int:
+        """Time from the first to the last message, in ns."""
+        return self.end_time_ns - self.start_time_ns
+
+    @property
+    def size_bytes(self) -> int:
+        """Total size of the bag's files."""
+        return sum(file.stat().st_size for file in self.files)
+
+    # -- scanning -----------------------------------------------------------------------------
+
+    def _open_stream(self, file: Path) -> IO[bytes]:
+        if self.compression_mode == "file" or file.suffix == ".zstd":
+            with open(file, "rb") as handle:
+                data = zstandard.ZstdDecompressor().stream_reader(handle).read()
+            return io.BytesIO(data)
+        return open(file, "rb")  # noqa: SIM115 - closed by the caller
+
+    def _records(self, file: Path) -> Iterator[Any]:
+        """Every record of `file` in order; stops quietly where a cut-off file ends."""
+        with self._open_stream(file) as stream:
+            head = stream.read(len(MCAP_MAGIC))
+            if head != MCAP_MAGIC:
+                if len(head) < len(MCAP_MAGIC) and MCAP_MAGIC.startswith(head):
+                    raise BagFormatError(f"{file} is truncated: it ends inside the MCAP magic bytes")
+                raise BagFormatError(f"{file} is not an MCAP file (bad magic bytes); pass a rosbag2 MCAP bag")
+            stream.seek(0)
+            records = StreamReader(stream, validate_crcs=True, record_size_limit=1 << 32).records
+            seen_header = False
+            while True:
+                try:
+                    record = next(records)
+                except StopIteration:
+                    return
+                except _STREAM_ERRORS as exc:
+                    if not seen_header:
+                        raise BagFormatError(
+                            f"{file} is truncated or damaged before its MCAP header ({type(exc).__name__})"
+                        ) from None
+                    # A killed writer leaves a partial record at the end: everything before it stands.
+                    yield _Damaged()
+                    return
+                seen_header = seen_header or isinstance(record, Header)
+                yield record
+
+    def _scan(self, file: Path) -> _FileScan:
+        scan = _FileScan()
+        summary_stats: Statistics | None = None
+        for record in self._records(file):
+            if isinstance(record, Schema):
+                scan.schemas[record.id] = record
+            elif isinstance(record, Channel):
+                scan.channels[record.id] = record
+            elif isinstance(record, Message):
+                scan.counts[record.channel_id] = scan.counts.get(record.channel_id, 0) + 1
+                scan.message_count += 1
+                t = record.log_time
+                scan.start_ns = t if scan.start_ns is None else min(scan.start_ns, t)
+                scan.end_ns = t if scan.end_ns is None else max(scan.end_ns, t)
+            elif isinstance(record, Statistics):
+                summary_stats = record
+            elif isinstance(record, Footer):
+                scan.complete = True
+        if scan.complete and summary_stats is not None and summary_stats.message_count != scan.message_count:
+            raise BagFormatError(
+                f"{file} is damaged: its summary counts {summary_stats.message_count} messages "
+                f"but {scan.message_count} were readable"
+            )
+        return scan
+
+    def _topics(self, declared: dict[str, dict[str, Any]]) -> dict[str, TopicInfo]:
+        counts: dict[str, int] = {}
+        channels: dict[str, tuple[Channel, Schema | None]] = {}
+        for scan in self._scans:
+            for channel_id, channel in scan.channels.items():
+                counts[channel.topic] = counts.get(channel.topic, 0) + scan.counts.get(channel_id, 0)
+                channels.setdefault(channel.topic, (channel, scan.schemas.get(channel.schema_id)))
+        topics: dict[str, TopicInfo] = {}
+        for name in list(declared) + [name for name in channels if name not in declared]:
+            topic = declared.get(name, {})
+            channel, schema = channels.get(name, (None, None))
+            channel_meta = channel.metadata if channel is not None else {}
+            qos_source = topic.get("offered_qos_profiles") or channel_meta.get("offered_qos_profiles")
+            topics[name] = TopicInfo(
+                name=name,
+                type=str(topic.get("type") or (schema.name if schema is not None else "")),
+                count=counts.get(name, 0),
+                qos=tuple(parse_qos_profiles(qos_source)),
+                type_hash=str(topic.get("type_description_hash") or channel_meta.get("topic_type_hash", "")),
+                serialization_format=str(
+                    topic.get("serialization_format")
+                    or (channel.message_encoding if channel is not None else "cdr")
+                ),
+            )
+        return topics
+
+    # -- reading messages ---------------------------------------------------------------------
+
+    def messages(self, topics: Iterable[str] | None = None, *, decode: bool = True) -> Iterator[BagMessage]:
+        """Messages in file order (log time order for recorded bags), optionally only some topics.
+
+        Raises BagError if a topic in `topics` is not in the bag.
+        """
+        wanted = self._check_topics(topics)
+        for file in self.files:
+            schemas: dict[int, Schema] = {}
+            channels: dict[int, Channel] = {}
+            for record in self._records(file):
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message):
+                    channel = channels[record.channel_id]
+                    if wanted is not None and channel.topic not in wanted:
+                        continue
+                    data = bytes(record.data)
+                    if self.compression_mode == "message":
+                        data = zstandard.ZstdDecompressor().decompress(data)
+                    msgtype = self.topics[channel.topic].type
+                    message = (
+                        self._decode(channel.topic, msgtype, data, schemas.get(channel.schema_id))
+                        if decode
+                        else None
+                    )
+                    yield BagMessage(
+                        channel.topic, msgtype, data, record.log_time, record.publish_time, message
+                    )
+
+    def __iter__(self) -> Iterator[BagMessage]:
+        """All messages, decoded."""
+        return self.messages()
+
+    def _check_topics(self, topics: Iterable[str] | None) -> set[str] | None:
+        if topics is None:
+            return None
+        wanted = set(topics)
+        unknown = sorted(wanted - set(self.topics))
+        if unknown:
+            raise BagError(
+                f"topic {unknown[0]} is not in {self.path}; its topics are: {', '.join(self.topics)}"
+            )
+        return wanted
+
+    def _decode(self, topic: str, msgtype: str, data: bytes, schema: Schema | None) -> Any:
+        info = self.topics[topic]
+        if info.serialization_format != "cdr":
+            raise BagError(f"topic {topic} is stored as {info.serialization_format}; only cdr is decoded")
+        store = types.shared_typestore() if types.known_type(msgtype) else self._bag_store(msgtype, schema)
+        try:
+            return store.deserialize_cdr(data, msgtype)
+        except Exception as exc:  # rosbags raises several kinds for bytes that do not fit the type
+            raise BagFormatError(
+                f"a message on {topic} does not decode as {msgtype} ({type(exc).__name__}: {exc})"
+            ) from None
+
+    def _bag_store(self, msgtype: str, schema: Schema | None) -> Typestore:
+        """A typestore that also knows the types this bag defines in its own schemas."""
+        if self._store is None:
+            self._store = types.new_typestore()
+        if msgtype not in self._store.fielddefs:
+            if schema is None or schema.encoding != "ros2msg" or not schema.data:
+                raise BagError(f"type {msgtype} is unknown and the bag holds no ros2msg schema for it")
+            self._store.register(get_types_from_msg(bytes(schema.data).decode(), msgtype))
+        return self._store
+
+    def close(self) -> None:
+        """Nothing stays open between iterations; kept for the context-manager protocol."""
+
+    def __enter__(self) -> Bag:
+        """Return the bag."""
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        """Close the bag."""
+        self.close()
+
+
+class _Damaged:
+    """Marks where a cut-off file stopped being readable."""
+
+
+def _load_metadata(path: Path) -> dict[str, Any]:
+    try:
+        document = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        line = getattr(getattr(exc, "problem_mark", None), "line", None)
+        where = f" at line {line + 1}" if line is not None else ""
+        raise BagFormatError(
+            f"{path} is not valid YAML{where}; restore it, or delete it to read the .mcap files directly"
+        ) from None
+    info = document.get("rosbag2_bagfile_information") if isinstance(document, dict) else None
+    if not isinstance(info, dict):
+        raise BagFormatError(f"{path} has no rosbag2_bagfile_information; is this a rosbag2 bag?")
+    version = info.get("version")
+    if not isinstance(version, int) or version not in KNOWN_METADATA_VERSIONS:
+        raise BagVersionError(
+            f"{path} has metadata version {version!r}; this reader knows rosbag2 versions "
+            f"{KNOWN_METADATA_VERSIONS.start}-{KNOWN_METADATA_VERSIONS.stop - 1}"
+        )
+    storage = info.get("storage_identifier", "mcap")
+    if storage != "mcap":
+        raise BagVersionError(
+            f"{path.parent} uses storage {storage!r}; only mcap is read (convert with `ros2 bag convert`)"
+        )
+    return info
+
+
+def open_bag(path: str | Path) -> Bag:
+    """Open a bag directory (with or without metadata.yaml) or a bare `.mcap` file.
+
+    Raises BagNotFoundError, BagFormatError or BagVersionError with a one-line message.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise BagNotFoundError(f"{path} does not exist; pass a bag directory or an .mcap file")
+    if path.is_file():
+        if path.name == "metadata.yaml":
+            return open_bag(path.parent)
+        return Bag(path, [path], None)
+    metadata_path = path / "metadata.yaml"
+    if metadata_path.is_file():
+        metadata = _load_metadata(metadata_path)
+        files = [path / name for name in metadata.get("relative_file_paths") or []]
+        missing = [file for file in files if not file.is_file()]
+        if missing:
+            raise BagNotFoundError(f"{missing[0]} is listed in {metadata_path} but missing")
+        if not files:
+            raise BagFormatError(f"{metadata_path} lists no files")
+        return Bag(path, files, metadata)
+    # No metadata.yaml: a recorder that was killed writes it never; read the MCAP files directly.
+    files = sorted(path.glob("*.mcap")) + sorted(path.glob("*.mcap.zstd"))
+    if not files:
+        raise BagNotFoundError(f"{path} holds no metadata.yaml and no .mcap file; is it a bag directory?")
+    return Bag(path, files, None)
