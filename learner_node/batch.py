@@ -43,11 +43,11 @@ def as_experience_batch(batch: Any) -> ExperienceBatch:
 
     def shaped(name: str, dtype: type, width: int | None) -> np.ndarray:
         array = np.asarray(getattr(batch, name), dtype=dtype)
-        expected = rows * (width or 1)
-        if array.size != expected:
-            raise ValueError(f"{name} has {array.size} values, expected {expected} "
-                             f"({num_steps} steps x {num_envs} envs x {width or 1})")
-        return array.reshape(rows, width) if width else array.reshape(rows)
+        per_row = 1 if width is None else width
+        if array.size != rows * per_row:
+            raise ValueError(f"{name} has {array.size} values, expected {rows * per_row} "
+                             f"({num_steps} steps x {num_envs} envs x {per_row})")
+        return array.reshape(rows) if width is None else array.reshape(rows, width)
 
     bootstrap_rows = np.asarray(batch.bootstrap_rows, dtype=np.int64).reshape(-1)
     bootstrap_observations = np.asarray(batch.bootstrap_observations, dtype=np.float32)
