@@ -1,0 +1,161 @@
+"""B copies of one task stepped together by `mujoco.rollout` on a persistent thread pool.
+
+One `step` is one control step (the task's frame skip of physics steps) for every copy, in one call
+into MuJoCo's C++ rollout; there is no Python loop over environments. The copies' states live in one
+(B, nstate) array of MuJoCo's full physics state, so observations, achieved goals, rewards and
+terminations are whole-batch numpy expressions.
+
+MuJoCo's rollout starts each call from the given states with a zero solver warmstart
+(`qacc_warmstart` is not part of the physics state), so a copy's trajectory equals a plain `mj_step`
+loop up to the solver tolerance, not bit for bit (tests/test_envs.py checks both).
+"""
+
+from __future__ import annotations
+
+import os
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+
+from sim_node.tasks import Task, reward
+
+FULL_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
+
+
+def default_nthread() -> int:
+    """Threads for the rollout pool: every core the process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+class BatchedEnv:
+    """`num_envs` goal-conditioned copies of `task`, reset per copy and stepped as one batch.
+
+    Episodes end by `terminated` (goal reached, or the ant's torso outside its healthy height range)
+    or by `truncated` (the horizon); the two are exclusive (reaching the goal on the last step is a
+    termination). The env never resets itself: the caller resets finished copies with `reset(mask=)`.
+    """
+
+    def __init__(self, task: Task, num_envs: int, nthread: int | None = None, seed: int = 0,
+                 horizon: int | None = None):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.task = task
+        self.num_envs = num_envs
+        self.horizon = task.horizon if horizon is None else int(horizon)
+        self.nthread = default_nthread() if nthread is None else int(nthread)
+        self.model = mujoco.MjModel.from_xml_string(task.xml)
+        self.rng = np.random.default_rng(seed)
+
+        model = self.model
+        self.nstate = mujoco.mj_stateSize(model, FULL_STATE)
+        # State layout of mjSTATE_FULLPHYSICS: time, qpos, qvel, act, ...
+        self.qpos_slice = slice(1, 1 + model.nq)
+        self.qvel_slice = slice(1 + model.nq, 1 + model.nq + model.nv)
+        self.ctrl_low = model.actuator_ctrlrange[:, 0].copy()
+        self.ctrl_high = model.actuator_ctrlrange[:, 1].copy()
+        # Quaternion address of a free joint (the ant's torso), renormalised after reset noise.
+        free_joints = np.flatnonzero(model.jnt_type == mujoco.mjtJoint.mjJNT_FREE)
+        self.free_quat_adr = [int(model.jnt_qposadr[j]) + 3 for j in free_joints]
+
+        data = mujoco.MjData(model)
+        self.initial_state = np.empty(self.nstate)
+        mujoco.mj_getState(model, data, self.initial_state, FULL_STATE)
+
+        # The thread pool persists for the env's lifetime; MuJoCo wants one MjData per thread.
+        self.pool = mujoco.rollout.Rollout(nthread=self.nthread)
+        self.thread_data = [mujoco.MjData(model) for _ in range(max(1, self.nthread))]
+        self.batch_models = [model] * num_envs
+
+        self.state = np.tile(self.initial_state, (num_envs, 1))
+        self.goals = np.zeros((num_envs, task.goal_dim))
+        self.steps = np.zeros(num_envs, dtype=np.int64)
+        self.last_obs = np.zeros((num_envs, task.obs_dim), dtype=np.float32)
+        self.was_reset = False
+        # Buffers rollout writes into (skip_checks wants every array preallocated and contiguous).
+        self.control = np.zeros((num_envs, task.frame_skip, model.nu))
+        self.trajectory = np.zeros((num_envs, task.frame_skip, self.nstate))
+        self.sensordata = np.zeros((num_envs, task.frame_skip, model.nsensordata))
+
+    @property
+    def qpos(self) -> np.ndarray:
+        """(B, nq) view of the copies' generalised positions."""
+        return self.state[:, self.qpos_slice]
+
+    @property
+    def qvel(self) -> np.ndarray:
+        """(B, nv) view of the copies' generalised velocities."""
+        return self.state[:, self.qvel_slice]
+
+    def achieved_goals(self) -> np.ndarray:
+        """(B, goal_dim) agent positions: (x, y) of the point mass or of the ant torso's COM."""
+        return self.state[:, self.qpos_slice][:, : self.task.goal_dim].copy()
+
+    def observations(self) -> np.ndarray:
+        """(B, obs_dim) float32: agent state followed by the goal."""
+        obs = np.empty((self.num_envs, self.task.obs_dim), dtype=np.float32)
+        self.task.agent_state(self.qpos, self.qvel, obs[:, : self.task.state_dim])
+        obs[:, self.task.state_dim:] = self.goals
+        return obs
+
+    def reset(self, goals: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        """Start new episodes and return the observations of all copies, (B, obs_dim) float32.
+
+        Without a mask every copy restarts and goals is (B, goal_dim). With a boolean mask (B,) only
+        the masked copies restart and goals is (mask.sum(), goal_dim), one row per restarted copy.
+        """
+        if mask is None:
+            mask = np.ones(self.num_envs, dtype=bool)
+        mask = np.asarray(mask, dtype=bool)
+        count = int(mask.sum())
+        goals = np.asarray(goals, dtype=np.float64).reshape(count, self.task.goal_dim)
+        model, task = self.model, self.task
+        new_state = np.tile(self.initial_state, (count, 1))
+        qpos = new_state[:, self.qpos_slice]
+        qpos += self.rng.uniform(-task.qpos_noise, task.qpos_noise, size=qpos.shape)
+        for adr in self.free_quat_adr:
+            quat = qpos[:, adr: adr + 4]
+            quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+        if task.qvel_noise:
+            new_state[:, self.qvel_slice] += task.qvel_noise * self.rng.standard_normal((count, model.nv))
+        self.state[mask] = new_state
+        self.goals[mask] = goals
+        self.steps[mask] = 0
+        self.was_reset = True
+        self.last_obs = self.observations()
+        return self.last_obs
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One control step of every copy; actions (B, act_dim) are clipped to the actuator ranges.
+
+        Returns (obs (B, obs_dim) float32, reward (B,) float32, terminated (B,) bool,
+        truncated (B,) bool, achieved goals (B, goal_dim)), all after the step.
+        """
+        clipped = np.clip(np.asarray(actions, dtype=np.float64), self.ctrl_low, self.ctrl_high)
+        self.control[:] = clipped[:, None, :]
+        self.pool.rollout(self.batch_models, self.thread_data, self.state, self.control,
+                          skip_checks=True, nstep=self.task.frame_skip,
+                          state=self.trajectory, sensordata=self.sensordata)
+        self.state[:] = self.trajectory[:, -1]
+        self.steps += 1
+
+        achieved = self.achieved_goals()
+        rewards = reward(achieved, self.goals, self.task.success_radius)
+        terminated = rewards > 0
+        terminated |= ~np.all(np.isfinite(self.state), axis=1)
+        if self.task.healthy_z_range is not None:
+            low, high = self.task.healthy_z_range
+            torso_z = self.state[:, self.qpos_slice.start + 2]
+            terminated |= (torso_z < low) | (torso_z > high)
+        truncated = (self.steps >= self.horizon) & ~terminated
+        self.last_obs = self.observations()
+        return self.last_obs, rewards, terminated, truncated, achieved
+
+    def close(self) -> None:
+        """Stop the thread pool."""
+        if self.pool is not None:
+            self.pool.close()
+            self.pool = None

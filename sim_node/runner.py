@@ -1,0 +1,201 @@
+"""The episode runner: acts with the shared actor on a whole `BatchedEnv` and records experience.
+
+`collect` gathers a time-major batch for the learner (interfaces/msg/ExperienceBatch.msg field for
+field) and the outcomes of the episodes that finished (EpisodeOutcomes.msg); `evaluate` runs a fixed
+number of episodes per goal and returns each goal's success rate. Each episode's goal is drawn
+uniformly from the goal set given; finished copies restart at once with a new goal.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Iterator
+from typing import NamedTuple
+
+import numpy as np
+import torch
+
+from learner_node.policy import GaussianActor
+from sim_node.batched_env import BatchedEnv
+
+
+class Experience(NamedTuple):
+    """Time-major experience of num_envs copies over num_steps steps; row r = t * num_envs + b.
+
+    Matches interfaces/msg/ExperienceBatch.msg field for field, with 2-D arrays unflattened.
+    `bootstrap_rows` are rows whose episode goes on but whose successor is not the next row of that
+    copy (a truncation, or the batch's last step), with the observation that followed each.
+    """
+
+    num_steps: int
+    num_envs: int
+    obs_dim: int
+    act_dim: int
+    goal_dim: int
+    observations: np.ndarray            # (rows, obs_dim) float32
+    actions: np.ndarray                 # (rows, act_dim) float32, as sampled (before clipping)
+    log_probs: np.ndarray               # (rows,) float32
+    rewards: np.ndarray                 # (rows,) float32
+    terminated: np.ndarray              # (rows,) uint8
+    truncated: np.ndarray               # (rows,) uint8
+    achieved_goals: np.ndarray          # (rows, goal_dim) float32, after the step: the visited goals
+    bootstrap_rows: np.ndarray          # (K,) uint32, increasing
+    bootstrap_observations: np.ndarray  # (K, obs_dim) float32
+
+
+class Outcomes(NamedTuple):
+    """Per finished episode: its goal, whether it was reached, its length (EpisodeOutcomes.msg)."""
+
+    goal_dim: int
+    goals: np.ndarray    # (episodes, goal_dim) float32
+    success: np.ndarray  # (episodes,) uint8
+    lengths: np.ndarray  # (episodes,) uint32
+
+
+@contextlib.contextmanager
+def torch_threads(count: int) -> Iterator[None]:
+    """Run the block with `count` torch threads (a second thread only slows small batches down)."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+def check_goals(env: BatchedEnv, goals: np.ndarray) -> np.ndarray:
+    """Goals as a (G, goal_dim) float64 array; raises ValueError for an empty or misshapen set."""
+    goals = np.asarray(goals, dtype=np.float64)
+    if goals.ndim != 2 or goals.shape[1] != env.task.goal_dim or len(goals) == 0:
+        raise ValueError(f"goals must be a non-empty (G, {env.task.goal_dim}) array, got shape {goals.shape}")
+    return goals
+
+
+def collect(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, num_samples: int, seed: int,
+            reset: bool = True) -> tuple[Experience, Outcomes]:
+    """Act with `actor` on all copies for ceil(num_samples / num_envs) steps.
+
+    With reset=True (or a never-reset env) every copy starts a new episode first; with reset=False the
+    copies' current episodes go on (their goals came from an earlier call). Returns the experience and
+    the outcomes of the episodes that finished during this call.
+    """
+    goals = check_goals(env, goals)
+    if num_samples < 1:
+        raise ValueError(f"num_samples must be >= 1, got {num_samples}")
+    task, num_envs = env.task, env.num_envs
+    num_steps = math.ceil(num_samples / num_envs)
+    rows = num_steps * num_envs
+    rng = np.random.default_rng(seed)
+    generator = torch.Generator().manual_seed(int(seed))
+
+    observations = np.empty((rows, task.obs_dim), dtype=np.float32)
+    actions = np.empty((rows, task.act_dim), dtype=np.float32)
+    log_probs = np.empty(rows, dtype=np.float32)
+    rewards = np.empty(rows, dtype=np.float32)
+    terminated = np.empty(rows, dtype=np.uint8)
+    truncated = np.empty(rows, dtype=np.uint8)
+    achieved_goals = np.empty((rows, task.goal_dim), dtype=np.float32)
+    bootstrap_rows: list[np.ndarray] = []
+    bootstrap_observations: list[np.ndarray] = []
+    outcome_goals: list[np.ndarray] = []
+    outcome_success: list[np.ndarray] = []
+    outcome_lengths: list[np.ndarray] = []
+
+    if reset or not env.was_reset:
+        obs = env.reset(goals[rng.integers(len(goals), size=num_envs)])
+    else:
+        obs = env.last_obs
+    with torch_threads(1):
+        for t in range(num_steps):
+            rows_t = slice(t * num_envs, (t + 1) * num_envs)
+            observations[rows_t] = obs
+            action, log_prob = actor.act(torch.from_numpy(obs), generator=generator)
+            actions[rows_t] = action.numpy()
+            log_probs[rows_t] = log_prob.numpy()
+            next_obs, reward, term, trunc, achieved = env.step(actions[rows_t])
+            rewards[rows_t] = reward
+            terminated[rows_t] = term
+            truncated[rows_t] = trunc
+            achieved_goals[rows_t] = achieved
+
+            # The successor of a truncated step, or of any unfinished one at the batch's end.
+            bootstrap = ~term if t == num_steps - 1 else trunc
+            if bootstrap.any():
+                bootstrap_rows.append(t * num_envs + np.flatnonzero(bootstrap))
+                bootstrap_observations.append(next_obs[bootstrap])
+            done = term | trunc
+            if done.any():
+                outcome_goals.append(env.goals[done].astype(np.float32))
+                outcome_success.append((reward[done] > 0).astype(np.uint8))
+                outcome_lengths.append(env.steps[done].astype(np.uint32))
+                obs = env.reset(goals[rng.integers(len(goals), size=int(done.sum()))], mask=done)
+            else:
+                obs = next_obs
+
+    experience = Experience(
+        num_steps=num_steps, num_envs=num_envs, obs_dim=task.obs_dim, act_dim=task.act_dim,
+        goal_dim=task.goal_dim, observations=observations, actions=actions, log_probs=log_probs,
+        rewards=rewards, terminated=terminated, truncated=truncated, achieved_goals=achieved_goals,
+        bootstrap_rows=concat(bootstrap_rows, (0,), np.uint32),
+        bootstrap_observations=concat(bootstrap_observations, (0, task.obs_dim), np.float32),
+    )
+    outcomes = Outcomes(
+        goal_dim=task.goal_dim,
+        goals=concat(outcome_goals, (0, task.goal_dim), np.float32),
+        success=concat(outcome_success, (0,), np.uint8),
+        lengths=concat(outcome_lengths, (0,), np.uint32),
+    )
+    return experience, outcomes
+
+
+def evaluate(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, rollouts_per_goal: int, seed: int,
+             deterministic: bool = False) -> np.ndarray:
+    """Mean success per goal, (G,) float32, over rollouts_per_goal fresh episodes each.
+
+    The G * rollouts_per_goal episodes are queued over the copies; a copy that finishes takes the next
+    queued episode, and copies left without one keep stepping idle until the last episode ends. The
+    policy samples its actions unless deterministic=True (then it acts with its mean).
+    """
+    goals = check_goals(env, goals)
+    if rollouts_per_goal < 1:
+        raise ValueError(f"rollouts_per_goal must be >= 1, got {rollouts_per_goal}")
+    num_envs = env.num_envs
+    # Episode e is conditioned on goal episode_goal[e]; shuffled so no goal waits for the tail.
+    rng = np.random.default_rng(seed)
+    episode_goal = rng.permutation(np.repeat(np.arange(len(goals)), rollouts_per_goal))
+    generator = torch.Generator().manual_seed(int(seed))
+    successes = np.zeros(len(goals), dtype=np.int64)
+
+    # episode_of_env[b]: the episode copy b runs, -1 when idle (idle copies chase goal 0).
+    episode_of_env = np.full(num_envs, -1, dtype=np.int64)
+    first = min(num_envs, len(episode_goal))
+    episode_of_env[:first] = np.arange(first)
+    next_episode = first
+    obs = env.reset(goals[np.where(episode_of_env >= 0, episode_goal[episode_of_env], 0)])
+    with torch_threads(1):
+        while np.any(episode_of_env >= 0):
+            action, _ = actor.act(torch.from_numpy(obs), generator=generator, deterministic=deterministic)
+            next_obs, reward, term, trunc, _ = env.step(action.numpy())
+            done = term | trunc
+            if not done.any():
+                obs = next_obs
+                continue
+            finished = done & (episode_of_env >= 0)
+            reached = (reward[finished] > 0).astype(np.int64)
+            np.add.at(successes, episode_goal[episode_of_env[finished]], reached)
+            # Hand the next queued episodes to the copies that finished, in order.
+            done_envs = np.flatnonzero(done)
+            new_episodes = np.arange(next_episode, next_episode + len(done_envs))
+            new_episodes[new_episodes >= len(episode_goal)] = -1
+            next_episode = min(next_episode + len(done_envs), len(episode_goal))
+            episode_of_env[done_envs] = new_episodes
+            obs = env.reset(goals[np.where(new_episodes >= 0, episode_goal[new_episodes], 0)], mask=done)
+    return (successes / rollouts_per_goal).astype(np.float32)
+
+
+def concat(parts: list[np.ndarray], empty_shape: tuple[int, ...], dtype: type) -> np.ndarray:
+    """Concatenate per-step pieces, or an empty array of the right shape when there are none."""
+    if not parts:
+        return np.zeros(empty_shape, dtype=dtype)
+    return np.concatenate(parts).astype(dtype, copy=False)

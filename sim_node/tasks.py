@@ -1,0 +1,347 @@
+"""The three goal-reaching tasks of the GOID paper (DESIGN §5), as MJCF models plus their task facts.
+
+A task knows its model (MJCF generated from the maze grid, walls are real box geoms with contacts),
+its start, its goal space (bounds, feasibility, the coverage grid over free space), its success radius,
+horizon and samples per update, how its agent's state is read from MuJoCo's qpos/qvel, and when its
+agent is unhealthy. Nothing here steps physics; `batched_env.BatchedEnv` does.
+
+Integrators and timesteps (DESIGN §5 asks us to say which and why):
+
+- point mass: Euler, timestep 0.02 s, frame skip 5 (control at 10 Hz). The only forces are the motor,
+  joint damping (which MuJoCo's Euler integrates implicitly) and wall contacts, so nothing needs more.
+- ant: implicitfast, timestep 0.01 s, frame skip 5 (control at 20 Hz, Gymnasium's Ant values). The
+  Gymnasium ant uses RK4; implicitfast is MuJoCo's recommended integrator, about 3-4x cheaper per
+  step here, and keeps the standing and randomly-actuated ant stable (tests/test_envs.py).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+# DESIGN §5 multi-path maze: 1 wall, 0 free, S start; row 0 is +y.
+MULTIPATH_MAZE = (
+    "111111111",
+    "100000001",
+    "101101101",
+    "101000101",
+    "1000S0001",
+    "101000101",
+    "101101101",
+    "100000001",
+    "111111111",
+)
+
+# DESIGN §5 U-maze; the far end of the U (bottom-left) is the hardest region.
+U_MAZE = (
+    "11111",
+    "1S001",
+    "11101",
+    "10001",
+    "11111",
+)
+
+FREE_CELLS = "0S"
+
+
+def reward(achieved: np.ndarray, desired: np.ndarray, success_radius: float) -> np.ndarray:
+    """Sparse indicator reward, (N,) float32: 1 where ||achieved - desired|| < success_radius."""
+    distance = np.linalg.norm(np.asarray(achieved) - np.asarray(desired), axis=-1)
+    return (distance < success_radius).astype(np.float32)
+
+
+def maze_cell_centres(maze: tuple[str, ...], cell_size: float, cells: str) -> np.ndarray:
+    """(K, 2) centres of the maze cells whose character is in `cells`, the maze centred on the origin."""
+    rows, cols = len(maze), len(maze[0])
+    centres = [((c - (cols - 1) / 2) * cell_size, ((rows - 1) / 2 - r) * cell_size)
+               for r in range(rows) for c in range(cols) if maze[r][c] in cells]
+    return np.asarray(centres, dtype=np.float64).reshape(-1, 2)
+
+
+def maze_free_mask(maze: tuple[str, ...], cell_size: float, points: np.ndarray) -> np.ndarray:
+    """(N,) bool: which points lie in a free maze cell (points outside the maze are not free)."""
+    points = np.asarray(points, dtype=np.float64)
+    rows, cols = len(maze), len(maze[0])
+    free = np.array([[ch in FREE_CELLS for ch in row] for row in maze], dtype=bool)
+    col = np.floor(points[:, 0] / cell_size + cols / 2).astype(np.int64)
+    row = np.floor(rows / 2 - points[:, 1] / cell_size).astype(np.int64)
+    inside = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
+    result = np.zeros(len(points), dtype=bool)
+    result[inside] = free[row[inside], col[inside]]
+    return result
+
+
+def wall_boxes(maze: tuple[str, ...], cell_size: float) -> list[tuple[float, float, float, float]]:
+    """Wall boxes (centre x, centre y, half x, half y): each row's runs of wall cells merged into one."""
+    rows, cols = len(maze), len(maze[0])
+    boxes = []
+    for r in range(rows):
+        c = 0
+        while c < cols:
+            if maze[r][c] in FREE_CELLS:
+                c += 1
+                continue
+            start = c
+            while c < cols and maze[r][c] not in FREE_CELLS:
+                c += 1
+            centre_col = (start + c - 1) / 2
+            boxes.append(((centre_col - (cols - 1) / 2) * cell_size, ((rows - 1) / 2 - r) * cell_size,
+                          (c - start) * cell_size / 2, cell_size / 2))
+    return boxes
+
+
+def arena_boxes(half_size: float, thickness: float) -> list[tuple[float, float, float, float]]:
+    """Four walls whose inner faces enclose the square [-half_size, half_size]^2."""
+    outer = half_size + thickness / 2
+    span = half_size + thickness
+    return [(0.0, outer, span, thickness / 2), (0.0, -outer, span, thickness / 2),
+            (outer, 0.0, thickness / 2, span), (-outer, 0.0, thickness / 2, span)]
+
+
+def walls_xml(boxes: list[tuple[float, float, float, float]], height: float) -> str:
+    """MJCF box geoms for walls; they only collide with the agent (contype 0, conaffinity 1)."""
+    return "\n".join(
+        f'    <geom name="wall_{i}" type="box" pos="{x:g} {y:g} {height / 2:g}" '
+        f'size="{hx:g} {hy:g} {height / 2:g}" contype="0" conaffinity="1" rgba="0.5 0.5 0.6 1"/>'
+        for i, (x, y, hx, hy) in enumerate(boxes))
+
+
+def point_mass_xml(boxes: list[tuple[float, float, float, float]], start: tuple[float, float]) -> str:
+    """A 1 kg sphere on two damped slide joints with x/y motors; it touches only the walls."""
+    return f"""<mujoco model="point_mass_maze">
+  <option timestep="0.02" integrator="Euler" gravity="0 0 0"/>
+  <worldbody>
+    <geom name="floor" type="plane" size="10 10 0.1" contype="0" conaffinity="0" rgba="0.9 0.9 0.9 1"/>
+{walls_xml(boxes, 0.5)}
+    <body name="agent" pos="{start[0]:g} {start[1]:g} 0.15">
+      <joint name="slide_x" type="slide" axis="1 0 0" damping="1"/>
+      <joint name="slide_y" type="slide" axis="0 1 0" damping="1"/>
+      <geom name="agent_geom" type="sphere" size="0.15" mass="1" contype="1" conaffinity="0"
+            rgba="0.9 0.4 0.1 1"/>
+    </body>
+  </worldbody>
+  <actuator>
+    <motor name="force_x" joint="slide_x" gear="1" ctrlrange="-1 1" ctrllimited="true"/>
+    <motor name="force_y" joint="slide_y" gear="1" ctrlrange="-1 1" ctrllimited="true"/>
+  </actuator>
+</mujoco>
+"""
+
+
+def ant_xml(boxes: list[tuple[float, float, float, float]], start: tuple[float, float]) -> str:
+    """The standard 8-actuator MuJoCo ant (Gymnasium's ant.xml) with implicitfast, plus walls."""
+    legs = []
+    # (body name, hip-to-knee direction, ankle axis, ankle range) as in Gymnasium's ant.xml
+    for i, (name, sx, sy, axis, ankle_range) in enumerate((
+            ("front_left_leg", 1, 1, "-1 1 0", "30 70"),
+            ("front_right_leg", -1, 1, "1 1 0", "-70 -30"),
+            ("back_leg", -1, -1, "-1 1 0", "-70 -30"),
+            ("right_back_leg", 1, -1, "1 1 0", "30 70")), start=1):
+        legs.append(f"""      <body name="{name}" pos="0 0 0">
+        <geom fromto="0 0 0 {0.2 * sx:g} {0.2 * sy:g} 0" name="aux_{i}_geom" size="0.08" type="capsule"/>
+        <body name="aux_{i}" pos="{0.2 * sx:g} {0.2 * sy:g} 0">
+          <joint axis="0 0 1" name="hip_{i}" pos="0 0 0" range="-30 30" type="hinge"/>
+          <geom fromto="0 0 0 {0.2 * sx:g} {0.2 * sy:g} 0" name="leg_{i}_geom" size="0.08" type="capsule"/>
+          <body pos="{0.2 * sx:g} {0.2 * sy:g} 0">
+            <joint axis="{axis}" name="ankle_{i}" pos="0 0 0" range="{ankle_range}" type="hinge"/>
+            <geom fromto="0 0 0 {0.4 * sx:g} {0.4 * sy:g} 0" name="ankle_{i}_geom" size="0.08"
+                  type="capsule"/>
+          </body>
+        </body>
+      </body>""")
+    legs_xml = "\n".join(legs)
+    # Gymnasium's actuator order: leg 4, leg 1, leg 2, leg 3 (hip then ankle).
+    motors = "\n".join(
+        f'    <motor ctrllimited="true" ctrlrange="-1 1" joint="{joint}_{leg}" gear="150"/>'
+        for leg in (4, 1, 2, 3) for joint in ("hip", "ankle"))
+    return f"""<mujoco model="ant_maze">
+  <compiler angle="degree" inertiafromgeom="true"/>
+  <option integrator="implicitfast" timestep="0.01"/>
+  <default>
+    <joint armature="1" damping="1" limited="true"/>
+    <geom conaffinity="0" condim="3" density="5.0" friction="1 0.5 0.5" margin="0.01" rgba="0.8 0.6 0.4 1"/>
+  </default>
+  <worldbody>
+    <light directional="true" pos="0 0 5" dir="0 0 -1"/>
+    <geom conaffinity="1" condim="3" name="floor" pos="0 0 0" rgba="0.8 0.9 0.8 1" size="40 40 40"
+          type="plane"/>
+{walls_xml(boxes, 1.0)}
+    <body name="torso" pos="{start[0]:g} {start[1]:g} 0.75">
+      <geom name="torso_geom" pos="0 0 0" size="0.25" type="sphere"/>
+      <joint armature="0" damping="0" limited="false" margin="0.01" name="root" pos="0 0 0" type="free"/>
+{legs_xml}
+    </body>
+  </worldbody>
+  <actuator>
+{motors}
+  </actuator>
+</mujoco>
+"""
+
+
+def point_mass_state(qpos: np.ndarray, qvel: np.ndarray, out: np.ndarray) -> None:
+    """Point-mass state (x, y, vx, vy) for a batch, written into out (B, 4)."""
+    out[:, 0:2] = qpos
+    out[:, 2:4] = qvel
+
+
+def ant_state(qpos: np.ndarray, qvel: np.ndarray, out: np.ndarray) -> None:
+    """Ant state, 41 dims for a batch, written into out (B, 41).
+
+    rllab's AntEnv observation without its contact forces (the paper's 41-dim ant): qpos (15: torso
+    position, torso quaternion w x y z, 8 joint angles), qvel (14), the torso's rotation matrix (9,
+    row-major, from the quaternion) and the torso's centre of mass (3; the torso geom is centred on
+    the torso body, so this is qpos[0:3]).
+    """
+    out[:, 0:15] = qpos
+    out[:, 15:29] = qvel
+    w, x, y, z = qpos[:, 3], qpos[:, 4], qpos[:, 5], qpos[:, 6]
+    # Unit-quaternion rotation matrix (MuJoCo's mju_quat2Mat).
+    out[:, 29] = 1 - 2 * (y * y + z * z)
+    out[:, 30] = 2 * (x * y - w * z)
+    out[:, 31] = 2 * (x * z + w * y)
+    out[:, 32] = 2 * (x * y + w * z)
+    out[:, 33] = 1 - 2 * (x * x + z * z)
+    out[:, 34] = 2 * (y * z - w * x)
+    out[:, 35] = 2 * (x * z - w * y)
+    out[:, 36] = 2 * (y * z + w * x)
+    out[:, 37] = 1 - 2 * (x * x + y * y)
+    out[:, 38:41] = qpos[:, 0:3]
+
+
+@dataclass(frozen=True)
+class Task:
+    """Everything about one goal-reaching task except the stepping.
+
+    Goals are (x, y) positions of the agent (the torso's centre of mass for the ant); observations are
+    the agent's state followed by the goal.
+    """
+
+    name: str
+    xml: str
+    start: tuple[float, float]
+    goal_low: tuple[float, float]
+    goal_high: tuple[float, float]
+    success_radius: float
+    horizon: int
+    samples_per_update: int
+    frame_skip: int
+    state_dim: int
+    act_dim: int
+    agent_state: Callable[[np.ndarray, np.ndarray, np.ndarray], None]
+    # Noise added to the start pose at reset: uniform on qpos, Gaussian on qvel (Gymnasium style).
+    qpos_noise: float
+    qvel_noise: float
+    # Torso height range outside which the ant is unhealthy and its episode terminates; None: always.
+    healthy_z_range: tuple[float, float] | None = None
+    maze: tuple[str, ...] | None = None
+    cell_size: float = 1.0
+    goal_dim: int = 2
+
+    @property
+    def obs_dim(self) -> int:
+        """Observation size: agent state followed by the goal."""
+        return self.state_dim + self.goal_dim
+
+    def in_bounds(self, goals: np.ndarray) -> np.ndarray:
+        """(N,) bool: goals inside the goal-space bounds."""
+        goals = np.asarray(goals, dtype=np.float64).reshape(-1, self.goal_dim)
+        return np.all((goals >= self.goal_low) & (goals <= self.goal_high), axis=1)
+
+    def is_feasible(self, goals: np.ndarray) -> np.ndarray:
+        """(N,) bool: goals inside the bounds and in free space (not inside a wall cell)."""
+        goals = np.asarray(goals, dtype=np.float64).reshape(-1, self.goal_dim)
+        feasible = self.in_bounds(goals) & np.all(np.isfinite(goals), axis=1)
+        if self.maze is not None:
+            feasible &= maze_free_mask(self.maze, self.cell_size, goals)
+        return feasible
+
+    def coverage_grid(self, spacing: float = 0.5) -> np.ndarray:
+        """(G, 2) grid of feasible goals, cell-centred at `spacing` inside the goal bounds.
+
+        Points sit at low + spacing/2 + k*spacing, so with 0.5 m spacing every 1 m (2 m) maze cell
+        holds exactly 4 (16) points and none lies on a wall boundary.
+        """
+        axes = [np.arange(low + spacing / 2, high, spacing)
+                for low, high in zip(self.goal_low, self.goal_high)]
+        grid = np.stack(np.meshgrid(*axes, indexing="xy"), axis=-1).reshape(-1, self.goal_dim)
+        return grid[self.is_feasible(grid)]
+
+    def sample_feasible(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """(n, 2) goals uniform over the feasible goal space (rejection sampling in the bounds)."""
+        low, high = np.asarray(self.goal_low), np.asarray(self.goal_high)
+        found: list[np.ndarray] = []
+        count = 0
+        while count < n:
+            candidates = rng.uniform(low, high, size=(max(2 * (n - count), 16), self.goal_dim))
+            candidates = candidates[self.is_feasible(candidates)]
+            found.append(candidates)
+            count += len(candidates)
+        return np.concatenate(found)[:n]
+
+
+def point_mass_multipath() -> Task:
+    """Point mass in the multi-path maze, 1 m cells, goals in the free cells."""
+    start = tuple(float(v) for v in maze_cell_centres(MULTIPATH_MAZE, 1.0, "S")[0])
+    free = maze_cell_centres(MULTIPATH_MAZE, 1.0, FREE_CELLS)
+    # Goal space: the bounding box of the free cells ([-3.5, 3.5]^2).
+    low = tuple(float(v) for v in free.min(axis=0) - 0.5)
+    high = tuple(float(v) for v in free.max(axis=0) + 0.5)
+    return Task(
+        name="point_mass_multipath",
+        xml=point_mass_xml(wall_boxes(MULTIPATH_MAZE, 1.0), start),
+        start=start, goal_low=low, goal_high=high,
+        success_radius=0.3, horizon=400, samples_per_update=20_000, frame_skip=5,
+        state_dim=4, act_dim=2, agent_state=point_mass_state,
+        qpos_noise=0.1, qvel_noise=0.0,
+        maze=MULTIPATH_MAZE, cell_size=1.0,
+    )
+
+
+def free_ant() -> Task:
+    """Ant in an open walled square; goals anywhere in [-5, 5]^2.
+
+    The walls' inner faces are at +-6 m, 1 m outside the goal space, so a goal on the goal-space
+    border can be reached within the success radius despite the ant's 1 m reach of its legs.
+    """
+    return Task(
+        name="free_ant",
+        xml=ant_xml(arena_boxes(6.0, 0.5), (0.0, 0.0)),
+        start=(0.0, 0.0), goal_low=(-5.0, -5.0), goal_high=(5.0, 5.0),
+        success_radius=1.0, horizon=500, samples_per_update=100_000, frame_skip=5,
+        state_dim=41, act_dim=8, agent_state=ant_state,
+        qpos_noise=0.1, qvel_noise=0.1, healthy_z_range=(0.2, 1.0),
+    )
+
+
+def maze_ant() -> Task:
+    """Ant in the U-maze, 5x5 cells of 2 m centred on the origin; goals in [-5, 5]^2, free ones feasible."""
+    start = tuple(float(v) for v in maze_cell_centres(U_MAZE, 2.0, "S")[0])
+    return Task(
+        name="maze_ant",
+        xml=ant_xml(wall_boxes(U_MAZE, 2.0), start),
+        start=start, goal_low=(-5.0, -5.0), goal_high=(5.0, 5.0),
+        success_radius=1.0, horizon=500, samples_per_update=100_000, frame_skip=5,
+        state_dim=41, act_dim=8, agent_state=ant_state,
+        qpos_noise=0.1, qvel_noise=0.1, healthy_z_range=(0.2, 1.0),
+        maze=U_MAZE, cell_size=2.0,
+    )
+
+
+# The task registry: a task is chosen by one parameter (`env`).
+TASKS: dict[str, Callable[[], Task]] = {
+    "point_mass_multipath": point_mass_multipath,
+    "free_ant": free_ant,
+    "maze_ant": maze_ant,
+}
+
+
+def make_task(name: str) -> Task:
+    """The task registered under `name`; raises KeyError naming the known tasks."""
+    try:
+        return TASKS[name]()
+    except KeyError:
+        raise KeyError(f"unknown env {name!r}; known: {', '.join(sorted(TASKS))}") from None
+
