@@ -209,11 +209,17 @@ class Bag:
             channel, schema = channels.get(name, (None, None))
             channel_meta = channel.metadata if channel is not None else {}
             qos_source = topic.get("offered_qos_profiles") or channel_meta.get("offered_qos_profiles")
+            try:
+                qos = tuple(parse_qos_profiles(qos_source))
+            except (ValueError, TypeError, AttributeError, yaml.YAMLError):
+                raise BagFormatError(
+                    f"offered_qos_profiles of {name} in {self.path} cannot be read; the bag is damaged"
+                ) from None
             topics[name] = TopicInfo(
                 name=name,
                 type=str(topic.get("type") or (schema.name if schema is not None else "")),
                 count=counts.get(name, 0),
-                qos=tuple(parse_qos_profiles(qos_source)),
+                qos=qos,
                 type_hash=str(topic.get("type_description_hash") or channel_meta.get("topic_type_hash", "")),
                 serialization_format=str(
                     topic.get("serialization_format")

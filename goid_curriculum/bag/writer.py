@@ -132,9 +132,7 @@ class BagWriter:
                 return
             if msgdef is None or type_hash is None:
                 if not types.known_type(msgtype):
-                    raise BagWriteError(
-                        f"type {msgtype} of {name} is unknown; pass its msgdef and type_hash"
-                    )
+                    raise BagWriteError(f"type {msgtype} of {name} is unknown; pass its msgdef and type_hash")
                 msgdef = types.msgdef(msgtype) if msgdef is None else msgdef
                 type_hash = types.type_hash(msgtype) if type_hash is None else type_hash
             schema_id = self._schema_ids.get(msgtype)
@@ -147,9 +145,7 @@ class BagWriter:
                 schema_id=schema_id,
                 metadata={"offered_qos_profiles": dump_qos_profiles(qos), "topic_type_hash": type_hash},
             )
-            self._topics[name] = _Topic(
-                name, msgtype, channel_id, list(qos), type_hash, serialization_format
-            )
+            self._topics[name] = _Topic(name, msgtype, channel_id, list(qos), type_hash, serialization_format)
 
     def has_topic(self, name: str) -> bool:
         """True once `name` has been declared with add_topic."""
