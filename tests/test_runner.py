@@ -1,0 +1,119 @@
+"""The episode runner: goals from the given set, consistent experience, outcomes agree with rewards."""
+
+import numpy as np
+import pytest
+import torch
+
+from learner_node.policy import GaussianActor
+from sim_node.batched_env import BatchedEnv
+from sim_node.runner import collect, evaluate
+from sim_node.tasks import make_task
+
+
+def point_mass_setup(num_envs=6, horizon=12, seed=0):
+    task = make_task("point_mass_multipath")
+    env = BatchedEnv(task, num_envs, nthread=1, seed=seed, horizon=horizon)
+    torch.manual_seed(seed)
+    actor = GaussianActor(task.obs_dim, task.act_dim)
+    return task, env, actor
+
+
+def goal_set(task):
+    # Goals at the start (reached at once) and far away (never reached in 12 steps).
+    return np.array([task.start, (3.25, 3.25), (-3.25, -3.25), (0.1, -0.1)])
+
+
+def test_experience_shapes_and_rows():
+    task, env, actor = point_mass_setup()
+    experience, outcomes = collect(env, actor, goal_set(task), num_samples=100, seed=1)
+    rows = 17 * 6  # ceil(100 / 6) steps of 6 copies
+    assert (experience.num_steps, experience.num_envs) == (17, 6)
+    assert (experience.obs_dim, experience.act_dim, experience.goal_dim) == (6, 2, 2)
+    assert experience.observations.shape == (rows, 6) and experience.observations.dtype == np.float32
+    assert experience.actions.shape == (rows, 2) and experience.log_probs.shape == (rows,)
+    for name in ("rewards", "terminated", "truncated"):
+        assert getattr(experience, name).shape == (rows,)
+    assert experience.terminated.dtype == np.uint8 and experience.truncated.dtype == np.uint8
+    assert experience.achieved_goals.shape == (rows, 2)
+    assert experience.bootstrap_rows.dtype == np.uint32
+    assert experience.bootstrap_observations.shape == (len(experience.bootstrap_rows), 6)
+    assert outcomes.goals.shape == (len(outcomes.success), 2) and outcomes.lengths.dtype == np.uint32
+    # Log-probs are those of the actor for the stored actions.
+    expected = actor.log_prob(torch.from_numpy(experience.observations), torch.from_numpy(experience.actions))
+    np.testing.assert_allclose(experience.log_probs, expected.detach().numpy(), rtol=1e-5, atol=1e-5)
+
+
+def test_goals_come_from_the_set_and_successes_agree_with_rewards():
+    task, env, actor = point_mass_setup()
+    goals = goal_set(task)
+    experience, outcomes = collect(env, actor, goals, num_samples=6 * 40, seed=2)
+    obs_goals = experience.observations[:, -2:]
+    in_set = (np.abs(obs_goals[:, None, :] - goals[None].astype(np.float32)) < 1e-6).all(-1).any(1)
+    assert in_set.all()
+    outcome_in_set = (np.abs(outcomes.goals[:, None, :] - goals[None]) < 1e-6).all(-1).any(1)
+    assert outcome_in_set.all()
+    # Reward 1 only on the terminating step of a success; every finished episode is one outcome.
+    assert outcomes.success.sum() == experience.rewards.sum() > 0
+    assert ((experience.rewards > 0) == (experience.terminated > 0)).all()  # no unhealthy point mass
+    assert len(outcomes.success) == int(experience.terminated.sum() + experience.truncated.sum())
+    # Failures here are truncations at the horizon: 12 steps.
+    assert (outcomes.lengths[outcomes.success == 0] == 12).all()
+    assert not (experience.terminated & experience.truncated).any()
+    # Goals near the start are reached; the far corners are not.
+    near = np.linalg.norm(outcomes.goals - np.asarray(task.start), axis=1) < 0.2
+    assert outcomes.success[near].all() and not outcomes.success[~near].any()
+
+
+def test_rows_chain_within_episodes_and_bootstrap_rows():
+    task, env, actor = point_mass_setup(num_envs=5, horizon=9)
+    experience, _ = collect(env, actor, goal_set(task), num_samples=5 * 25, seed=3)
+    B, T = experience.num_envs, experience.num_steps
+    done = (experience.terminated | experience.truncated).astype(bool)
+    # Where an episode goes on, the next row of the copy starts where this one ended.
+    for r in range(B * (T - 1)):
+        if not done[r]:
+            np.testing.assert_allclose(experience.observations[r + B, :2], experience.achieved_goals[r],
+                                       atol=1e-6)
+            np.testing.assert_array_equal(experience.observations[r + B, -2:],
+                                          experience.observations[r, -2:])
+    last_rows = np.arange(B * (T - 1), B * T)
+    unfinished_last = last_rows[~experience.terminated[last_rows].astype(bool)]
+    expected = np.union1d(np.flatnonzero(experience.truncated), unfinished_last)
+    np.testing.assert_array_equal(experience.bootstrap_rows, expected)
+    # The bootstrap observation is the state reached by that row, under that row's goal.
+    np.testing.assert_allclose(experience.bootstrap_observations[:, :2],
+                               experience.achieved_goals[experience.bootstrap_rows], atol=1e-6)
+    np.testing.assert_array_equal(experience.bootstrap_observations[:, -2:],
+                                  experience.observations[experience.bootstrap_rows, -2:])
+
+
+def test_collect_is_deterministic_and_can_continue_episodes():
+    task, env, actor = point_mass_setup(seed=4)
+    first, first_out = collect(env, actor, goal_set(task), 60, seed=7)
+    task, env2, actor2 = point_mass_setup(seed=4)
+    again, again_out = collect(env2, actor2, goal_set(task), 60, seed=7)
+    for a, b in zip(first + first_out, again + again_out):
+        np.testing.assert_array_equal(a, b)
+    # reset=False continues the copies' episodes: the clock keeps counting.
+    steps_before = env.steps.copy()
+    collect(env, actor, goal_set(task), 6, seed=8, reset=False)
+    assert ((env.steps == steps_before + 1) | (env.steps == 0)).all()
+
+
+def test_evaluate_success_per_goal():
+    task, env, actor = point_mass_setup(num_envs=4, horizon=10)
+    goals = np.array([task.start, (3.25, 3.25), (0.05, 0.05)])
+    success = evaluate(env, actor, goals, rollouts_per_goal=3, seed=0)
+    assert success.shape == (3,) and success.dtype == np.float32
+    assert success.tolist() == [1.0, 0.0, 1.0]
+    np.testing.assert_array_equal(success, evaluate(env, actor, goals, 3, seed=0, deterministic=True))
+
+
+def test_bad_arguments_raise():
+    task, env, actor = point_mass_setup()
+    with pytest.raises(ValueError, match="goals must be"):
+        collect(env, actor, np.zeros((3, 3)), 10, seed=0)
+    with pytest.raises(ValueError, match="num_samples"):
+        collect(env, actor, goal_set(task), 0, seed=0)
+    with pytest.raises(ValueError, match="rollouts_per_goal"):
+        evaluate(env, actor, goal_set(task), 0, seed=0)
