@@ -234,7 +234,7 @@ class UniformGenerator(GoalGenerator):
             count += len(keep)
         if count < n:
             raise ValueError(f"found only {count} of {n} feasible goals by rejection sampling")
-        return np.concatenate(found)[:n]
+        return np.concatenate([np.zeros((0, self.goal_dim)), *found])[:n]
 
     def update(
         self,
