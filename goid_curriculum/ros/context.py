@@ -1,0 +1,327 @@
+"""The process-wide ROS context: one DDS participant, one receive thread, the graph, shutdown.
+
+As rmw does per context, every Node of the process shares one DDS participant (USER_DATA
+``enclave=/;``) and one ``ros_discovery_info`` writer that lists every node with its endpoint GIDs.
+
+One receive thread waits on all readers of the process. It hands subscription samples and service
+requests to the owning node's callback queue (executors run them), and completes service-client
+futures directly: a client's reply never waits for an executor, so a service call made inside a
+callback cannot deadlock on its own reply.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import threading
+from collections.abc import Callable
+from typing import Any
+
+from cyclonedds._clayer import ddspy_take, ddspy_write
+from cyclonedds.builtin import (
+    BuiltinDataReader,
+    BuiltinTopicDcpsParticipant,
+    BuiltinTopicDcpsPublication,
+    BuiltinTopicDcpsSubscription,
+)
+from cyclonedds.core import (
+    GuardCondition,
+    InstanceState,
+    Policy,
+    Qos,
+    ReadCondition,
+    SampleState,
+    ViewState,
+    WaitSet,
+)
+from cyclonedds.domain import Domain, DomainParticipant
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+
+from goid_curriculum.ros import cdr, config, idl
+from goid_curriculum.ros.arguments import RosArguments, parse_ros_args
+from goid_curriculum.ros.qos import QoSProfile
+from goid_curriculum.ros.typesys import get_type
+
+ANY_STATE = SampleState.Any | ViewState.Any | InstanceState.Any
+_TAKE_BATCH = 64
+DISCOVERY_TOPIC = "ros_discovery_info"
+DISCOVERY_TYPE = "rmw_dds_common/msg/ParticipantEntitiesInfo"
+DISCOVERY_QOS = QoSProfile(depth=1, durability="transient_local")
+
+
+class NotInitialized(RuntimeError):
+    """The ROS context was shut down (or never started) when something needed it."""
+
+
+class ReaderEntry:
+    """A reader the receive thread drains; ``on_sample(data, info)`` gets each valid sample."""
+
+    __slots__ = ("reader", "condition", "on_sample")
+
+    def __init__(self, reader: DataReader, condition: ReadCondition, on_sample: Callable[[bytes, Any], None]):
+        self.reader = reader
+        self.condition = condition
+        self.on_sample = on_sample
+
+
+class Context:
+    """One DDS participant and its receive thread; created by :func:`goid_curriculum.ros.init`."""
+
+    def __init__(self, ros_args: RosArguments, env: dict[str, str] | None = None):
+        env = dict(os.environ if env is None else env)
+        self.ros_args = ros_args
+        self.domain_id = config.domain_id(env)
+        self.config_xml = config.cyclone_config(env)
+        self._domain = Domain(self.domain_id, self.config_xml)
+        self.participant = DomainParticipant(self.domain_id, qos=Qos(Policy.Userdata(b"enclave=/;")))
+        self.gid = self.participant.guid.bytes
+        self.lock = threading.RLock()
+        # Executors wait on this condition; nodes notify it when work arrives or shuts down.
+        self.work_available = threading.Condition(self.lock)
+        self.shutdown_requested = False
+        self.nodes: list[Any] = []
+        self._topics: dict[tuple[str, str], Topic] = {}
+        self._readers: dict[int, ReaderEntry] = {}
+        self._waitset = WaitSet(self.participant)
+        self._wakeup = GuardCondition(self.participant)
+        self._waitset.attach(self._wakeup)
+        self._discovery_writer: DataWriter | None = None
+        self._discovery_samples: dict[bytes, Any] = {}
+        self._graph_readers: dict[str, BuiltinDataReader] = {}
+        self._start_discovery()
+        self._running = True
+        self._thread = threading.Thread(target=self._receive_loop, name="ros-receive", daemon=True)
+        self._thread.start()
+
+    # -- topics, readers, writers ------------------------------------------------------------------
+
+    def topic(self, dds_name: str, ros_type: str) -> Topic:
+        """The (cached) DDS topic of a name and a ROS type (``pkg/msg/T`` or ``pkg/srv/T_Request``)."""
+        key = (dds_name, ros_type)
+        with self.lock:
+            found = self._topics.get(key)
+            if found is None:
+                found = self._topics[key] = Topic(self.participant, dds_name, idl.idl_class(ros_type))
+            return found
+
+    def add_reader(self, reader: DataReader, on_sample: Callable[[bytes, Any], None]) -> None:
+        """Let the receive thread drain ``reader`` and call ``on_sample(data, info)`` per valid sample."""
+        condition = ReadCondition(reader, ANY_STATE)
+        with self.lock:
+            self._readers[reader._ref] = ReaderEntry(reader, condition, on_sample)
+            self._waitset.attach(condition)
+        self._wakeup.set(True)
+
+    def remove_reader(self, reader: DataReader) -> None:
+        """Stop draining a reader (before deleting it)."""
+        with self.lock:
+            entry = self._readers.pop(reader._ref, None)
+            if entry is not None:
+                self._waitset.detach(entry.condition)
+
+    def _receive_loop(self) -> None:
+        while self._running:
+            try:
+                self._waitset.wait(1_000_000_000)
+            except Exception:  # noqa: BLE001 - a deleted waitset during shutdown ends the loop
+                if not self._running:
+                    return
+                raise
+            self._wakeup.take()
+            with self.lock:
+                entries = list(self._readers.values())
+            for entry in entries:
+                self._drain(entry)
+
+    def _drain(self, entry: ReaderEntry) -> None:
+        while True:
+            with self.lock:
+                if entry.reader._ref not in self._readers:
+                    return
+                samples = ddspy_take(entry.reader._ref, ANY_STATE, _TAKE_BATCH)
+            if isinstance(samples, int):
+                return
+            for data, info in samples:
+                # A writer that leaves produces an invalid sample (no data): skip it.
+                if not info.valid_data:
+                    continue
+                try:
+                    entry.on_sample(data, info)
+                except Exception as error:  # noqa: BLE001 - one bad sample must not kill the thread
+                    print(
+                        f"[ERROR] [ros]: dropping a sample on {entry.reader.topic.name}: {error!r}",
+                        file=sys.stderr,
+                    )
+            if len(samples) < _TAKE_BATCH:
+                return
+
+    # -- ros_discovery_info and the graph ----------------------------------------------------------
+
+    def _start_discovery(self) -> None:
+        topic = self.topic(DISCOVERY_TOPIC, DISCOVERY_TYPE)
+        self._discovery_writer = DataWriter(self.participant, topic, DISCOVERY_QOS.to_dds())
+        self._discovery_reader = DataReader(self.participant, topic, DISCOVERY_QOS.with_depth(100).to_dds())
+        self.add_reader(self._discovery_reader, self._on_discovery)
+        for name, builtin in (
+            ("participants", BuiltinTopicDcpsParticipant),
+            ("publications", BuiltinTopicDcpsPublication),
+            ("subscriptions", BuiltinTopicDcpsSubscription),
+        ):
+            self._graph_readers[name] = BuiltinDataReader(self.participant, builtin)
+
+    def _on_discovery(self, data: bytes, _info: Any) -> None:
+        sample = cdr.deserialize(data, get_type(DISCOVERY_TYPE))
+        with self.lock:
+            self._discovery_samples[bytes(sample.gid.data)] = sample
+
+    def publish_discovery_info(self) -> None:
+        """Publish this participant's nodes and their reader / writer GIDs (``ros2 node list``)."""
+        entities_type = get_type(DISCOVERY_TYPE)
+        node_type = get_type("rmw_dds_common/msg/NodeEntitiesInfo")
+        gid_type = get_type("rmw_dds_common/msg/Gid")
+        with self.lock:
+            nodes = []
+            for node in self.nodes:
+                readers, writers = node._endpoint_gids()
+                nodes.append(
+                    node_type(
+                        node_namespace=node.get_namespace(),
+                        node_name=node.get_name(),
+                        reader_gid_seq=[gid_type(data=gid) for gid in readers],
+                        writer_gid_seq=[gid_type(data=gid) for gid in writers],
+                    )
+                )
+            sample = entities_type(gid=gid_type(data=self.gid), node_entities_info_seq=nodes)
+            if self._discovery_writer is not None:
+                write_raw(self._discovery_writer, cdr.serialize_to_buffer(sample))
+
+    def _alive(self, name: str) -> list[Any]:
+        reader = self._graph_readers[name]
+        condition = ReadCondition(reader, SampleState.Any | ViewState.Any | InstanceState.Alive)
+        return [sample for sample in reader.read(N=100_000, condition=condition) if hasattr(sample, "key")]
+
+    def participants_alive(self) -> set[bytes]:
+        """GUIDs of the DDS participants currently in the domain (ours included)."""
+        return {sample.key.bytes for sample in self._alive("participants")}
+
+    def discovered_nodes(self) -> list[tuple[str, str, Any]]:
+        """``(namespace, name, NodeEntitiesInfo)`` of every node announced by a live participant."""
+        alive = self.participants_alive() | {self.gid}
+        with self.lock:
+            samples = [s for gid, s in self._discovery_samples.items() if gid in alive]
+        return [(n.node_namespace, n.node_name, n) for s in samples for n in s.node_entities_info_seq]
+
+    def endpoints(self, kind: str) -> list[Any]:
+        """Live discovered ``publications`` or ``subscriptions`` (cyclonedds DcpsEndpoint samples)."""
+        return self._alive(kind)
+
+    # -- shutdown ----------------------------------------------------------------------------------
+
+    def request_shutdown(self) -> None:
+        """Make spinning executors return (signal handlers call this)."""
+        with self.work_available:
+            self.shutdown_requested = True
+            self.work_available.notify_all()
+
+    def close(self) -> None:
+        """Destroy every node, stop the receive thread and delete the participant."""
+        self.request_shutdown()
+        for node in list(self.nodes):
+            node.destroy_node()
+        self._running = False
+        self._wakeup.set(True)
+        if threading.current_thread() is not self._thread:
+            self._thread.join(timeout=5.0)
+        with self.lock:
+            self._readers.clear()
+            self._topics.clear()
+            self._graph_readers.clear()
+            self._discovery_writer = None
+        participant = self.participant
+        del self._waitset, self._wakeup, self._discovery_reader
+        participant._delete(participant._ref)
+        self._domain._delete(self._domain._ref)
+
+
+def write_raw(writer: DataWriter, data: bytes | bytearray, timestamp_ns: int | None = None) -> None:
+    """Write serialized CDR bytes (header included) through a writer, padded to 4 like cyclonedds."""
+    padding = (-len(data)) % 4
+    if padding:
+        data = bytes(data) + b"\x00" * padding
+    elif not isinstance(data, bytes):
+        data = bytes(data)
+    from cyclonedds._clayer import ddspy_write_ts
+
+    result = (
+        ddspy_write(writer._ref, data)
+        if timestamp_ns is None
+        else ddspy_write_ts(writer._ref, data, timestamp_ns)
+    )
+    if result < 0:
+        raise RuntimeError(f"DDS write failed on {writer.topic.name} (code {result})")
+
+
+_context: Context | None = None
+_context_lock = threading.Lock()
+
+
+def get_context() -> Context:
+    """The current context, started on first use without parsing any command line."""
+    global _context
+    with _context_lock:
+        if _context is None:
+            _context = Context(RosArguments())
+        return _context
+
+
+def current_context() -> Context | None:
+    """The current context or None when none is running."""
+    return _context
+
+
+def init(args: list[str] | None = None, *, install_signal_handlers: bool = True) -> list[str]:
+    """Start ROS: parse ``--ros-args … --`` out of ``args`` (sys.argv by default), return the rest.
+
+    SIGINT / SIGTERM then make every spin return so the program can shut down cleanly.
+    """
+    global _context
+    argv = list(sys.argv if args is None else args)
+    ros_args, rest = parse_ros_args(argv)
+    with _context_lock:
+        if _context is None:
+            _context = Context(ros_args)
+        else:
+            _context.ros_args.extend(ros_args)
+    if install_signal_handlers and threading.current_thread() is threading.main_thread():
+        _install_signal_handlers()
+    return rest
+
+
+def _install_signal_handlers() -> None:
+    def handler(signum: int, _frame: Any) -> None:
+        context = _context
+        if context is None or context.shutdown_requested:
+            # Second signal while already shutting down: fall back to the default behaviour.
+            signal.signal(signum, signal.SIG_DFL)
+            raise KeyboardInterrupt
+        context.request_shutdown()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def ok() -> bool:
+    """True while the context runs and no shutdown was requested."""
+    return _context is not None and not _context.shutdown_requested
+
+
+def shutdown() -> None:
+    """Destroy all nodes and the participant; ``init`` may be called again afterwards."""
+    global _context
+    with _context_lock:
+        context, _context = _context, None
+    if context is not None:
+        context.close()

@@ -1,0 +1,69 @@
+"""Cyclone IDL classes with the ROS DDS names, generated from the same field definitions.
+
+They only register topics (type name, keyless, XCDR1 final); samples travel as bytes from our own
+codec (``cdr.py``), so the element-by-element sequence path of cyclonedds-python is never used.
+"""
+
+from __future__ import annotations
+
+import threading
+
+from cyclonedds.idl import IdlStruct, make_idl_struct
+from cyclonedds.idl import types as t
+from rosbags.typesys.base import Nodetype
+
+from goid_curriculum.ros.typesys import dds_type_name, fields_of
+
+_IDL_PRIMITIVES = {
+    "bool": bool,
+    "byte": t.uint8,
+    "char": t.uint8,
+    "int8": t.int8,
+    "uint8": t.uint8,
+    "int16": t.int16,
+    "uint16": t.uint16,
+    "int32": t.int32,
+    "uint32": t.uint32,
+    "int64": t.int64,
+    "uint64": t.uint64,
+    "float32": t.float32,
+    "float64": t.float64,
+}
+
+_lock = threading.RLock()
+_classes: dict[str, type[IdlStruct]] = {}
+
+
+def _idl_field(desc: tuple):
+    kind, detail = desc
+    if kind == Nodetype.BASE:
+        base, bound = detail
+        if base == "string":
+            return t.bounded_str[bound] if bound else str
+        return _IDL_PRIMITIVES[base]
+    if kind == Nodetype.NAME:
+        return idl_class(detail)
+    element, length = detail
+    inner = _idl_field(element)
+    if kind == Nodetype.ARRAY:
+        return t.array[inner, length]
+    return t.sequence[inner, length] if length else t.sequence[inner]
+
+
+def idl_class(name: str) -> type[IdlStruct]:
+    """The IDL struct of a ROS type, named ``pkg.msg.dds_.Type_`` (``pkg::msg::dds_::Type_`` on the wire).
+
+    Service halves get the 16-byte request header (``uint64 guid``, ``int64 seq``) as their first
+    members: Cyclone checks written bytes against the type, and rmw_cyclonedds's samples start so.
+    """
+    with _lock:
+        cls = _classes.get(name)
+        if cls is None:
+            fields = {}
+            if name.split("/")[1] == "srv":
+                fields = {"_client_guid": t.uint64, "_sequence_number": t.int64}
+            fields.update({field: _idl_field(desc) for field, desc in fields_of(name)})
+            typename = dds_type_name(name).replace("::", ".")
+            cls = make_idl_struct(typename.split(".")[-1], typename, fields)
+            _classes[name] = cls
+        return cls

@@ -1,0 +1,876 @@
+"""Node and its entities (publisher, subscription, service, client, timer), rclpy's vocabulary."""
+
+from __future__ import annotations
+
+import itertools
+import os
+import re
+import struct
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from cyclonedds.core import Policy, Qos
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader
+
+from goid_curriculum.ros import cdr
+from goid_curriculum.ros.arguments import RosArguments, parameter_overrides, parse_ros_args
+from goid_curriculum.ros.context import Context, get_context, write_raw
+from goid_curriculum.ros.futures import Future, ServiceTimeout
+from goid_curriculum.ros.logging import Logger, level_number
+from goid_curriculum.ros.parameters import Parameter, ParameterError, validate
+from goid_curriculum.ros.qos import ROSOUT, SERVICES, QoSProfile, as_profile, from_dds
+from goid_curriculum.ros.typesys import Message, ServiceType, get_type, type_hash, type_name_of
+
+_REQUEST_HEADER = struct.Struct("<Qq")  # client guid, sequence number
+_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_U64 = (1 << 64) - 1
+# How long a server waits for a client's reply reader to be matched (rmw_cyclonedds waits 100 ms).
+REPLY_READER_WAIT_S = 1.0
+
+
+@dataclass
+class MessageInfo:
+    """Per-sample metadata passed to ``with_info`` subscription callbacks."""
+
+    source_timestamp_ns: int
+    received_timestamp_ns: int
+    publication_handle: int
+
+
+@dataclass
+class TopicEndpointInfo:
+    """A discovered publisher or subscription (``node.get_publishers_info_by_topic``)."""
+
+    topic_name: str
+    topic_type: str
+    topic_type_hash: str
+    endpoint_gid: bytes
+    qos_profile: QoSProfile
+    node_name: str = ""
+    node_namespace: str = ""
+
+
+def _user_data(**items: str) -> Qos:
+    text = "".join(f"{key}={value};" for key, value in items.items() if value)
+    return Qos(Policy.Userdata(text.encode()))
+
+
+def _merged(profile: QoSProfile, **user_data: str) -> Qos:
+    return Qos(*profile.to_dds(), *_user_data(**user_data))
+
+
+def parse_user_data(data: bytes | None) -> dict[str, str]:
+    """``key=value;`` pairs of an endpoint's USER_DATA."""
+    if not data:
+        return {}
+    text = bytes(data).decode(errors="replace")
+    pairs = (item.split("=", 1) for item in text.split(";") if "=" in item)
+    return {key.strip(): value for key, value in pairs}
+
+
+class _Entity:
+    """Common bookkeeping of DDS-backed entities of a node."""
+
+    node: Node
+
+    def _gids(self) -> tuple[list[bytes], list[bytes]]:
+        """(reader GUIDs, writer GUIDs) of this entity for ros_discovery_info."""
+        return [], []
+
+    def destroy(self) -> None:
+        """Delete the DDS entities; the node forgets this entity."""
+        self.node._forget(self)
+
+
+class Publisher(_Entity):
+    """Publishes messages of one type on one topic."""
+
+    def __init__(self, node: Node, msg_type: type, topic: str, qos: QoSProfile):
+        self.node = node
+        self.msg_type = msg_type
+        self.topic_name = topic
+        self.qos_profile = qos
+        ros_type = type_name_of(msg_type)
+        dds_topic = node.context.topic("rt" + topic, ros_type)
+        self._writer = DataWriter(
+            node.context.participant, dds_topic, _merged(qos, typehash=type_hash(ros_type))
+        )
+
+    def publish(self, msg: Message) -> None:
+        """Serialize and send one message."""
+        if not isinstance(msg, self.msg_type):
+            raise TypeError(
+                f"{self.topic_name} publishes {self.msg_type.__msgtype__}, got {type(msg).__name__}"
+            )
+        write_raw(self._writer, cdr.serialize_to_buffer(msg))
+
+    def publish_raw(self, data: bytes, timestamp_ns: int | None = None) -> None:
+        """Send already serialized CDR bytes (header included), e.g. when replaying a bag."""
+        write_raw(self._writer, data, timestamp_ns)
+
+    def get_subscription_count(self) -> int:
+        """Number of matched subscriptions."""
+        return len(self._writer.get_matched_subscriptions())
+
+    def wait_for_subscribers(self, count: int = 1, timeout_sec: float = 5.0) -> bool:
+        """Wait until at least ``count`` subscriptions matched (useful before a first publish)."""
+        deadline = time.monotonic() + timeout_sec
+        while self.get_subscription_count() < count:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def _gids(self):
+        return [], [self._writer.guid.bytes]
+
+    def destroy(self) -> None:
+        """Delete the writer."""
+        super().destroy()
+        self._writer.__del__()
+
+
+class Subscription(_Entity):
+    """Calls ``callback(msg)`` (or ``callback(msg, info)``) for every message, in an executor."""
+
+    def __init__(
+        self,
+        node: Node,
+        msg_type: type,
+        topic: str,
+        callback: Callable,
+        qos: QoSProfile,
+        raw: bool = False,
+        with_info: bool = False,
+    ):
+        self.node = node
+        self.msg_type = msg_type
+        self.topic_name = topic
+        self.callback = callback
+        self.qos_profile = qos
+        self.raw = raw
+        self.with_info = with_info
+        ros_type = type_name_of(msg_type)
+        dds_topic = node.context.topic("rt" + topic, ros_type)
+        self._reader = DataReader(
+            node.context.participant, dds_topic, _merged(qos, typehash=type_hash(ros_type))
+        )
+        node.context.add_reader(self._reader, self._on_sample)
+
+    def _on_sample(self, data: bytes, info: Any) -> None:
+        received = time.time_ns()
+        self.node._enqueue(lambda: self._deliver(data, info, received))
+
+    def _deliver(self, data: bytes, info: Any, received_ns: int) -> None:
+        msg = data if self.raw else cdr.deserialize(data, self.msg_type)
+        if self.with_info:
+            self.callback(msg, MessageInfo(info.source_timestamp, received_ns, info.publication_handle))
+        else:
+            self.callback(msg)
+
+    def get_publisher_count(self) -> int:
+        """Number of matched publishers."""
+        return len(self._reader.get_matched_publications())
+
+    def _gids(self):
+        return [self._reader.guid.bytes], []
+
+    def destroy(self) -> None:
+        """Stop receiving and delete the reader."""
+        super().destroy()
+        self.node.context.remove_reader(self._reader)
+        self._reader.__del__()
+
+
+class Service(_Entity):
+    """Serves ``handler(request, response) -> response`` on ``rq/<name>Request`` / ``rr/<name>Reply``.
+
+    A handler that raises gets a reply with ``ok=False`` and the error text when the response type
+    has ``ok`` / ``error`` fields (every goid_interfaces service does); the service keeps serving.
+    """
+
+    def __init__(self, node: Node, srv_type: type, name: str, handler: Callable, qos: QoSProfile):
+        self.node = node
+        self.srv_type = srv_type
+        self.srv_name = name
+        self.handler = handler
+        ros_type = type_name_of(srv_type)
+        context = node.context
+        hash_text = type_hash(ros_type)
+        self._request_reader = DataReader(
+            context.participant,
+            context.topic(f"rq{name}Request", f"{ros_type}_Request"),
+            _merged(qos, typehash=hash_text),
+        )
+        self._reply_writer = DataWriter(
+            context.participant,
+            context.topic(f"rr{name}Reply", f"{ros_type}_Response"),
+            _merged(qos, typehash=hash_text),
+        )
+        self._matched_client_ids: set[str] = set()
+        context.add_reader(self._request_reader, self._on_request)
+
+    def _on_request(self, data: bytes, info: Any) -> None:
+        self.node._enqueue(lambda: self._serve(data, info))
+
+    def _serve(self, data: bytes, info: Any) -> None:
+        guid, sequence = _REQUEST_HEADER.unpack_from(data, 4)
+        response = self.srv_type.Response()
+        try:
+            request = cdr.deserialize(data, self.srv_type.Request, offset=16)
+            result = self.handler(request, response)
+            if result is None:
+                raise RuntimeError(f"the handler of {self.srv_name} returned None instead of a response")
+            response = result
+        except Exception as error:  # noqa: BLE001 - a failing request must not stop the service
+            self.node.get_logger().error(f"service {self.srv_name}: {type(error).__name__}: {error}")
+            if not (hasattr(response, "ok") and hasattr(response, "error")):
+                return
+            response = self.srv_type.Response(ok=False, error=f"{type(error).__name__}: {error}")
+        self._wait_for_reply_reader(info.publication_handle)
+        write_raw(self._reply_writer, cdr.serialize_to_buffer(response, _REQUEST_HEADER.pack(guid, sequence)))
+
+    def _wait_for_reply_reader(self, publication_handle: int) -> None:
+        """Like rmw_cyclonedds: if the client names a ``clientid``, wait until its reply reader matched."""
+        try:
+            endpoint = self._request_reader.get_matched_publication_data(publication_handle)
+        except Exception:  # noqa: BLE001 - the client may have left already
+            return
+        client_id = parse_user_data(_user_data_of(endpoint)).get("clientid") if endpoint else None
+        if not client_id or client_id in self._matched_client_ids:
+            return
+        deadline = time.monotonic() + REPLY_READER_WAIT_S
+        while time.monotonic() < deadline:
+            for handle in self._reply_writer.get_matched_subscriptions():
+                try:
+                    reader = self._reply_writer.get_matched_subscription_data(handle)
+                except Exception:  # noqa: BLE001
+                    continue
+                if reader and parse_user_data(_user_data_of(reader)).get("clientid") == client_id:
+                    self._matched_client_ids.add(client_id)
+                    return
+            time.sleep(0.005)
+
+    def _gids(self):
+        return [self._request_reader.guid.bytes], [self._reply_writer.guid.bytes]
+
+    def destroy(self) -> None:
+        """Stop serving."""
+        super().destroy()
+        self.node.context.remove_reader(self._request_reader)
+        self._request_reader.__del__()
+        self._reply_writer.__del__()
+
+
+def _user_data_of(endpoint: Any) -> bytes | None:
+    policy = endpoint.qos[Policy.Userdata] if endpoint.qos is not None else None
+    return policy.data if policy is not None else None
+
+
+class Client(_Entity):
+    """Calls a service; replies complete futures on the receive thread (no executor needed)."""
+
+    def __init__(self, node: Node, srv_type: type, name: str, qos: QoSProfile):
+        self.node = node
+        self.srv_type = srv_type
+        self.srv_name = name
+        ros_type = type_name_of(srv_type)
+        context = node.context
+        hash_text = type_hash(ros_type)
+        # As rmw_cyclonedds: the same clientid on request writer and reply reader lets a server wait
+        # until this client's reply reader is matched before it replies.
+        client_id = os.urandom(16).hex()
+        self._request_writer = DataWriter(
+            context.participant,
+            context.topic(f"rq{name}Request", f"{ros_type}_Request"),
+            _merged(qos, typehash=hash_text, clientid=client_id),
+        )
+        self._reply_reader = DataReader(
+            context.participant,
+            context.topic(f"rr{name}Reply", f"{ros_type}_Response"),
+            _merged(qos, typehash=hash_text, clientid=client_id),
+        )
+        self._guid = self._request_writer.instance_handle & _U64
+        self._sequence = itertools.count(1)
+        self._pending: dict[int, Future] = {}
+        self._lock = threading.Lock()
+        context.add_reader(self._reply_reader, self._on_reply)
+
+    def _on_reply(self, data: bytes, _info: Any) -> None:
+        guid, sequence = _REQUEST_HEADER.unpack_from(data, 4)
+        if guid != self._guid:
+            return  # a reply to another client of the same service
+        with self._lock:
+            future = self._pending.pop(sequence, None)
+        if future is None:
+            return
+        try:
+            future.set_result(cdr.deserialize(data, self.srv_type.Response, offset=16))
+        except Exception as error:  # noqa: BLE001 - hand decoding errors to the caller
+            future.set_exception(error)
+
+    def service_is_ready(self) -> bool:
+        """True when a server's request reader and reply writer are both matched."""
+        return bool(self._request_writer.get_matched_subscriptions()) and bool(
+            self._reply_reader.get_matched_publications()
+        )
+
+    def wait_for_service(self, timeout_sec: float | None = None) -> bool:
+        """Wait until a server is matched; False after ``timeout_sec`` seconds (None: forever)."""
+        deadline = None if timeout_sec is None else time.monotonic() + timeout_sec
+        while not self.service_is_ready():
+            if deadline is not None and time.monotonic() > deadline:
+                return False
+            if self.node.context.shutdown_requested:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def call_async(self, request: Message) -> Future:
+        """Send a request; the returned future completes with the response."""
+        if not isinstance(request, self.srv_type.Request):
+            raise TypeError(
+                f"{self.srv_name} takes {self.srv_type.Request.__msgtype__}, got {type(request).__name__}"
+            )
+        future = Future()
+        future.timeout_message = f"service {self.srv_name} did not reply"
+        sequence = next(self._sequence)
+        with self._lock:
+            self._pending[sequence] = future
+        future.add_done_callback(lambda _f: self._forget_request(sequence))
+        write_raw(
+            self._request_writer, cdr.serialize_to_buffer(request, _REQUEST_HEADER.pack(self._guid, sequence))
+        )
+        return future
+
+    def _forget_request(self, sequence: int) -> None:
+        with self._lock:
+            self._pending.pop(sequence, None)
+
+    def call(self, request: Message, timeout_sec: float | None = None) -> Message:
+        """Send a request and wait for its response; raises :class:`ServiceTimeout` after ``timeout_sec``."""
+        future = self.call_async(request)
+        try:
+            return future.result(timeout=timeout_sec)
+        except ServiceTimeout:
+            future.cancel()
+            available = "a server is matched" if self.service_is_ready() else "no server is available"
+            raise ServiceTimeout(
+                f"service {self.srv_name} ({self.srv_type.__srvtype__}) did not reply "
+                f"within {timeout_sec} s; {available}"
+            ) from None
+
+    def _gids(self):
+        return [self._reply_reader.guid.bytes], [self._request_writer.guid.bytes]
+
+    def destroy(self) -> None:
+        """Stop the client; pending calls are cancelled."""
+        super().destroy()
+        self.node.context.remove_reader(self._reply_reader)
+        with self._lock:
+            pending, self._pending = list(self._pending.values()), {}
+        for future in pending:
+            future.cancel()
+        self._reply_reader.__del__()
+        self._request_writer.__del__()
+
+
+class Timer:
+    """Calls ``callback()`` every ``period_sec`` seconds from the executor spinning its node."""
+
+    def __init__(self, node: Node, period_sec: float, callback: Callable[[], Any]):
+        if period_sec <= 0:
+            raise ValueError(f"timer period must be > 0, got {period_sec}")
+        self.node = node
+        self.timer_period_ns = int(period_sec * 1e9)
+        self.callback = callback
+        self._canceled = False
+        self.claimed = False  # an executor took it and runs it now
+        self.next_due = time.monotonic() + period_sec
+
+    @property
+    def period_sec(self) -> float:
+        """The period in seconds."""
+        return self.timer_period_ns / 1e9
+
+    def is_ready(self, now: float) -> bool:
+        """Whether the timer is due and not already running."""
+        return not self._canceled and not self.claimed and now >= self.next_due
+
+    def fire(self) -> None:
+        """Run the callback once and schedule the next call (skipping missed periods)."""
+        self.next_due = max(self.next_due + self.period_sec, time.monotonic())
+        try:
+            self.callback()
+        finally:
+            self.claimed = False
+            self.node._notify()
+
+    def cancel(self) -> None:
+        """Stop calling back."""
+        self._canceled = True
+
+    def is_canceled(self) -> bool:
+        """True after cancel()."""
+        return self._canceled
+
+    def reset(self) -> None:
+        """Restart the period from now."""
+        self._canceled = False
+        self.next_due = time.monotonic() + self.period_sec
+        self.node._notify()
+
+    def destroy(self) -> None:
+        """Cancel and forget."""
+        self.cancel()
+        self.node._forget(self)
+
+
+def _join(namespace: str, name: str) -> str:
+    return (namespace.rstrip("/") + "/" + name).replace("//", "/")
+
+
+class Node:
+    """A ROS node sharing the process's participant; mirrors rclpy's ``Node``."""
+
+    def __init__(
+        self,
+        node_name: str,
+        *,
+        namespace: str | None = None,
+        cli_args: list[str] | None = None,
+        context: Context | None = None,
+        enable_rosout: bool = True,
+        parameter_overrides: dict[str, Any] | None = None,
+    ):
+        self.context = context or get_context()
+        local_args = RosArguments()
+        if cli_args:
+            local_args, _rest = parse_ros_args(list(cli_args))
+        self._args = RosArguments()
+        self._args.extend(self.context.ros_args)
+        self._args.extend(local_args)
+        name, ns = node_name, namespace or "/"
+        for target, source, replacement in self._args.remaps:
+            if target not in (None, node_name):
+                continue
+            if source == "__node" or source == "__name":
+                name = replacement
+            elif source == "__ns":
+                ns = replacement
+        if not ns.startswith("/"):
+            ns = "/" + ns
+        if not _NAME.match(name):
+            raise ValueError(f"invalid node name {name!r}: letters, digits and underscores only")
+        self._name = name
+        self._namespace = ns.rstrip("/") or "/"
+        self._lock = threading.RLock()
+        self._queue: deque[Callable[[], None]] = deque()
+        self._entities: list[Any] = []
+        self.timers: list[Timer] = []
+        self._parameters: dict[str, Parameter] = {}
+        self._overrides = parameter_overrides_for(self._args, self._name, self.get_fully_qualified_name())
+        for key, value in (parameter_overrides or {}).items():
+            self._overrides[key] = (value, "parameter_overrides")
+        self._destroyed = False
+        self._logger = Logger(self._logger_name(), self._log_level())
+        self._rosout = None
+        if enable_rosout:
+            self._rosout = self.create_publisher(get_type("rcl_interfaces/msg/Log"), "/rosout", ROSOUT)
+            self._logger = Logger(self._logger_name(), self._log_level(), self._publish_log)
+        with self.context.lock:
+            self.context.nodes.append(self)
+        self.context.publish_discovery_info()
+
+    # -- names -------------------------------------------------------------------------------------
+
+    def get_name(self) -> str:
+        """The node name (after ``-r __node:=`` remapping)."""
+        return self._name
+
+    def get_namespace(self) -> str:
+        """The namespace (after ``-r __ns:=`` remapping)."""
+        return self._namespace
+
+    def get_fully_qualified_name(self) -> str:
+        """``/namespace/name``."""
+        return _join(self._namespace, self._name)
+
+    def resolve_name(self, name: str) -> str:
+        """Absolute topic/service name: relative names go under the namespace, ``~`` under the node."""
+        if name.startswith("~"):
+            resolved = _join(self.get_fully_qualified_name(), name[1:].lstrip("/"))
+        elif name.startswith("/"):
+            resolved = name
+        else:
+            resolved = _join(self._namespace, name)
+        for target, source, replacement in self._args.remaps:
+            if target in (None, self._name) and not source.startswith("__"):
+                if source == resolved or _join(self._namespace, source) == resolved:
+                    return replacement if replacement.startswith("/") else _join(self._namespace, replacement)
+        return resolved
+
+    # -- entities ----------------------------------------------------------------------------------
+
+    def _add(self, entity: Any) -> Any:
+        with self._lock:
+            self._entities.append(entity)
+        if not self._destroyed and self in self.context.nodes:
+            self.context.publish_discovery_info()
+        return entity
+
+    def _forget(self, entity: Any) -> None:
+        with self._lock:
+            if entity in self._entities:
+                self._entities.remove(entity)
+            if entity in self.timers:
+                self.timers.remove(entity)
+        if not self._destroyed:
+            self.context.publish_discovery_info()
+
+    def _endpoint_gids(self) -> tuple[list[bytes], list[bytes]]:
+        readers: list[bytes] = []
+        writers: list[bytes] = []
+        with self._lock:
+            for entity in self._entities:
+                entity_readers, entity_writers = entity._gids()
+                readers += entity_readers
+                writers += entity_writers
+        return readers, writers
+
+    def create_publisher(self, msg_type: type, topic: str, qos_profile: QoSProfile | int = 10) -> Publisher:
+        """A publisher of ``msg_type`` on ``topic``."""
+        return self._add(Publisher(self, msg_type, self.resolve_name(topic), as_profile(qos_profile)))
+
+    def create_subscription(
+        self,
+        msg_type: type,
+        topic: str,
+        callback: Callable,
+        qos_profile: QoSProfile | int = 10,
+        *,
+        raw: bool = False,
+        with_info: bool = False,
+    ) -> Subscription:
+        """Call ``callback(msg)`` per message (``raw``: the CDR bytes; ``with_info``: ``(msg, info)``)."""
+        return self._add(
+            Subscription(
+                self,
+                msg_type,
+                self.resolve_name(topic),
+                callback,
+                as_profile(qos_profile),
+                raw=raw,
+                with_info=with_info,
+            )
+        )
+
+    def create_service(
+        self, srv_type: type, srv_name: str, callback: Callable, qos_profile: QoSProfile = SERVICES
+    ) -> Service:
+        """Serve ``callback(request, response) -> response``."""
+        _require_service(srv_type)
+        return self._add(Service(self, srv_type, self.resolve_name(srv_name), callback, qos_profile))
+
+    def create_client(self, srv_type: type, srv_name: str, qos_profile: QoSProfile = SERVICES) -> Client:
+        """A client of a service."""
+        _require_service(srv_type)
+        return self._add(Client(self, srv_type, self.resolve_name(srv_name), qos_profile))
+
+    def create_timer(self, timer_period_sec: float, callback: Callable[[], Any]) -> Timer:
+        """Call ``callback()`` periodically from the executor that spins this node."""
+        timer = Timer(self, timer_period_sec, callback)
+        with self._lock:
+            self.timers.append(timer)
+        self._notify()
+        return timer
+
+    def destroy_publisher(self, publisher: Publisher) -> None:
+        """Rclpy spelling of ``publisher.destroy()``."""
+        publisher.destroy()
+
+    def destroy_subscription(self, subscription: Subscription) -> None:
+        """Rclpy spelling of ``subscription.destroy()``."""
+        subscription.destroy()
+
+    def destroy_client(self, client: Client) -> None:
+        """Rclpy spelling of ``client.destroy()``."""
+        client.destroy()
+
+    def destroy_service(self, service: Service) -> None:
+        """Rclpy spelling of ``service.destroy()``."""
+        service.destroy()
+
+    def destroy_timer(self, timer: Timer) -> None:
+        """Rclpy spelling of ``timer.destroy()``."""
+        timer.destroy()
+
+    def destroy_node(self) -> None:
+        """Delete every entity of the node and leave the graph."""
+        if self._destroyed:
+            return
+        self._destroyed = True
+        with self._lock:
+            entities, self._entities = list(self._entities), []
+            timers, self.timers = list(self.timers), []
+            self._queue.clear()
+        for timer in timers:
+            timer.cancel()
+        for entity in entities:
+            type(entity).destroy(entity)
+        with self.context.lock:
+            if self in self.context.nodes:
+                self.context.nodes.remove(self)
+        try:
+            self.context.publish_discovery_info()
+        except Exception:  # noqa: BLE001 - the participant may be going away too
+            pass
+        self._notify()
+
+    # -- callbacks for executors -------------------------------------------------------------------
+
+    def _enqueue(self, work: Callable[[], None]) -> None:
+        with self.context.work_available:
+            if self._destroyed:
+                return
+            self._queue.append(work)
+            self.context.work_available.notify_all()
+
+    def _notify(self) -> None:
+        with self.context.work_available:
+            self.context.work_available.notify_all()
+
+    def _take_work(self, now: float) -> Callable[[], None] | None:
+        """The next ready callback (message, request or due timer), or None. Call with the context lock."""
+        if self._queue:
+            return self._queue.popleft()
+        for timer in self.timers:
+            if timer.is_ready(now):
+                timer.claimed = True
+                return _TimerRun(timer)
+        return None
+
+    def _next_timer_due(self) -> float:
+        due = [timer.next_due for timer in self.timers if not timer.is_canceled() and not timer.claimed]
+        return min(due, default=float("inf"))
+
+    # -- parameters --------------------------------------------------------------------------------
+
+    def declare_parameter(
+        self,
+        name: str,
+        value: Any,
+        *,
+        description: str = "",
+        read_only: bool = False,
+        validator: Callable[[Any], Any] | None = None,
+    ) -> Parameter:
+        """Declare a parameter; a ``--ros-args -p`` / ``--params-file`` override replaces the default.
+
+        The type is the default's; a wrong-typed override or one ``validator`` rejects (it returns
+        False or a message) raises :class:`ParameterError` naming the parameter and the source.
+        """
+        if name in self._parameters:
+            raise ParameterError(
+                f"parameter {name!r} of {self.get_fully_qualified_name()} is already declared"
+            )
+        if value is None:
+            raise ParameterError(f"parameter {name!r}: a default value is needed to know its type")
+        parameter = Parameter(name, value, description=description, read_only=read_only, validator=validator)
+        parameter.value = validate(parameter, value, "its default")
+        if name in self._overrides:
+            override, source = self._overrides[name]
+            parameter.value = validate(parameter, override, f"{source} for {self.get_fully_qualified_name()}")
+        self._parameters[name] = parameter
+        return parameter
+
+    def declare_parameters(self, namespace: str, parameters: list[tuple]) -> list[Parameter]:
+        """Declare several ``(name, value[, description])`` under a dotted prefix."""
+        prefix = f"{namespace}." if namespace else ""
+        declared = []
+        for item in parameters:
+            name, value, *rest = item
+            declared.append(self.declare_parameter(prefix + name, value, description=rest[0] if rest else ""))
+        return declared
+
+    def has_parameter(self, name: str) -> bool:
+        """Whether ``name`` is declared."""
+        return name in self._parameters
+
+    def get_parameter(self, name: str) -> Parameter:
+        """A declared parameter (``.value``)."""
+        try:
+            return self._parameters[name]
+        except KeyError:
+            raise ParameterError(
+                f"parameter {name!r} of {self.get_fully_qualified_name()} is not declared"
+            ) from None
+
+    def get_parameters(self, names: list[str]) -> list[Parameter]:
+        """Several declared parameters."""
+        return [self.get_parameter(name) for name in names]
+
+    def set_parameters(self, parameters: list[Parameter]) -> list[SetParametersResult]:
+        """Change declared parameters; each result says whether it was accepted and why not."""
+        results = []
+        for candidate in parameters:
+            try:
+                declared = self.get_parameter(candidate.name)
+                if declared.read_only:
+                    raise ParameterError(f"parameter {candidate.name!r} is read-only")
+                declared.value = validate(declared, candidate.value, "set_parameters")
+                results.append(SetParametersResult(True, ""))
+            except ParameterError as error:
+                results.append(SetParametersResult(False, str(error)))
+        return results
+
+    # -- logging -----------------------------------------------------------------------------------
+
+    def _logger_name(self) -> str:
+        parts = [part for part in self._namespace.split("/") if part] + [self._name]
+        return ".".join(parts)
+
+    def _log_level(self) -> int:
+        level = 20
+        for logger, text in self._args.log_levels:
+            if logger is None or logger == self._logger_name():
+                level = level_number(text)
+        return level
+
+    def _publish_log(self, level: int, text: str, file: str, function: str, line: int) -> None:
+        if self._rosout is None or self._destroyed:
+            return
+        log_type = get_type("rcl_interfaces/msg/Log")
+        now = time.time_ns()
+        stamp = get_type("builtin_interfaces/msg/Time")(sec=now // 1_000_000_000, nanosec=now % 1_000_000_000)
+        self._rosout.publish(
+            log_type(
+                stamp=stamp,
+                level=level,
+                name=self._logger.name,
+                msg=text,
+                file=file,
+                function=function,
+                line=line,
+            )
+        )
+
+    def get_logger(self) -> Logger:
+        """The node's logger (stderr and /rosout)."""
+        return self._logger
+
+    # -- graph -------------------------------------------------------------------------------------
+
+    def get_node_names_and_namespaces(self) -> list[tuple[str, str]]:
+        """``(name, namespace)`` of every node in the graph (from ros_discovery_info)."""
+        return sorted({(name, namespace) for namespace, name, _info in self.context.discovered_nodes()})
+
+    def get_node_names(self) -> list[str]:
+        """Names of every node in the graph."""
+        return [name for name, _ns in self.get_node_names_and_namespaces()]
+
+    def get_topic_names_and_types(self) -> list[tuple[str, list[str]]]:
+        """ROS topics (``rt/`` DDS topics) with their types, from DDS discovery."""
+        return _names_and_types(self.context, "rt", "")
+
+    def get_service_names_and_types(self) -> list[tuple[str, list[str]]]:
+        """ROS services (``rq/…Request`` topics) with their types."""
+        return _names_and_types(self.context, "rq", "Request")
+
+    def get_publishers_info_by_topic(self, topic_name: str) -> list[TopicEndpointInfo]:
+        """Every discovered publisher of a topic with its type, hash, GID and QoS."""
+        return _endpoint_infos(self.context, "publications", self.resolve_name(topic_name))
+
+    def get_subscriptions_info_by_topic(self, topic_name: str) -> list[TopicEndpointInfo]:
+        """Every discovered subscription of a topic."""
+        return _endpoint_infos(self.context, "subscriptions", self.resolve_name(topic_name))
+
+    def count_publishers(self, topic_name: str) -> int:
+        """Number of publishers of a topic in the graph."""
+        return len(self.get_publishers_info_by_topic(topic_name))
+
+    def count_subscribers(self, topic_name: str) -> int:
+        """Number of subscriptions of a topic in the graph."""
+        return len(self.get_subscriptions_info_by_topic(topic_name))
+
+    def __repr__(self) -> str:
+        return f"Node({self.get_fully_qualified_name()!r})"
+
+
+@dataclass
+class SetParametersResult:
+    """Outcome of one ``set_parameters`` item."""
+
+    successful: bool
+    reason: str
+
+
+class _TimerRun:
+    """A due timer as a work item."""
+
+    __slots__ = ("timer",)
+
+    def __init__(self, timer: Timer):
+        self.timer = timer
+
+    def __call__(self) -> None:
+        self.timer.fire()
+
+
+def _require_service(srv_type: Any) -> None:
+    if not (isinstance(srv_type, type) and issubclass(srv_type, ServiceType)):
+        raise TypeError(f"{srv_type!r} is not a service type (use ros.get_type('pkg/srv/Name'))")
+
+
+def parameter_overrides_for(
+    args: RosArguments, name: str, fully_qualified_name: str
+) -> dict[str, tuple[Any, str]]:
+    """Overrides that apply to one node (params files first, then ``-p`` items)."""
+    return parameter_overrides(args, name, fully_qualified_name)
+
+
+def _ros_type_of_dds(dds_type: str) -> str:
+    """``pkg::msg::dds_::T_`` -> ``pkg/msg/T``."""
+    match = re.fullmatch(r"(\w+)::(msg|srv)::dds_::(\w+)_", dds_type)
+    if not match:
+        return dds_type
+    package, kind, base = match.groups()
+    if kind == "srv":
+        base = re.sub(r"_(Request|Response)$", "", base)
+    return f"{package}/{kind}/{base}"
+
+
+def _names_and_types(context: Context, prefix: str, suffix: str) -> list[tuple[str, list[str]]]:
+    found: dict[str, set[str]] = {}
+    kinds = ("publications", "subscriptions")
+    for kind in kinds:
+        for endpoint in context.endpoints(kind):
+            topic = endpoint.topic_name
+            if not topic.startswith(prefix + "/") or not topic.endswith(suffix):
+                continue
+            name = topic[len(prefix) : len(topic) - len(suffix)] if suffix else topic[len(prefix) :]
+            found.setdefault(name, set()).add(_ros_type_of_dds(endpoint.type_name))
+    return sorted((name, sorted(types)) for name, types in found.items())
+
+
+def _endpoint_infos(context: Context, kind: str, topic_name: str) -> list[TopicEndpointInfo]:
+    infos = []
+    for endpoint in context.endpoints(kind):
+        if endpoint.topic_name != "rt" + topic_name:
+            continue
+        user = parse_user_data(_user_data_of(endpoint))
+        infos.append(
+            TopicEndpointInfo(
+                topic_name=topic_name,
+                topic_type=_ros_type_of_dds(endpoint.type_name),
+                topic_type_hash=user.get("typehash", ""),
+                endpoint_gid=endpoint.key.bytes,
+                qos_profile=from_dds(endpoint.qos),
+            )
+        )
+    return infos

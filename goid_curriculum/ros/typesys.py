@@ -1,0 +1,342 @@
+"""ROS 2 message and service types generated from definitions, never written by hand.
+
+Definitions come from the rosbags typestore for ROS 2 Jazzy (all of common_interfaces) and from the
+project's own ``interfaces/`` (``goid_interfaces``), parsed by rosbags' ``.msg`` parser. From one
+definition this module builds:
+
+- a plain Python message class (keyword construction, a default for every field, numpy arrays for
+  numeric ``T[]`` / ``T[N]`` fields),
+- a fast XCDR1 codec (``cdr.py``) that turns it into the bytes ROS 2 puts on the wire,
+- the Cyclone IDL class with the ROS DDS name (``pkg::msg::dds_::Type_``) that registers the topic,
+- the ``ros2msg`` schema text and the RIHS01 type hash.
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.base import Nodetype
+
+# ROS primitive name -> (numpy dtype, struct format, size in bytes).
+PRIMITIVES: dict[str, tuple[str, str, int]] = {
+    "bool": ("?", "?", 1),
+    "byte": ("u1", "B", 1),
+    "char": ("u1", "B", 1),
+    "int8": ("i1", "b", 1),
+    "uint8": ("u1", "B", 1),
+    "int16": ("<i2", "<h", 2),
+    "uint16": ("<u2", "<H", 2),
+    "int32": ("<i4", "<i", 4),
+    "uint32": ("<u4", "<I", 4),
+    "int64": ("<i8", "<q", 8),
+    "uint64": ("<u8", "<Q", 8),
+    "float32": ("<f4", "<f", 4),
+    "float64": ("<f8", "<d", 8),
+}
+
+_lock = threading.RLock()
+_typestore = None
+_classes: dict[str, type] = {}
+
+
+class TypeNotFound(LookupError):
+    """Raised for a type name that neither Jazzy's common_interfaces nor goid_interfaces define."""
+
+
+def interfaces_dirs() -> list[Path]:
+    """Directories that may hold goid_interfaces' ``msg/`` and ``srv/`` (source tree, then install)."""
+    here = Path(__file__).resolve()
+    candidates = [here.parents[2] / "interfaces"]
+    for parent in here.parents:
+        candidates.append(parent / "share" / "goid_interfaces")
+    return [path for path in candidates if (path / "msg").is_dir() or (path / "srv").is_dir()]
+
+
+def typestore():
+    """The process-wide rosbags typestore: ROS 2 Jazzy plus goid_interfaces (services as halves)."""
+    global _typestore
+    with _lock:
+        if _typestore is None:
+            store = get_typestore(Stores.ROS2_JAZZY)
+            dirs = interfaces_dirs()
+            if dirs:
+                store.register(_package_types(dirs[0], "goid_interfaces"))
+            _typestore = store
+        return _typestore
+
+
+def _package_types(root: Path, package: str) -> dict:
+    """Parse trees of every ``.msg`` and of both halves of every ``.srv`` of one package directory."""
+    types: dict = {}
+    for path in sorted((root / "msg").glob("*.msg")):
+        types.update(get_types_from_msg(path.read_text(), f"{package}/msg/{path.stem}"))
+    for path in sorted((root / "srv").glob("*.srv")):
+        request_text, response_text = _split_srv(path.read_text())
+        for half, text in (("Request", request_text), ("Response", response_text)):
+            types.update(_srv_half(text, f"{package}/srv/{path.stem}_{half}"))
+    return types
+
+
+def _srv_half(text: str, name: str) -> dict:
+    """Parse one half of a service under its rosidl name ``pkg/srv/X_Request``.
+
+    rosbags' parser forces a ``msg`` path component into every name; parse under a ``msg`` name and
+    rename the result so the hash and the DDS name use the real one.
+    """
+    package, _srv, base = name.split("/")
+    parsed = get_types_from_msg(text, f"{package}/msg/{base}")
+    return {name: parsed[f"{package}/msg/{base}"]}
+
+
+def _split_srv(text: str) -> tuple[str, str]:
+    """Split a ``.srv`` text at its ``---`` line into request and response definitions."""
+    parts = re.split(r"^---[ \t]*$", text, maxsplit=1, flags=re.MULTILINE)
+    if len(parts) != 2:
+        raise ValueError("a .srv definition needs exactly one '---' line")
+    return parts[0], parts[1]
+
+
+def normalize_name(name: str) -> str:
+    """``pkg/Type`` -> ``pkg/msg/Type``; ``pkg/msg/Type`` and ``pkg/srv/Type`` stay as they are."""
+    parts = name.strip("/").split("/")
+    if len(parts) == 2:
+        return f"{parts[0]}/msg/{parts[1]}"
+    if len(parts) == 3 and parts[1] in ("msg", "srv"):
+        return "/".join(parts)
+    raise TypeNotFound(f"not a ROS type name: {name!r} (expected pkg/msg/Type or pkg/srv/Type)")
+
+
+def dds_type_name(name: str) -> str:
+    """ROS name ``std_msgs/msg/String`` -> DDS name ``std_msgs::msg::dds_::String_``."""
+    package, kind, base = normalize_name(name).split("/")
+    return f"{package}::{kind}::dds_::{base}_"
+
+
+def fields_of(name: str) -> list[tuple[str, tuple]]:
+    """The ``(field name, (Nodetype, detail))`` list of a message type."""
+    store = typestore()
+    if name not in store.fielddefs:
+        raise TypeNotFound(
+            f"unknown ROS type {name!r}: not in ROS 2 Jazzy's typestore nor in goid_interfaces"
+        )
+    return list(store.fielddefs[name][1])
+
+
+def constants_of(name: str) -> list[tuple[str, str, Any]]:
+    """The ``(name, primitive type, value)`` constants of a message type."""
+    return list(typestore().fielddefs[name][0])
+
+
+# ---------------------------------------------------------------------------------------------------
+# Message classes
+
+
+class Message:
+    """Base of every generated message class (rclpy-like: keyword construction, attribute access)."""
+
+    __slots__ = ()
+    __msgtype__: str = ""
+    _fields: tuple[str, ...] = ()
+
+    def __repr__(self) -> str:
+        inner = ", ".join(f"{name}={getattr(self, name)!r}" for name in self._fields)
+        return f"{self.__msgtype__}({inner})"
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        return all(_values_equal(getattr(self, n), getattr(other, n)) for n in self._fields)
+
+    __hash__ = None  # mutable like rclpy messages
+
+    @classmethod
+    def get_fields_and_field_types(cls) -> dict[str, str]:
+        """Field names and their ROS types, like rclpy's method of the same name."""
+        return {name: _describe(desc) for name, desc in fields_of(cls.__msgtype__)}
+
+
+def _values_equal(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return np.array_equal(np.asarray(a), np.asarray(b))
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_values_equal(x, y) for x, y in zip(a, b))
+    return a == b
+
+
+def _describe(desc: tuple) -> str:
+    kind, detail = desc
+    if kind == Nodetype.BASE:
+        return detail[0] if not detail[1] else f"{detail[0]}<={detail[1]}"
+    if kind == Nodetype.NAME:
+        return detail
+    inner = _describe(detail[0])
+    if kind == Nodetype.ARRAY:
+        return f"{inner}[{detail[1]}]"
+    return f"sequence<{inner}{', ' + str(detail[1]) if detail[1] else ''}>"
+
+
+def default_factory(desc: tuple):
+    """A zero-argument callable making the default value of a field description."""
+    kind, detail = desc
+    if kind == Nodetype.BASE:
+        base = detail[0]
+        if base in ("string", "wstring"):
+            return str
+        if base == "bool":
+            return bool
+        if base in ("float32", "float64"):
+            return float
+        return int
+    if kind == Nodetype.NAME:
+        return lambda: message_class(detail)()
+    element, length = detail
+    is_numeric = element[0] == Nodetype.BASE and element[1][0] in PRIMITIVES
+    if kind == Nodetype.ARRAY:
+        if is_numeric:
+            dtype = np.dtype(PRIMITIVES[element[1][0]][0])
+            return lambda: np.zeros(length, dtype)
+        make = default_factory(element)
+        return lambda: [make() for _ in range(length)]
+    if is_numeric:
+        dtype = np.dtype(PRIMITIVES[element[1][0]][0])
+        return lambda: np.zeros(0, dtype)
+    return list
+
+
+def message_class(name: str) -> type:
+    """The generated Python class of a message type (``pkg/msg/Type``), built once per process."""
+    name = normalize_name(name)
+    with _lock:
+        cls = _classes.get(name)
+        if cls is None:
+            cls = _make_message_class(name)
+            _classes[name] = cls
+        return cls
+
+
+def _make_message_class(name: str) -> type:
+    fields = fields_of(name)
+    field_names = tuple(field for field, _ in fields)
+    factories = {field: default_factory(desc) for field, desc in fields}
+    # Generated __init__ so construction is as cheap as a hand-written class.
+    params = ", ".join(f"{field}=None" for field in field_names)
+    body = "\n".join(
+        f"    self.{field} = _f_{field}() if {field} is None else {field}" for field in field_names
+    )
+    source = f"def __init__(self, *, {params}):\n{body or '    pass'}\n"
+    scope: dict[str, Any] = {f"_f_{field}": factory for field, factory in factories.items()}
+    exec(source, scope)  # noqa: S102 - code generated from type definitions, not user input
+    namespace: dict[str, Any] = {
+        "__slots__": field_names,
+        "__init__": scope["__init__"],
+        "__msgtype__": name,
+        "_fields": field_names,
+        "__module__": "goid_curriculum.ros.generated",
+        "__qualname__": name.split("/")[-1],
+    }
+    for const_name, _const_type, value in constants_of(name):
+        namespace[const_name] = value
+    return type(name.split("/")[-1], (Message,), namespace)
+
+
+class ServiceType:
+    """Base of generated service classes: ``.Request`` and ``.Response`` message classes."""
+
+    __srvtype__: str = ""
+    Request: type = Message
+    Response: type = Message
+
+
+@cache
+def service_class(name: str) -> type:
+    """The generated class of a service type (``pkg/srv/Type``) with ``.Request`` / ``.Response``."""
+    name = normalize_name(name)
+    request = message_class(f"{name}_Request")
+    response = message_class(f"{name}_Response")
+    base = name.split("/")[-1]
+    return type(base, (ServiceType,), {"__srvtype__": name, "Request": request, "Response": response})
+
+
+def get_type(name: str) -> type:
+    """Any ROS 2 Jazzy common_interfaces or goid_interfaces message or service class, by name."""
+    full = normalize_name(name)
+    if full.split("/")[1] == "srv":
+        if f"{full}_Request" not in typestore().fielddefs:
+            raise TypeNotFound(f"unknown ROS service type {name!r}")
+        return service_class(full)
+    return message_class(full)
+
+
+def type_name_of(msg_or_type: Any) -> str:
+    """The ROS name of a message instance, message class or service class."""
+    for attr in ("__srvtype__", "__msgtype__"):
+        value = getattr(msg_or_type, attr, "")
+        if value:
+            return value
+    if isinstance(msg_or_type, str):
+        return normalize_name(msg_or_type)
+    raise TypeError(f"{msg_or_type!r} is not a generated ROS message or service type")
+
+
+# ---------------------------------------------------------------------------------------------------
+# Schema text and type hash
+
+
+def msgdef(name: str) -> str:
+    """The ``ros2msg`` schema text of a message with its dependencies (rosbag2's MCAP schema)."""
+    return typestore().generate_msgdef(normalize_name(name), ros_version=2)[0]
+
+
+@cache
+def type_hash(name: str) -> str:
+    """The RIHS01 type hash of a message, or of a service (request, response and event together)."""
+    full = normalize_name(name)
+    if full.split("/")[1] == "srv":
+        return _service_type_hash(full)
+    return typestore().hash_rihs01(full)
+
+
+def _service_type_hash(name: str) -> str:
+    """RIHS01 of a service: rosidl hashes the service as a type with request, response and event.
+
+    The service description is the message ``pkg/srv/X`` with fields ``request_message``,
+    ``response_message`` and ``event_message`` (``pkg/srv/X_Event``: ``service_msgs/ServiceEventInfo
+    info``, ``X_Request[<=1] request``, ``X_Response[<=1] response``). rosbags hashes messages only,
+    so the two synthetic types are registered in a private copy of the typestore.
+    """
+    store = get_typestore(Stores.ROS2_JAZZY)
+    dirs = interfaces_dirs()
+    if dirs:
+        store.register(_package_types(dirs[0], "goid_interfaces"))
+    request, response, event = (f"{name}_Request", f"{name}_Response", f"{name}_Event")
+    store.register(
+        {
+            event: (
+                [],
+                [
+                    ("info", (Nodetype.NAME, "service_msgs/msg/ServiceEventInfo")),
+                    ("request", (Nodetype.SEQUENCE, ((Nodetype.NAME, request), 1))),
+                    ("response", (Nodetype.SEQUENCE, ((Nodetype.NAME, response), 1))),
+                ],
+            ),
+        }
+    )
+    store.register(
+        {
+            name: (
+                [],
+                [
+                    ("request_message", (Nodetype.NAME, request)),
+                    ("response_message", (Nodetype.NAME, response)),
+                    ("event_message", (Nodetype.NAME, event)),
+                ],
+            ),
+        }
+    )
+    return store.hash_rihs01(name)

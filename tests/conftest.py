@@ -1,0 +1,42 @@
+"""Shared fixtures. Every DDS test uses ``ros_env``: loopback only, its own domain id."""
+
+from __future__ import annotations
+
+import itertools
+import os
+
+import pytest
+
+from goid_curriculum.ros.config import MAX_DOMAIN_ID, loopback_env
+
+# Domain ids 1..232; 0 (ROS's default) is left to real ROS graphs on the machine.
+_DOMAIN_COUNT = MAX_DOMAIN_ID
+_test_counter = itertools.count()
+
+
+def next_domain_id() -> int:
+    """A domain id for the next test: the test's order number offset by the PID.
+
+    Consecutive tests of one run get consecutive ids; two concurrent runs (different PIDs) start far
+    apart, so they collide only if both run ~100 DDS tests at the same moment.
+    """
+    offset = (os.getpid() * 97) % _DOMAIN_COUNT
+    return 1 + (offset + next(_test_counter)) % _DOMAIN_COUNT
+
+
+@pytest.fixture
+def ros_env(monkeypatch):
+    """Loopback DDS env vars for this test's own domain; set in os.environ and returned for subprocesses.
+
+    The in-process ROS context is shut down after the test, so each test starts a fresh participant.
+    """
+    from goid_curriculum import ros
+
+    ros.shutdown()  # a context left by a test without this fixture would sit in another domain
+    domain = next_domain_id()
+    env = loopback_env(domain)
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
+    full = dict(os.environ)
+    yield full
+    ros.shutdown()

@@ -1,0 +1,88 @@
+"""In-process pub/sub, services, timers, executors (one participant, several nodes)."""
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from goid_curriculum import ros
+
+
+def test_pubsub_and_service_in_one_process(ros_env):
+    ros.init([])
+    string_type = ros.get_type("std_msgs/msg/String")
+    collect = ros.get_type("goid_interfaces/srv/Collect")
+    talker, listener = ros.Node("talker"), ros.Node("listener")
+    received = []
+    listener.create_subscription(string_type, "/chatter", lambda msg: received.append(msg.data), 10)
+    publisher = talker.create_publisher(string_type, "/chatter", ros.qos.DEFAULT)
+    assert publisher.wait_for_subscribers(1, timeout_sec=5.0)
+    publisher.publish(string_type(data="hi"))
+    assert ros.spin_once(listener, timeout_sec=5.0)
+    assert received == ["hi"]
+
+    def handle(request, response):
+        response.ok = True
+        response.batch.observations = np.arange(request.num_samples, dtype=np.float32)
+        return response
+
+    talker.create_service(collect, "/sim/collect", handle)
+    client = listener.create_client(collect, "/sim/collect")
+    assert client.wait_for_service(timeout_sec=5.0)
+    future = client.call_async(collect.Request(num_samples=7))
+    ros.spin_until_future_complete(talker, future, timeout_sec=5.0)
+    response = future.result(timeout=1.0)
+    assert response.ok
+    np.testing.assert_array_equal(response.batch.observations, np.arange(7, dtype=np.float32))
+
+
+def test_nested_service_call_does_not_deadlock(ros_env):
+    """A handler of one node calls another in-process node's service (curriculum -> /sim/evaluate)."""
+    ros.init([])
+    evaluate = ros.get_type("goid_interfaces/srv/Evaluate")
+    request_goals = ros.get_type("goid_interfaces/srv/RequestGoals")
+    sim, curriculum, learner = ros.Node("sim"), ros.Node("curriculum"), ros.Node("learner")
+
+    def on_evaluate(request, response):
+        response.ok = True
+        response.success = np.full(request.rollouts_per_goal, 0.5, np.float32)
+        return response
+
+    sim.create_service(evaluate, "/sim/evaluate", on_evaluate)
+    inner = curriculum.create_client(evaluate, "/sim/evaluate")
+
+    def on_request_goals(request, response):
+        result = inner.call(evaluate.Request(rollouts_per_goal=3), timeout_sec=5.0)
+        response.ok = bool(result.ok)
+        response.iteration = request.iteration
+        return response
+
+    curriculum.create_service(request_goals, "/curriculum/request_goals", on_request_goals)
+    outer = learner.create_client(request_goals, "/curriculum/request_goals")
+    executor = ros.MultiThreadedExecutor(num_threads=3)
+    for node in (sim, curriculum, learner):
+        executor.add_node(node)
+    thread = threading.Thread(target=executor.spin, daemon=True)
+    thread.start()
+    assert inner.wait_for_service(5.0) and outer.wait_for_service(5.0)
+    response = outer.call(request_goals.Request(iteration=4), timeout_sec=10.0)
+    assert response.ok and response.iteration == 4
+    executor.shutdown()
+
+
+def test_timer_and_absent_service_timeout(ros_env):
+    ros.init([])
+    node = ros.Node("timed")
+    ticks = []
+    node.create_timer(0.02, lambda: ticks.append(time.monotonic()))
+    deadline = time.monotonic() + 2.0
+    while len(ticks) < 3 and time.monotonic() < deadline:
+        ros.spin_once(node, timeout_sec=0.5)
+    assert len(ticks) >= 3
+    client = node.create_client(ros.get_type("goid_interfaces/srv/Collect"), "/nobody/home")
+    assert not client.wait_for_service(timeout_sec=0.2)
+    start = time.monotonic()
+    with pytest.raises(ros.ServiceTimeout, match="/nobody/home"):
+        client.call(client.srv_type.Request(), timeout_sec=0.3)
+    assert time.monotonic() - start < 2.0
