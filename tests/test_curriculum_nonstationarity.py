@@ -13,7 +13,7 @@ SPACE = GoalSpace(low=(-5.0, -5.0), high=(5.0, 5.0), success_radius=0.3)
 START_RADIUS, GROWTH, ITERATIONS = 1.0, 0.03, 100
 
 
-def run(generator):
+def run(generator: str) -> np.ndarray:
     """Per iteration: frontier r_t, median radius of the GOID buffer, its max, median of served GOID goals."""
     curriculum = Curriculum(CurriculumConfig(labeling="rollouts", generator=generator, seed=1), SPACE)
     radius = START_RADIUS
@@ -26,7 +26,9 @@ def run(generator):
     rows = []
     for iteration in range(1, ITERATIONS + 1):
         goals, _ = curriculum.request_goals(iteration, success_of=success_of)  # labels with the current r_t
-        buffer_radii = np.linalg.norm(curriculum.goid_goals, axis=1)
+        # The uniform generator keeps no GOID buffer: its rows carry NaN there.
+        buffer = curriculum.goid_goals
+        buffer_radii = np.linalg.norm(buffer, axis=1) if len(buffer) else np.array([np.nan])
         served_radii = np.linalg.norm(goals[:200], axis=1)
         rows.append((radius, np.median(buffer_radii), np.max(buffer_radii), np.median(served_radii)))
         radius += GROWTH
