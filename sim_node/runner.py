@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import NamedTuple
 
 import numpy as np
@@ -73,12 +73,14 @@ def check_goals(env: BatchedEnv, goals: np.ndarray) -> np.ndarray:
 
 
 def collect(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, num_samples: int, seed: int,
-            reset: bool = True) -> tuple[Experience, Outcomes]:
+            reset: bool = True, on_step: Callable[[BatchedEnv], None] | None = None,
+            ) -> tuple[Experience, Outcomes]:
     """Act with `actor` on all copies for ceil(num_samples / num_envs) steps.
 
     With reset=True (or a never-reset env) every copy starts a new episode first; with reset=False the
-    copies' current episodes go on (their goals came from an earlier call). Returns the experience and
-    the outcomes of the episodes that finished during this call.
+    copies' current episodes go on (their goals came from an earlier call). `on_step(env)` runs after
+    every step, before finished copies restart (the node publishes the watched env's pose there).
+    Returns the experience and the outcomes of the episodes that finished during this call.
     """
     goals = check_goals(env, goals)
     if num_samples < 1:
@@ -118,6 +120,8 @@ def collect(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, num_sample
             terminated[rows_t] = term
             truncated[rows_t] = trunc
             achieved_goals[rows_t] = achieved
+            if on_step is not None:
+                on_step(env)
 
             # The successor of a truncated step, or of any unfinished one at the batch's end.
             bootstrap = ~term if t == num_steps - 1 else trunc
@@ -150,12 +154,14 @@ def collect(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, num_sample
 
 
 def evaluate(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, rollouts_per_goal: int, seed: int,
-             deterministic: bool = False) -> np.ndarray:
+             deterministic: bool = False, on_step: Callable[[BatchedEnv], None] | None = None,
+             ) -> np.ndarray:
     """Mean success per goal, (G,) float32, over rollouts_per_goal fresh episodes each.
 
     The G * rollouts_per_goal episodes are queued over the copies; a copy that finishes takes the next
     queued episode, and copies left without one keep stepping idle until the last episode ends. The
-    policy samples its actions unless deterministic=True (then it acts with its mean).
+    policy samples its actions unless deterministic=True (then it acts with its mean). `on_step(env)`
+    runs after every step, as in `collect`.
     """
     goals = check_goals(env, goals)
     if rollouts_per_goal < 1:
@@ -177,6 +183,8 @@ def evaluate(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, rollouts_
         while np.any(episode_of_env >= 0):
             action, _ = actor.act(torch.from_numpy(obs), generator=generator, deterministic=deterministic)
             next_obs, reward, term, trunc, _ = env.step(action.numpy())
+            if on_step is not None:
+                on_step(env)
             done = term | trunc
             if not done.any():
                 obs = next_obs
