@@ -266,7 +266,7 @@ def service_class(name: str) -> type:
 def get_type(name: str) -> type:
     """Any ROS 2 Jazzy common_interfaces or goid_interfaces message or service class, by name."""
     full = normalize_name(name)
-    if full.split("/")[1] == "srv":
+    if full.split("/")[1] == "srv" and full not in typestore().fielddefs:
         if f"{full}_Request" not in typestore().fielddefs:
             raise TypeNotFound(f"unknown ROS service type {name!r}")
         return service_class(full)

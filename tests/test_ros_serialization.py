@@ -1,0 +1,195 @@
+"""Our CDR bytes against real ROS 2 bytes (talker bag) and rosbags' independent serializer."""
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys.base import Nodetype
+
+from goid_curriculum import ros
+from goid_curriculum.ros import typesys
+
+TALKER_BAG = Path(__file__).resolve().parents[2] / "shared" / "data" / "ros2-bags" / "talker" / "talker.mcap"
+if not TALKER_BAG.exists():
+    TALKER_BAG = Path("/work/shared/data/ros2-bags/talker/talker.mcap")
+
+
+def talker_messages():
+    with TALKER_BAG.open("rb") as stream:
+        return [(schema.name, message.data) for schema, _channel, message in make_reader(stream).iter_messages()]
+
+
+# Flat layouts of the two talker types, to find alignment padding in the real bytes by hand.
+LAYOUTS = {
+    "std_msgs/msg/String": ["string"],
+    "rcl_interfaces/msg/Log": ["uint32", "uint32", "uint8", "string", "string", "string", "string", "uint32"],
+}
+
+
+def padding_positions(data, layout):
+    """Byte positions real ROS 2 used as alignment padding (rmw leaves garbage in them)."""
+    positions, pos = set(), 4
+    for kind in layout:
+        size = 1 if kind == "uint8" else 4
+        while (pos - 4) % size:
+            positions.add(pos)
+            pos += 1
+        pos += size + (int.from_bytes(data[pos:pos + 4], "little") if kind == "string" else 0)
+    positions.update(range(pos, len(data)))  # trailing padding to a multiple of 4
+    return positions
+
+
+def test_talker_bag_reserializes_byte_for_byte():
+    seen = {}
+    for type_name, data in talker_messages():
+        if type_name not in LAYOUTS:
+            continue
+        msg = ros.deserialize(data, ros.get_type(type_name))
+        ours = ros.serialize(msg)
+        padding = padding_positions(data, LAYOUTS[type_name])
+        assert len(data) - len(ours) < 4
+        assert all(data[i] == ours[i] for i in range(len(ours)) if i not in padding)
+        assert all(ours[i] == 0 for i in padding if i < len(ours))
+        seen[type_name] = seen.get(type_name, 0) + 1
+        if type_name == "std_msgs/msg/String":
+            assert msg.data == f"Hello, world! {seen[type_name] - 1}"
+            assert ours == data  # no padding anywhere in these
+        else:
+            assert msg.name == "minimal_publisher" and msg.level == 20 and msg.line == 38
+    assert seen == {"std_msgs/msg/String": 10, "rcl_interfaces/msg/Log": 10}
+
+
+def to_tree(value):
+    """Plain nested Python values of a message from either implementation (rosbags or ours)."""
+    if dataclasses.is_dataclass(value):  # rosbags' class also lists constants as fields: skip them
+        names = [name for name, _desc in typesys.fields_of(value.__msgtype__)]
+        return {name: to_tree(getattr(value, name)) for name in names}
+    if isinstance(value, ros.Message):
+        return {name: to_tree(getattr(value, name)) for name in value._fields}
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (list, tuple)):
+        return [to_tree(item) for item in value]
+    return value
+
+
+def random_message(name, rng, depth=0):
+    """Our message with random non-trivial values for every field, built from the field definitions."""
+    cls = ros.get_type(name)
+    values = {}
+    for field, desc in typesys.fields_of(name):
+        values[field] = random_value(desc, rng, depth)
+    return cls(**values)
+
+
+def random_value(desc, rng, depth):
+    kind, detail = desc
+    if kind == Nodetype.BASE:
+        base = detail[0]
+        if base == "string":
+            return "".join(rng.choice(list("abcxyz ÄΩ_/")) for _ in range(int(rng.integers(0, 9))))
+        if base == "bool":
+            return bool(rng.integers(0, 2))
+        if base.startswith("float"):
+            return float(np.float32(rng.normal())) if base == "float32" else float(rng.normal())
+        if base == "byte":  # rosbags reads byte as int8, we as uint8 (rclpy: octet); same bytes below 128
+            return int(rng.integers(0, 128))
+        info = np.iinfo(np.dtype(typesys.PRIMITIVES[base][0]))
+        return int(rng.integers(info.min, info.max, endpoint=True))
+    if kind == Nodetype.NAME:
+        return random_message(detail, rng, depth + 1)
+    element, length = detail
+    count = length if kind == Nodetype.ARRAY else int(rng.integers(0, 4 if depth else 6))
+    if element[0] == Nodetype.BASE and element[1][0] in typesys.PRIMITIVES:
+        return np.array([random_value(element, rng, depth) for _ in range(count)],
+                        dtype=typesys.PRIMITIVES[element[1][0]][0])
+    return [random_value(element, rng, depth + 1) for _ in range(count)]
+
+
+TYPES = [
+    "geometry_msgs/msg/PoseStamped",
+    "sensor_msgs/msg/PointCloud2",
+    "visualization_msgs/msg/MarkerArray",
+    "diagnostic_msgs/msg/DiagnosticArray",
+    "std_msgs/msg/UInt8MultiArray",
+    "std_msgs/msg/Empty",
+    "rcl_interfaces/msg/Log",
+    "rmw_dds_common/msg/ParticipantEntitiesInfo",
+    "goid_interfaces/msg/ExperienceBatch",
+    "goid_interfaces/msg/EpisodeOutcomes",
+    "goid_interfaces/srv/Collect_Request",
+    "goid_interfaces/srv/Collect_Response",
+    "goid_interfaces/srv/Evaluate_Request",
+    "goid_interfaces/srv/Evaluate_Response",
+    "goid_interfaces/srv/RequestGoals_Request",
+    "goid_interfaces/srv/RequestGoals_Response",
+]
+
+
+@pytest.mark.parametrize("name", TYPES)
+def test_agrees_with_rosbags_on_random_values(name):
+    store = typesys.typestore()  # Jazzy + goid_interfaces, registered from interfaces/ by rosbags' parser
+    rng = np.random.default_rng(len(name))
+    for _ in range(5):
+        msg = random_message(name, rng)
+        ours = ros.serialize(msg)
+        theirs = store.deserialize_cdr(ours, name)
+        assert store.serialize_cdr(theirs, name) == ours
+        assert to_tree(theirs) == to_tree(msg)
+        back = ros.deserialize(ours, type(msg))
+        assert back == msg and ros.serialize(back) == ours
+
+
+def test_known_values_pose_stamped_and_empty():
+    pose_type = ros.get_type("geometry_msgs/msg/PoseStamped")
+    msg = pose_type()
+    msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id = 12, 34, "map"
+    msg.pose.position.x, msg.pose.orientation.w = 1.5, 1.0
+    store = get_typestore(Stores.ROS2_JAZZY)
+    classes = store.types
+    theirs = classes["geometry_msgs/msg/PoseStamped"](
+        header=classes["std_msgs/msg/Header"](stamp=classes["builtin_interfaces/msg/Time"](sec=12, nanosec=34),
+                                              frame_id="map"),
+        pose=classes["geometry_msgs/msg/Pose"](
+            position=classes["geometry_msgs/msg/Point"](x=1.5, y=0.0, z=0.0),
+            orientation=classes["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)),
+    )
+    assert ros.serialize(msg) == store.serialize_cdr(theirs, "geometry_msgs/msg/PoseStamped")
+    assert len(ros.serialize(msg)) == 76
+    assert ros.serialize(ros.get_type("std_msgs/msg/Empty")()) == bytes.fromhex("0001000000")
+
+
+def test_numpy_fast_path_for_big_arrays():
+    batch_type = ros.get_type("goid_interfaces/msg/ExperienceBatch")
+    observations = np.random.default_rng(0).normal(size=(1000, 41)).astype(np.float32)
+    msg = batch_type(obs_dim=41, observations=observations, terminated=b"\x01\x00\x01")
+    back = ros.deserialize(ros.serialize(msg), batch_type)
+    assert isinstance(back.observations, np.ndarray) and back.observations.dtype == np.float32
+    np.testing.assert_array_equal(back.observations.reshape(-1, 41), observations)
+    assert back.terminated.tolist() == [1, 0, 1]
+
+
+def test_wrong_values_raise_clear_errors():
+    with pytest.raises(ros.SerializationError, match="data"):
+        ros.serialize(ros.get_type("std_msgs/msg/String")(data=5))
+    with pytest.raises(ros.SerializationError, match="data"):
+        ros.serialize(ros.get_type("rmw_dds_common/msg/Gid")(data=[1, 2]))
+    with pytest.raises(TypeError):
+        ros.get_type("std_msgs/msg/String")(nonsense=1)
+    with pytest.raises(ros.TypeNotFound):
+        ros.get_type("no_pkg/msg/Nothing")
+
+
+def test_msgdef_and_type_hash():
+    text = ros.msgdef("geometry_msgs/msg/PoseStamped")
+    assert text.startswith("std_msgs/Header header\ngeometry_msgs/Pose pose")
+    assert "=" * 80 + "\nMSG: std_msgs/Header\n" in text
+    assert ros.type_hash("std_msgs/msg/String") == (
+        "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18")
+    assert ros.type_hash("goid_interfaces/srv/Collect").startswith("RIHS01_")
+    collect = ros.get_type("goid_interfaces/srv/Collect")
+    assert collect.Request.__msgtype__ == "goid_interfaces/srv/Collect_Request"
+    assert ros.get_type("visualization_msgs/msg/Marker").SPHERE == 2
