@@ -91,6 +91,7 @@ def replay_command(
     start_offset: float,
     loop: bool,
     ros_args: list[str],
+    wait_for_subscribers: float = 0.0,
 ) -> int:
     """Republish a bag with its recorded QoS and timing until done (or SIGINT with --loop)."""
     from goid_curriculum.bag import replay  # imports the ROS runtime only when replaying
@@ -99,13 +100,21 @@ def replay_command(
         raise CliError(f"--rate {rate} must be > 0 (1 is recorded speed)")
     if start_offset < 0:
         raise CliError(f"--start-offset {start_offset} must be >= 0 seconds")
+    if wait_for_subscribers < 0:
+        raise CliError(f"--wait-for-subscribers {wait_for_subscribers} must be >= 0 seconds")
     bag = _open(bag_path)
     for topic in topics or []:
         if topic not in bag.topics:
             raise CliError(f"topic {topic} is not in {bag_path}; its topics are: {', '.join(bag.topics)}")
     try:
         return replay.run(
-            bag, rate=rate, topics=topics, start_offset_s=start_offset, loop=loop, ros_args=ros_args
+            bag,
+            rate=rate,
+            topics=topics,
+            start_offset_s=start_offset,
+            loop=loop,
+            wait_for_subscribers_s=wait_for_subscribers,
+            ros_args=ros_args,
         )
     except BagError as exc:
         raise CliError(str(exc)) from None
@@ -146,9 +155,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--start-offset", type=float, default=0.0, help="skip this many seconds from the start (default 0)"
     )
     replay.add_argument("--loop", "-l", action="store_true", help="play again from the start until SIGINT")
+    replay.add_argument(
+        "--wait-for-subscribers",
+        type=float,
+        default=0.0,
+        metavar="SECONDS",
+        help="before playing, wait up to this long for every topic to have a subscriber (default 0)",
+    )
     replay.set_defaults(
         func=lambda args: replay_command(
-            args.bag, args.rate, args.topics, args.start_offset, args.loop, args.ros_args
+            args.bag,
+            args.rate,
+            args.topics,
+            args.start_offset,
+            args.loop,
+            args.ros_args,
+            args.wait_for_subscribers,
         )
     )
     for parser in (record, replay):

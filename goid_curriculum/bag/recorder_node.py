@@ -1,0 +1,166 @@
+"""`recorder_node`: record every topic of the graph into a rosbag2 MCAP bag until SIGINT/SIGTERM.
+
+    recorder_node --output bags/run1 --include '^/curriculum/' --ros-args -r __ns:=/lab
+    ros2 run goid_curriculum recorder_node --ros-args -p output:=bags/run1
+
+SIGINT / SIGTERM finish the bag (summary, metadata.yaml); after a SIGKILL the bag still reads up to
+its last flushed chunk (`goid info` says it was recovered).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import re
+import sys
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from goid_curriculum import ros
+from goid_curriculum.bag.recorder import Recorder
+from goid_curriculum.bag.writer import BagWriteError
+
+
+def _regex(value: str) -> bool | str:
+    try:
+        re.compile(value)
+    except re.error as exc:
+        return f"is not a valid regular expression ({exc})"
+    return True
+
+
+@dataclass(frozen=True)
+class RecorderParams:
+    """The recorder's parameters, read once at start-up."""
+
+    output: str = ""
+    include: str = ""
+    exclude: str = ""
+    flush_interval_s: float = 1.0
+    chunk_size: int = 1024 * 1024
+    discovery_period_s: float = 0.1
+
+
+PARAMETERS: dict[str, tuple[str, Any]] = {
+    "output": ("new bag directory; empty = bags/rosbag2_<date>_<time>", lambda v: True),
+    "include": ("record only topics matching this regex; empty = all non-hidden topics", _regex),
+    "exclude": ("skip topics matching this regex; empty = none", _regex),
+    "flush_interval_s": (
+        "close a chunk at least this often, so a killed recorder loses little",
+        lambda v: v > 0 or "must be > 0",
+    ),
+    "chunk_size": ("close a chunk once it holds this many bytes", lambda v: v > 0 or "must be > 0"),
+    "discovery_period_s": ("how often to look for new topics", lambda v: v > 0 or "must be > 0"),
+}
+
+
+def default_output() -> str:
+    """`bags/rosbag2_YYYY_MM_DD-HH_MM_SS`, the name `ros2 bag record` would pick."""
+    return str(Path("bags") / datetime.datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S"))
+
+
+class RecorderNode(ros.Node):
+    """A node that records the graph with a Recorder; destroy_node() finishes the bag."""
+
+    def __init__(
+        self,
+        name: str = "recorder",
+        namespace: str | None = None,
+        cli_args: list[str] | None = None,
+        parameter_overrides: dict[str, Any] | None = None,
+    ) -> None:
+        """Declare and read the parameters, then start recording."""
+        super().__init__(
+            name, namespace=namespace, cli_args=cli_args, parameter_overrides=parameter_overrides
+        )
+        defaults = RecorderParams()
+        values = {}
+        for field in fields(RecorderParams):
+            description, validator = PARAMETERS[field.name]
+            parameter = self.declare_parameter(
+                field.name, getattr(defaults, field.name), description=description, validator=validator
+            )
+            values[field.name] = parameter.value
+        self.params = RecorderParams(**values)
+        self.recorder = Recorder(
+            self,
+            self.params.output or default_output(),
+            include=[self.params.include] if self.params.include else None,
+            exclude=[self.params.exclude] if self.params.exclude else None,
+            discovery_period_s=self.params.discovery_period_s,
+            flush_interval_s=self.params.flush_interval_s,
+            chunk_size=self.params.chunk_size,
+        )
+        self.recorder.start()
+
+    def destroy_node(self) -> None:
+        """Finish the bag, then destroy the node."""
+        self.recorder.stop()
+        super().destroy_node()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The `recorder_node` command line; each flag sets the parameter of the same name."""
+    parser = argparse.ArgumentParser(
+        prog="recorder_node",
+        description="Record every topic of the ROS 2 graph into a rosbag2 MCAP bag (ros2 bag record -a).",
+        epilog="ROS arguments go after --ros-args, e.g. --ros-args -p output:=bags/run1 -r __ns:=/lab",
+    )
+    defaults = RecorderParams()
+    for field in fields(RecorderParams):
+        description, _ = PARAMETERS[field.name]
+        parser.add_argument(
+            f"--{field.name.replace('_', '-')}",
+            dest=field.name,
+            type=type(getattr(defaults, field.name)),
+            default=None,
+            help=f"{description} (parameter {field.name}, default {getattr(defaults, field.name)!r})",
+        )
+    return parser
+
+
+def run(
+    output: str | None,
+    include: list[str] | None = None,
+    exclude: list[str] | None = None,
+    ros_args: list[str] | None = None,
+) -> int:
+    """Record until SIGINT/SIGTERM (used by `goid record`); returns an exit code."""
+    overrides: dict[str, Any] = {}
+    if output:
+        overrides["output"] = output
+    if include:
+        overrides["include"] = "|".join(f"(?:{pattern})" for pattern in include)
+    if exclude:
+        overrides["exclude"] = "|".join(f"(?:{pattern})" for pattern in exclude)
+    return _record(list(ros_args or []), overrides)
+
+
+def _record(ros_args: list[str], overrides: dict[str, Any]) -> int:
+    ros.init(["recorder_node", *ros_args])
+    try:
+        node = RecorderNode(parameter_overrides=overrides)
+    except (ros.ParameterError, BagWriteError) as exc:
+        print(f"recorder_node: error: {exc}", file=sys.stderr)
+        ros.shutdown()
+        return 2
+    try:
+        ros.spin(node)
+    finally:
+        node.destroy_node()
+        ros.shutdown()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script entry: parse our flags, leave `--ros-args ...` to the runtime, record."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    ros_start = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
+    args = build_parser().parse_args(argv[:ros_start])
+    overrides = {key: value for key, value in vars(args).items() if value is not None}
+    return _record(argv[ros_start:], overrides)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
