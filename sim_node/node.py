@@ -1,0 +1,363 @@
+"""sim_node: a batch of MuJoCo environments behind `collect` and `evaluate` services (DESIGN §3).
+
+Names are relative to the node's namespace (default `/sim`; `-r __ns:=/sim_0` runs a second one):
+
+- service `collect` (goid_interfaces/srv/Collect): policy bytes + goals + N samples -> experience batch
+  and episode outcomes; the outcomes also go to `/curriculum/reports` (absolute; reliable, keep_all);
+- service `evaluate` (goid_interfaces/srv/Evaluate): M rollouts per goal -> success per goal; empty
+  policy bytes mean the latest `/learner/policy` (transient_local, depth 1), which the node follows;
+- topics `agent_pose` (geometry_msgs/PoseStamped) and `goal` (geometry_msgs/PointStamped): the watched
+  env (copy 0) at `pose_rate` Hz of simulated time, frame `map`.
+
+Bad requests get ok=false and a one-line reason; the node keeps serving and its state is untouched.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from goid_curriculum import ros
+from goid_curriculum.pointcloud import KNOWN_ATTRIBUTES, cloud_to_goals, goals_to_cloud
+from goid_curriculum.ros.arguments import parse_ros_args
+from learner_node.policy import GaussianActor, PolicyFormatError, actor_from_bytes
+from sim_node.batched_env import BatchedEnv
+from sim_node.runner import Experience, Outcomes, collect, evaluate
+from sim_node.tasks import TASKS, Task, make_task
+
+NODE_NAME = "sim_node"
+DEFAULT_NAMESPACE = "/sim"
+REPORTS_TOPIC = "/curriculum/reports"
+POLICY_TOPIC = "/learner/policy"
+FRAME_ID = "map"
+# Goals may sit on the goal-space border; float32 round-off must not push them out.
+BOUNDS_TOLERANCE = 1e-5
+
+
+def _param(default: Any, description: str, validator: Any = None) -> Any:
+    """A dataclass field that is also a ROS parameter with a description and a validator."""
+    return field(default=default, metadata={"description": description, "validator": validator})
+
+
+@dataclass(frozen=True)
+class SimParameters:
+    """The node's parameters, read once at start (`--ros-args -p name:=value` or `--name value`)."""
+
+    env: str = _param("point_mass_multipath", f"task to simulate: {', '.join(sorted(TASKS))}",
+                      lambda v: v in TASKS or f"unknown env; known: {', '.join(sorted(TASKS))}")
+    num_envs: int = _param(0, "environments stepped together; 0: samples_per_update / horizon of the env "
+                              "(50 point mass, 200 ant), so one collect spans a whole episode",
+                           lambda v: 0 <= v <= 65536 or "must be in 0..65536")
+    nthread: int = _param(0, "threads of the MuJoCo rollout pool; 0: every core this process may use",
+                          lambda v: 0 <= v <= 1024 or "must be in 0..1024")
+    seed: int = _param(0, "base seed; each request's seed is combined with it",
+                       lambda v: v >= 0 or "must be >= 0")
+    pose_rate: float = _param(10.0, "Hz of simulated time at which the watched env's pose and goal are "
+                                    "published; 0 turns them off",
+                              lambda v: 0 <= v <= 1000 or "must be in 0..1000")
+    horizon: int = _param(0, "episode length limit in control steps; 0: the env's (400 point mass, 500 ant)",
+                          lambda v: v >= 0 or "must be >= 0")
+    continue_episodes: bool = _param(True, "let unfinished episodes run on into the next collect when it "
+                                           "has the same goals and iteration (else every collect restarts)")
+    deterministic_evaluation: bool = _param(False, "evaluate with the policy's mean action instead of "
+                                                   "sampling")
+    max_samples: int = _param(2_000_000, "largest num_samples a collect accepts",
+                              lambda v: v > 0 or "must be > 0")
+    max_episodes: int = _param(200_000, "largest goals x rollouts_per_goal an evaluate accepts",
+                               lambda v: v > 0 or "must be > 0")
+
+    @classmethod
+    def declare(cls, node: ros.Node) -> SimParameters:
+        """Declare every parameter on `node` (overrides applied) and read them into the dataclass."""
+        values = {}
+        for f in dataclasses.fields(cls):
+            parameter = node.declare_parameter(f.name, f.default, description=f.metadata["description"],
+                                               validator=f.metadata["validator"])
+            values[f.name] = parameter.value
+        return cls(**values)
+
+
+class RequestError(ValueError):
+    """A bad request: its message is the one-line reason in the response."""
+
+
+class SimNode(ros.Node):
+    """The sim node: owns one BatchedEnv and serves collect / evaluate with it."""
+
+    def __init__(self, name: str = NODE_NAME, namespace: str | None = None, cli_args: list[str] | None = None,
+                 parameter_overrides: dict[str, Any] | None = None):
+        super().__init__(name, namespace=namespace or DEFAULT_NAMESPACE, cli_args=cli_args,
+                         parameter_overrides=parameter_overrides)
+        self.env: BatchedEnv | None = None
+        try:
+            self.params = SimParameters.declare(self)
+        except Exception:
+            super().destroy_node()  # a bad parameter must not leave a half-built node in the graph
+            raise
+        self.task: Task = make_task(self.params.env)
+        horizon = self.params.horizon or self.task.horizon
+        num_envs = self.params.num_envs or max(1, self.task.samples_per_update // horizon)
+        self.env = BatchedEnv(self.task, num_envs, nthread=self.params.nthread or None,
+                              seed=self.params.seed, horizon=horizon)
+        self.control_dt = self.task.frame_skip * self.env.model.opt.timestep
+        # Which (iteration, goals) the copies' running episodes belong to; None: restart next collect.
+        self.episodes_key: tuple[int, bytes] | None = None
+        self.latest_policy: GaussianActor | None = None
+        self.latest_policy_version = -1
+        self.sim_time_since_pose = float("inf")
+
+        self.pose_type = ros.get_type("geometry_msgs/msg/PoseStamped")
+        self.point_type = ros.get_type("geometry_msgs/msg/PointStamped")
+        reports_qos = ros.QoSProfile(depth=1, reliability=ros.ReliabilityPolicy.RELIABLE,
+                                     history=ros.HistoryPolicy.KEEP_ALL)
+        self.reports_pub = self.create_publisher(ros.get_type("sensor_msgs/msg/PointCloud2"), REPORTS_TOPIC,
+                                                 reports_qos)
+        self.pose_pub = self.create_publisher(self.pose_type, "agent_pose", ros.qos.DEFAULT)
+        self.goal_pub = self.create_publisher(self.point_type, "goal", ros.qos.DEFAULT)
+        self.create_subscription(ros.get_type("std_msgs/msg/UInt8MultiArray"), POLICY_TOPIC,
+                                 self.on_policy, ros.qos.LATCHED)
+        self.create_service(ros.get_type("goid_interfaces/srv/Collect"), "collect", self.on_collect)
+        self.create_service(ros.get_type("goid_interfaces/srv/Evaluate"), "evaluate", self.on_evaluate)
+        self.get_logger().info(
+            f"{self.task.name}: {num_envs} envs, horizon {horizon}, {self.env.nthread} threads, "
+            f"serving {self.resolve_name('collect')} and {self.resolve_name('evaluate')}")
+
+    # -- callbacks ---------------------------------------------------------------------------------
+
+    def on_policy(self, msg: Any) -> None:
+        """Keep the latest /learner/policy for evaluations that send no policy."""
+        try:
+            self.latest_policy, self.latest_policy_version = self.parse_policy(bytes(msg.data))
+        except RequestError as error:
+            self.get_logger().warning(f"ignoring {POLICY_TOPIC}: {error}")
+
+    def on_collect(self, request: Any, response: Any) -> Any:
+        """Collect: run the batch with the request's policy and goals until num_samples steps."""
+        try:
+            actor, _version = self.parse_policy(bytes(request.policy))
+            goals = self.parse_goals(request.goals)
+            num_samples = int(request.num_samples)
+            if not 1 <= num_samples <= self.params.max_samples:
+                raise RequestError(f"num_samples {num_samples} must be in 1..{self.params.max_samples}")
+        except RequestError as error:
+            return self.refuse(response, f"collect: {error}")
+        iteration = int(request.iteration)
+        key = (iteration, goals.tobytes())
+        reset = not (self.params.continue_episodes and key == self.episodes_key)
+        seed = self.request_seed(int(request.seed))
+        start = time.perf_counter()
+        experience, outcomes = collect(self.env, actor, goals, num_samples, seed, reset=reset,
+                                       on_step=self.publish_pose)
+        self.episodes_key = key
+        elapsed = time.perf_counter() - start
+        fill_batch(response.batch, experience)
+        fill_outcomes(response.outcomes, outcomes)
+        if len(outcomes.success):
+            self.publish_reports(outcomes, iteration)
+        response.ok, response.error = True, ""
+        rows = experience.num_steps * experience.num_envs
+        self.get_logger().debug(f"collect: {rows} samples, {len(outcomes.success)} episodes, "
+                                f"{outcomes.success.sum()} reached, {rows / elapsed:.0f} samples/s")
+        return response
+
+    def on_evaluate(self, request: Any, response: Any) -> Any:
+        """Evaluate: rollouts_per_goal episodes per goal, success rate per goal."""
+        try:
+            if len(request.policy):
+                actor, _version = self.parse_policy(bytes(request.policy))
+            elif self.latest_policy is not None:
+                actor = self.latest_policy
+            else:
+                raise RequestError(f"policy: empty, and nothing received on {POLICY_TOPIC} yet")
+            goals = self.parse_goals(request.goals)
+            rollouts = int(request.rollouts_per_goal)
+            if rollouts < 1 or rollouts * len(goals) > self.params.max_episodes:
+                raise RequestError(f"rollouts_per_goal {rollouts} for {len(goals)} goals: need 1 or more and "
+                                   f"at most {self.params.max_episodes} episodes in all")
+        except RequestError as error:
+            return self.refuse(response, f"evaluate: {error}")
+        success = evaluate(self.env, actor, goals, rollouts, self.request_seed(int(request.seed)),
+                           deterministic=self.params.deterministic_evaluation, on_step=self.publish_pose)
+        self.episodes_key = None  # the evaluation replaced the copies' training episodes
+        response.success = success
+        response.ok, response.error = True, ""
+        return response
+
+    # -- request checks ----------------------------------------------------------------------------
+
+    def refuse(self, response: Any, reason: str) -> Any:
+        """ok=false with the reason, logged; nothing else changes."""
+        self.get_logger().warning(reason)
+        response.ok, response.error = False, reason
+        return response
+
+    def parse_policy(self, data: bytes) -> tuple[GaussianActor, int]:
+        """An actor from safetensors bytes that fits this env, or RequestError."""
+        try:
+            actor, version = actor_from_bytes(data)
+        except PolicyFormatError as error:
+            raise RequestError(f"policy: {error}") from None
+        if (actor.obs_dim, actor.act_dim) != (self.task.obs_dim, self.task.act_dim):
+            task = self.task
+            raise RequestError(f"policy has obs_dim {actor.obs_dim}, act_dim {actor.act_dim}; "
+                               f"{task.name} needs obs_dim {task.obs_dim}, act_dim {task.act_dim}")
+        return actor, version
+
+    def parse_goals(self, cloud: Any) -> np.ndarray:
+        """(G, goal_dim) goals from a PointCloud2: finite, inside the goal space, or RequestError."""
+        try:
+            goals, _attributes = cloud_to_goals(cloud)
+        except ValueError as error:
+            raise RequestError(f"goals: {error}") from None
+        task = self.task
+        names = [f.name for f in cloud.fields if f.name not in KNOWN_ATTRIBUTES]
+        if goals.shape[1] != task.goal_dim:
+            raise RequestError(f"goals have {goals.shape[1]} dimensions ({', '.join(names)}); "
+                               f"{task.name} goals have {task.goal_dim} (x, y)")
+        if len(goals) == 0:
+            raise RequestError("goals: the cloud holds no points")
+        goals = goals.astype(np.float64)
+        not_finite = ~np.all(np.isfinite(goals), axis=1)
+        if not_finite.any():
+            index = int(np.flatnonzero(not_finite)[0])
+            raise RequestError(f"goal {index} is {format_goal(goals[index])}: not finite "
+                               f"({int(not_finite.sum())} such goals)")
+        low, high = np.asarray(task.goal_low), np.asarray(task.goal_high)
+        outside = ~np.all((goals >= low - BOUNDS_TOLERANCE) & (goals <= high + BOUNDS_TOLERANCE), axis=1)
+        if outside.any():
+            index = int(np.flatnonzero(outside)[0])
+            bounds = " x ".join(f"[{lo:g}, {hi:g}]" for lo, hi in zip(low, high))
+            raise RequestError(f"goal {index} {format_goal(goals[index])} is outside the goal space {bounds} "
+                               f"of {task.name} ({int(outside.sum())} such goals)")
+        return np.clip(goals, low, high)
+
+    def request_seed(self, request_seed: int) -> int:
+        """The node's seed and the request's, mixed into one."""
+        return int(np.random.SeedSequence([self.params.seed, request_seed]).generate_state(1)[0])
+
+    # -- publishing --------------------------------------------------------------------------------
+
+    def publish_reports(self, outcomes: Outcomes, iteration: int) -> None:
+        """Episode outcomes on /curriculum/reports: goal dims, success, iteration."""
+        count = len(outcomes.success)
+        cloud = goals_to_cloud(outcomes.goals, attributes={"success": outcomes.success,
+                                                            "iteration": np.full(count, iteration)},
+                               frame_id=FRAME_ID, stamp=time.time_ns())
+        self.reports_pub.publish(cloud)
+
+    def publish_pose(self, env: BatchedEnv) -> None:
+        """After each step: the watched env's pose and goal, every 1 / pose_rate s of simulated time."""
+        if self.params.pose_rate <= 0:
+            return
+        self.sim_time_since_pose += self.control_dt
+        if self.sim_time_since_pose < 1.0 / self.params.pose_rate:
+            return
+        self.sim_time_since_pose = 0.0
+        now = time.time_ns()
+        qpos = env.qpos[0]
+        pose = self.pose_type()
+        pose.header.frame_id = FRAME_ID
+        pose.header.stamp.sec, pose.header.stamp.nanosec = divmod(now, 1_000_000_000)
+        pose.pose.position.x, pose.pose.position.y = float(qpos[0]), float(qpos[1])
+        if env.free_quat_adr:  # the ant: torso height and orientation (MuJoCo's quaternion is w x y z)
+            pose.pose.position.z = float(qpos[2])
+            w, x, y, z = (float(v) for v in qpos[3:7])
+            pose.pose.orientation.w, pose.pose.orientation.x = w, x
+            pose.pose.orientation.y, pose.pose.orientation.z = y, z
+        else:
+            pose.pose.orientation.w = 1.0
+        self.pose_pub.publish(pose)
+        goal = self.point_type()
+        goal.header = pose.header
+        goal.point.x, goal.point.y = float(env.goals[0, 0]), float(env.goals[0, 1])
+        self.goal_pub.publish(goal)
+
+    def destroy_node(self) -> None:
+        """Stop the rollout thread pool, then the node."""
+        if self.env is not None:
+            self.env.close()
+        super().destroy_node()
+
+
+def format_goal(goal: np.ndarray) -> str:
+    """A goal as '(x, y)' for error messages."""
+    return "(" + ", ".join(f"{v:g}" for v in goal) + ")"
+
+
+def fill_batch(msg: Any, experience: Experience) -> None:
+    """Copy an Experience into an ExperienceBatch message, flattening the arrays row-major."""
+    for name, value in experience._asdict().items():
+        setattr(msg, name, value.reshape(-1) if isinstance(value, np.ndarray) else int(value))
+
+
+def fill_outcomes(msg: Any, outcomes: Outcomes) -> None:
+    """Copy Outcomes into an EpisodeOutcomes message."""
+    for name, value in outcomes._asdict().items():
+        setattr(msg, name, value.reshape(-1) if isinstance(value, np.ndarray) else int(value))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """`sim_node --help`: every parameter as a flag, with its default and description."""
+    parser = argparse.ArgumentParser(
+        prog="sim_node",
+        description="MuJoCo simulation node of goid_curriculum: /sim/collect, /sim/evaluate, "
+                    "/sim/agent_pose, /sim/goal. Flags set parameters; ROS arguments (--ros-args "
+                    "-p name:=value -r __ns:=/sim_0 --params-file f.yaml --) work as in any ROS 2 node.",
+        epilog="A flag overrides the same parameter given with --ros-args.")
+    for f in dataclasses.fields(SimParameters):
+        flag = "--" + f.name.replace("_", "-")
+        help_text = f"{f.metadata['description']} (default: {f.default})"
+        if f.type in ("bool", bool):
+            parser.add_argument(flag, dest=f.name, type=parse_bool, default=None, metavar="true|false",
+                                help=help_text)
+        else:
+            kind = {"int": int, "float": float, "str": str}[str(f.type)]
+            parser.add_argument(flag, dest=f.name, type=kind, default=None, help=help_text)
+    return parser
+
+
+def parse_bool(text: str) -> bool:
+    """'true' / 'false' (any case, or 1 / 0) for boolean flags."""
+    lowered = text.lower()
+    if lowered in ("true", "1", "yes"):
+        return True
+    if lowered in ("false", "0", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"{text!r} is not true or false")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script `sim_node`: parse flags, start ROS, serve until SIGINT / SIGTERM."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        _ros_args, own_args = parse_ros_args(argv)
+    except ros.RosArgumentError as error:
+        print(f"sim_node: error: {error}", file=sys.stderr)
+        return 2
+    args = build_parser().parse_args(own_args)
+    overrides = {name: value for name, value in vars(args).items() if value is not None}
+    ros.init(args=argv)
+    try:
+        node = SimNode(parameter_overrides=overrides)
+    except (ros.ParameterError, ValueError) as error:
+        print(f"sim_node: error: {error}", file=sys.stderr)
+        ros.shutdown()
+        return 2
+    try:
+        ros.spin(node)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        ros.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,199 @@
+"""sim_node over DDS: collect, evaluate and bad requests from another process (loopback, own domain)."""
+
+import contextlib
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from goid_curriculum import ros
+from goid_curriculum.pointcloud import cloud_to_goals, goals_to_cloud
+from learner_node.policy import GaussianActor, actor_to_bytes
+from sim_node.node import SimNode, SimParameters, build_parser
+
+NUM_ENVS, HORIZON = 8, 20
+
+
+@contextlib.contextmanager
+def sim_node_process(env_vars, *extra):
+    """The sim node as its own OS process, namespace /sim_0, a small fast batch."""
+    command = [sys.executable, "-m", "sim_node.node", "--env", "point_mass_multipath",
+               "--num-envs", str(NUM_ENVS), "--horizon", str(HORIZON), "--nthread", "1", *extra,
+               "--ros-args", "-r", "__ns:=/sim_0", "-p", "pose_rate:=20.0"]
+    process = subprocess.Popen(command, env=env_vars, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+    try:
+        yield process
+    finally:
+        process.terminate()
+        try:
+            _out, err = process.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            _out, err = process.communicate()
+        # SIGTERM is a clean shutdown: exit status 0.
+        assert process.returncode == 0, err
+
+
+class Inbox:
+    """Messages a subscription received, collected from the executor thread."""
+
+    def __init__(self):
+        self.messages, self.lock = [], threading.Lock()
+
+    def __call__(self, msg):
+        with self.lock:
+            self.messages.append(msg)
+
+    def wait(self, count, timeout=10.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self.lock:
+                if len(self.messages) >= count:
+                    return list(self.messages)
+            time.sleep(0.02)
+        return list(self.messages)
+
+
+def point_mass_policy(version=0):
+    torch.manual_seed(0)
+    return actor_to_bytes(GaussianActor(6, 2), version=version)
+
+
+def test_collect_evaluate_and_bad_requests_over_dds(ros_env):
+    Collect = ros.get_type("goid_interfaces/srv/Collect")
+    Evaluate = ros.get_type("goid_interfaces/srv/Evaluate")
+    PointCloud2 = ros.get_type("sensor_msgs/msg/PointCloud2")
+    PoseStamped = ros.get_type("geometry_msgs/msg/PoseStamped")
+    UInt8MultiArray = ros.get_type("std_msgs/msg/UInt8MultiArray")
+    reliable_all = ros.QoSProfile(depth=1, history=ros.HistoryPolicy.KEEP_ALL)
+
+    with sim_node_process(ros_env) as process:
+        node = ros.Node("sim_test_client")
+        reports, poses = Inbox(), Inbox()
+        node.create_subscription(PointCloud2, "/curriculum/reports", reports, reliable_all)
+        node.create_subscription(PoseStamped, "/sim_0/agent_pose", poses, ros.qos.DEFAULT)
+        policy_pub = node.create_publisher(UInt8MultiArray, "/learner/policy", ros.qos.LATCHED)
+        executor = ros.SingleThreadedExecutor()
+        executor.add_node(node)
+        spinner = threading.Thread(target=executor.spin, daemon=True)
+        spinner.start()
+        collect_client = node.create_client(Collect, "/sim_0/collect")
+        evaluate_client = node.create_client(Evaluate, "/sim_0/evaluate")
+        assert collect_client.wait_for_service(timeout_sec=20.0), process.poll()
+        assert evaluate_client.wait_for_service(timeout_sec=5.0)
+
+        # -- a collect: start goal (reached at once) and a far corner (never, in 20 steps) --
+        goals = np.array([[0.0, 0.0], [3.25, 3.25]], dtype=np.float32)
+        request = Collect.Request(policy=np.frombuffer(point_mass_policy(), np.uint8), iteration=3,
+                                  goals=goals_to_cloud(goals, attributes={"source": [0, 1]}),
+                                  num_samples=NUM_ENVS * 30, seed=5)
+        response = collect_client.call(request, timeout_sec=30.0)
+        assert response.ok, response.error
+        batch, outcomes = response.batch, response.outcomes
+        rows = 30 * NUM_ENVS
+        assert (batch.num_steps, batch.num_envs) == (30, 8)
+        assert (batch.obs_dim, batch.act_dim, batch.goal_dim) == (6, 2, 2)
+        assert len(batch.observations) == rows * 6 and len(batch.actions) == rows * 2
+        for name in ("log_probs", "rewards", "terminated", "truncated"):
+            assert len(getattr(batch, name)) == rows
+        assert len(batch.achieved_goals) == rows * 2
+        assert len(batch.bootstrap_observations) == len(batch.bootstrap_rows) * 6
+        episode_goals = np.asarray(outcomes.goals).reshape(-1, 2)
+        success = np.asarray(outcomes.success)
+        assert outcomes.goal_dim == 2 and len(episode_goals) == len(success) == len(outcomes.lengths) > 0
+        assert success.sum() == np.asarray(batch.rewards).sum()
+        assert (success == (np.linalg.norm(episode_goals, axis=1) < 1.0)).all()
+        # Time-major rows: the goals in the observations come from the set.
+        obs_goals = np.asarray(batch.observations).reshape(rows, 6)[:, 4:]
+        assert (np.abs(obs_goals[:, None] - goals[None]).max(-1).min(1) < 1e-6).all()
+
+        # -- the same outcomes arrive on /curriculum/reports, with the iteration --
+        received = reports.wait(1)
+        assert len(received) == 1
+        report_goals, attributes = cloud_to_goals(received[0])
+        np.testing.assert_array_equal(report_goals, episode_goals)
+        np.testing.assert_array_equal(attributes["success"], success)
+        assert (attributes["iteration"] == 3).all() and received[0].header.frame_id == "map"
+        assert poses.wait(1) and poses.messages[0].header.frame_id == "map"
+
+        # -- evaluate with the request's policy, then with the latest /learner/policy --
+        eval_goals = goals_to_cloud(np.array([[0.05, -0.05], [3.25, 3.25], [-0.1, 0.1]]))
+        response = evaluate_client.call(Evaluate.Request(policy=np.frombuffer(point_mass_policy(), np.uint8),
+                                                          goals=eval_goals, rollouts_per_goal=3, seed=1),
+                                        timeout_sec=30.0)
+        assert response.ok, response.error
+        assert np.asarray(response.success).tolist() == [1.0, 0.0, 1.0]
+        latest = Evaluate.Request(goals=eval_goals, rollouts_per_goal=2, seed=1)
+        response = evaluate_client.call(latest, timeout_sec=30.0)
+        assert not response.ok and "/learner/policy" in response.error
+        policy_pub.publish(UInt8MultiArray(data=np.frombuffer(point_mass_policy(version=7), np.uint8)))
+        deadline = time.monotonic() + 10
+        while not response.ok and time.monotonic() < deadline:
+            time.sleep(0.1)
+            response = evaluate_client.call(latest, timeout_sec=30.0)
+        assert response.ok, response.error
+        assert np.asarray(response.success).tolist() == [1.0, 0.0, 1.0]
+
+        # -- bad requests: ok=false with a reason naming the problem; the node keeps serving --
+        good = dict(policy=np.frombuffer(point_mass_policy(), np.uint8), iteration=3,
+                    goals=goals_to_cloud(goals), num_samples=16, seed=0)
+        ant_policy = np.frombuffer(actor_to_bytes(GaussianActor(43, 8)), np.uint8)
+        bad_collects = [
+            (dict(goals=goals_to_cloud(np.zeros((2, 3)))), "3 dimensions"),
+            (dict(goals=goals_to_cloud(np.array([[0.0, 0.0], [np.nan, 1.0]]))),
+             "goal 1 is (nan, 1): not finite"),
+            (dict(goals=goals_to_cloud(np.array([[0.0, 0.0], [9.0, 0.0]]))), "goal 1 (9, 0) is outside"),
+            (dict(goals=goals_to_cloud(np.zeros((0, 2)))), "no points"),
+            (dict(policy=np.frombuffer(b"not a policy at all", np.uint8)), "policy"),
+            (dict(policy=ant_policy), "obs_dim 43"),
+            (dict(num_samples=0), "num_samples 0"),
+            (dict(num_samples=4_000_000_000), "num_samples 4000000000"),
+        ]
+        for change, reason in bad_collects:
+            response = collect_client.call(Collect.Request(**{**good, **change}), timeout_sec=30.0)
+            assert not response.ok, change
+            assert reason in response.error and response.error.startswith("collect: "), response.error
+        bad_evaluate = Evaluate.Request(policy=good["policy"], goals=eval_goals, rollouts_per_goal=0)
+        response = evaluate_client.call(bad_evaluate, timeout_sec=30.0)
+        assert not response.ok and "rollouts_per_goal 0" in response.error
+        response = collect_client.call(Collect.Request(**good), timeout_sec=30.0)
+        assert response.ok and response.batch.num_steps == 2
+        assert len(reports.messages) >= 1  # refused requests published nothing new before this one
+
+        executor.shutdown()
+        node.destroy_node()
+
+
+def test_default_names_and_parameters(ros_env):
+    node = SimNode(parameter_overrides={"num_envs": 2, "nthread": 1})
+    try:
+        assert node.get_fully_qualified_name() == "/sim/sim_node"
+        assert node.resolve_name("collect") == "/sim/collect"
+        assert node.resolve_name("agent_pose") == "/sim/agent_pose"
+        assert node.params == SimParameters(num_envs=2, nthread=1)
+        assert node.env.num_envs == 2 and node.env.horizon == 400
+    finally:
+        node.destroy_node()
+    # num_envs 0 means samples_per_update / horizon: 20,000 / 400 for the point mass.
+    node = SimNode(namespace="/sim_1", parameter_overrides={"nthread": 1})
+    try:
+        assert node.resolve_name("evaluate") == "/sim_1/evaluate"
+        assert node.env.num_envs == 50
+    finally:
+        node.destroy_node()
+    with pytest.raises(ros.ParameterError, match="unknown env"):
+        SimNode(parameter_overrides={"env": "cartpole"})
+
+
+def test_help_lists_every_parameter(capsys):
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["--help"])
+    text = capsys.readouterr().out
+    for name in ("--env", "--num-envs", "--nthread", "--seed", "--pose-rate", "--horizon"):
+        assert name in text
+    assert "point_mass_multipath" in text
