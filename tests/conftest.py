@@ -24,6 +24,15 @@ def next_domain_id() -> int:
     return 1 + (offset + next(_test_counter)) % _DOMAIN_COUNT
 
 
+def _enter_ros_env(monkeypatch: pytest.MonkeyPatch) -> dict[str, str]:
+    from goid_curriculum import ros
+
+    ros.shutdown()  # a context left by a test without this fixture would sit in another domain
+    for key, value in loopback_env(next_domain_id()).items():
+        monkeypatch.setenv(key, value)
+    return dict(os.environ)
+
+
 @pytest.fixture
 def ros_env(monkeypatch):
     """Loopback DDS env vars for this test's own domain; set in os.environ and returned for subprocesses.
@@ -32,11 +41,15 @@ def ros_env(monkeypatch):
     """
     from goid_curriculum import ros
 
-    ros.shutdown()  # a context left by a test without this fixture would sit in another domain
-    domain = next_domain_id()
-    env = loopback_env(domain)
-    for key, value in env.items():
-        monkeypatch.setenv(key, value)
-    full = dict(os.environ)
-    yield full
+    yield _enter_ros_env(monkeypatch)
     ros.shutdown()
+
+
+@pytest.fixture(scope="module")
+def ros_module_env():
+    """Like ``ros_env`` for a whole test module (tests sharing one peer process and one domain)."""
+    from goid_curriculum import ros
+
+    with pytest.MonkeyPatch.context() as monkeypatch:
+        yield _enter_ros_env(monkeypatch)
+        ros.shutdown()

@@ -19,7 +19,9 @@ if not TALKER_BAG.exists():
 
 def talker_messages():
     with TALKER_BAG.open("rb") as stream:
-        return [(schema.name, message.data) for schema, _channel, message in make_reader(stream).iter_messages()]
+        return [
+            (schema.name, message.data) for schema, _channel, message in make_reader(stream).iter_messages()
+        ]
 
 
 # Flat layouts of the two talker types, to find alignment padding in the real bytes by hand.
@@ -37,7 +39,7 @@ def padding_positions(data, layout):
         while (pos - 4) % size:
             positions.add(pos)
             pos += 1
-        pos += size + (int.from_bytes(data[pos:pos + 4], "little") if kind == "string" else 0)
+        pos += size + (int.from_bytes(data[pos : pos + 4], "little") if kind == "string" else 0)
     positions.update(range(pos, len(data)))  # trailing padding to a multiple of 4
     return positions
 
@@ -104,8 +106,10 @@ def random_value(desc, rng, depth):
     element, length = detail
     count = length if kind == Nodetype.ARRAY else int(rng.integers(0, 4 if depth else 6))
     if element[0] == Nodetype.BASE and element[1][0] in typesys.PRIMITIVES:
-        return np.array([random_value(element, rng, depth) for _ in range(count)],
-                        dtype=typesys.PRIMITIVES[element[1][0]][0])
+        return np.array(
+            [random_value(element, rng, depth) for _ in range(count)],
+            dtype=typesys.PRIMITIVES[element[1][0]][0],
+        )
     return [random_value(element, rng, depth + 1) for _ in range(count)]
 
 
@@ -151,11 +155,13 @@ def test_known_values_pose_stamped_and_empty():
     store = get_typestore(Stores.ROS2_JAZZY)
     classes = store.types
     theirs = classes["geometry_msgs/msg/PoseStamped"](
-        header=classes["std_msgs/msg/Header"](stamp=classes["builtin_interfaces/msg/Time"](sec=12, nanosec=34),
-                                              frame_id="map"),
+        header=classes["std_msgs/msg/Header"](
+            stamp=classes["builtin_interfaces/msg/Time"](sec=12, nanosec=34), frame_id="map"
+        ),
         pose=classes["geometry_msgs/msg/Pose"](
             position=classes["geometry_msgs/msg/Point"](x=1.5, y=0.0, z=0.0),
-            orientation=classes["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0)),
+            orientation=classes["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+        ),
     )
     assert ros.serialize(msg) == store.serialize_cdr(theirs, "geometry_msgs/msg/PoseStamped")
     assert len(ros.serialize(msg)) == 76
@@ -188,7 +194,8 @@ def test_msgdef_and_type_hash():
     assert text.startswith("std_msgs/Header header\ngeometry_msgs/Pose pose")
     assert "=" * 80 + "\nMSG: std_msgs/Header\n" in text
     assert ros.type_hash("std_msgs/msg/String") == (
-        "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18")
+        "RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+    )
     assert ros.type_hash("goid_interfaces/srv/Collect").startswith("RIHS01_")
     collect = ros.get_type("goid_interfaces/srv/Collect")
     assert collect.Request.__msgtype__ == "goid_interfaces/srv/Collect_Request"

@@ -82,6 +82,7 @@ class Context:
         # Executors wait on this condition; nodes notify it when work arrives or shuts down.
         self.work_available = threading.Condition(self.lock)
         self.shutdown_requested = False
+        self.invalid_samples_skipped = 0  # no-data samples (a writer left), counted for tests
         self.nodes: list[Any] = []
         self._topics: dict[tuple[str, str], Topic] = {}
         self._readers: dict[int, ReaderEntry] = {}
@@ -147,6 +148,7 @@ class Context:
             for data, info in samples:
                 # A writer that leaves produces an invalid sample (no data): skip it.
                 if not info.valid_data:
+                    self.invalid_samples_skipped += 1
                     continue
                 try:
                     entry.on_sample(data, info)
