@@ -58,3 +58,11 @@ def test_estimate_success_with_no_episodes():
     estimate = estimate_success(np.zeros((3, 2)), np.zeros((0, 2)), np.zeros(0))
     assert np.all(np.isnan(estimate)) and estimate.shape == (3,)
     np.testing.assert_array_equal(label_goals(estimate), [U, U, U])
+
+
+def test_estimate_success_in_three_dimensions_and_signed_zero():
+    served = np.array([[0.0, 1.0, 2.0], [-0.0, 1.0, 2.5], [0.3, 0.3, 0.3]])
+    reported = np.array([[-0.0, 1.0, 2.0], [0.0, 1.0, 2.5], [0.0, 1.0, 2.5]], dtype=np.float32)
+    estimate = estimate_success(served, reported, np.array([1.0, 0.0, 1.0]))
+    np.testing.assert_allclose(estimate[:2], [1.0, 0.5])
+    assert np.isnan(estimate[2])

@@ -37,6 +37,7 @@ from goid_curriculum.curriculum.labels import (
     estimate_success,
     label_goals,
     match_episodes,
+    unmatched_episodes,
 )
 
 __all__ = [
@@ -73,4 +74,5 @@ __all__ = [
     "match_episodes",
     "read_checkpoint",
     "select_distant",
+    "unmatched_episodes",
 ]

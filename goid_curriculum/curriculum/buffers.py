@@ -29,8 +29,11 @@ def as_goal_array(goals: np.ndarray, goal_dim: int, what: str = "goals") -> np.n
 
 def pairwise_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Euclidean distances (len(a), len(b)) between two goal arrays."""
-    diff = a[:, None, :] - b[None, :, :]
-    return np.sqrt(np.sum(diff * diff, axis=-1))
+    # One component at a time: (N, M) temporaries, no slow reduction over a short last axis.
+    squared = np.zeros((len(a), len(b)))
+    for d in range(a.shape[1]):
+        squared += (a[:, d, None] - b[None, :, d]) ** 2
+    return np.sqrt(squared)
 
 
 def select_distant(

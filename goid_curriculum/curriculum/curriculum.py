@@ -42,7 +42,7 @@ from goid_curriculum.curriculum.labels import (
     SOURCE_GOID,
     estimate_success,
     label_goals,
-    match_episodes,
+    unmatched_episodes,
 )
 
 CHECKPOINT_FORMAT = "goid_curriculum.curriculum.v1"
@@ -353,7 +353,7 @@ class Curriculum:
             raise CurriculumInputError(f"report success has shape {success.shape}, expected ({len(goals)},)")
         if not np.all(np.isfinite(success)) or np.any((success < 0) | (success > 1)):
             raise CurriculumInputError("report success must be finite and in [0, 1]")
-        unmatched = ~match_episodes(self._served_goals, goals, self.config.match_tolerance).any(axis=0)
+        unmatched = unmatched_episodes(self._served_goals, goals, self.config.match_tolerance)
         if np.any(unmatched):
             first = goals[np.flatnonzero(unmatched)[0]]
             raise CurriculumInputError(

@@ -52,17 +52,24 @@ def match_episodes(
     Exact duplicates among the served goals (the easy buffer is sampled with replacement) all match
     the same episodes, so they share one estimate.
     """
-    goals_served = np.asarray(goals_served, dtype=np.float64)
-    episode_goals = np.asarray(episode_goals, dtype=np.float64)
-    if goals_served.ndim != 2 or episode_goals.ndim != 2 or goals_served.shape[1] != episode_goals.shape[1]:
-        raise ValueError(
-            f"goal arrays must be (N, D) and (E, D), got {goals_served.shape} and {episode_goals.shape}"
-        )
+    goals_served, episode_goals = _checked_pair(goals_served, episode_goals)
     matched = np.ones((len(goals_served), len(episode_goals)), dtype=bool)
     # One component at a time keeps the temporaries (N, E) instead of (N, E, D).
     for d in range(goals_served.shape[1]):
         matched &= np.abs(goals_served[:, d, None] - episode_goals[None, :, d]) <= tolerance
     return matched
+
+
+def unmatched_episodes(
+    goals_served: np.ndarray, episode_goals: np.ndarray, tolerance: float = DEFAULT_MATCH_TOLERANCE
+) -> np.ndarray:
+    """Boolean (E,): episodes whose goal matches no served goal (neither in float32 nor within tolerance)."""
+    goals_served, episode_goals = _checked_pair(goals_served, episode_goals)
+    _, episode_ids, exact = _float32_ids(goals_served, episode_goals)
+    unmatched = ~exact
+    if np.any(unmatched):
+        unmatched[unmatched] = ~match_episodes(goals_served, episode_goals[unmatched], tolerance).any(axis=0)
+    return unmatched
 
 
 def estimate_success(
@@ -71,14 +78,51 @@ def estimate_success(
     episode_success: np.ndarray,
     tolerance: float = DEFAULT_MATCH_TOLERANCE,
 ) -> np.ndarray:
-    """Mean success (N,) of the episodes conditioned on each served goal; NaN where there were none."""
+    """Mean success (N,) of the episodes conditioned on each served goal; NaN where there were none.
+
+    An episode counts for the served goals equal to its goal in float32 (the precision goals travel
+    in); one that equals none counts for the served goals within `tolerance` (max-norm).
+    """
+    goals_served, episode_goals = _checked_pair(goals_served, episode_goals)
     episode_success = np.asarray(episode_success, dtype=np.float64)
-    if episode_success.shape != (np.shape(episode_goals)[0],):
-        raise ValueError(
-            f"episode_success must be ({np.shape(episode_goals)[0]},), got {episode_success.shape}"
-        )
-    matched = match_episodes(goals_served, episode_goals, tolerance)
-    counts = matched.sum(axis=1)
-    totals = matched.astype(np.float64) @ episode_success
+    if episode_success.shape != (len(episode_goals),):
+        raise ValueError(f"episode_success must be ({len(episode_goals)},), got {episode_success.shape}")
+    served_ids, episode_ids, exact = _float32_ids(goals_served, episode_goals)
+    size = len(goals_served) + len(episode_goals)
+    counts = np.bincount(episode_ids[exact], minlength=size)[served_ids].astype(np.float64)
+    totals = np.bincount(episode_ids[exact], weights=episode_success[exact], minlength=size)[served_ids]
+    totals = totals.astype(np.float64)  # bincount of nothing is int64
+    if not np.all(exact):
+        near = match_episodes(goals_served, episode_goals[~exact], tolerance)
+        counts += near.sum(axis=1)
+        totals += near.astype(np.float64) @ episode_success[~exact]
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(counts > 0, totals / np.maximum(counts, 1), np.nan)
+
+
+def _checked_pair(goals_served: np.ndarray, episode_goals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    goals_served = np.asarray(goals_served, dtype=np.float64)
+    episode_goals = np.asarray(episode_goals, dtype=np.float64)
+    if goals_served.ndim != 2 or episode_goals.ndim != 2 or goals_served.shape[1] != episode_goals.shape[1]:
+        raise ValueError(
+            f"goal arrays must be (N, D) and (E, D), got {goals_served.shape} and {episode_goals.shape}"
+        )
+    return goals_served, episode_goals
+
+
+def _float32_ids(
+    goals_served: np.ndarray, episode_goals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Ids (N,), (E,) of the goals' float32 values in one id space; mask (E,) of exact matches."""
+    # + 0.0 turns -0.0 into 0.0, so equal floats have equal bits.
+    bits = (np.concatenate([goals_served, episode_goals]).astype(np.float32) + np.float32(0.0)).view(np.int32)
+    order = np.lexsort(bits.T[::-1])
+    ordered = bits[order]
+    starts = np.ones(len(ordered), dtype=bool)
+    starts[1:] = np.any(ordered[1:] != ordered[:-1], axis=1)
+    ids = np.empty(len(ordered), dtype=np.int64)
+    ids[order] = np.cumsum(starts) - 1
+    served_ids, episode_ids = ids[: len(goals_served)], ids[len(goals_served) :]
+    is_served = np.zeros(len(ids), dtype=bool)
+    is_served[served_ids] = True
+    return served_ids, episode_ids, is_served[episode_ids]
