@@ -1,0 +1,131 @@
+"""--ros-args parsing, params files, parameter types and validation, remapping, discovery config."""
+
+import pytest
+
+from goid_curriculum import ros
+from goid_curriculum.ros import config
+from goid_curriculum.ros.arguments import parse_ros_args
+
+PARAMS_YAML = """
+/curriculum:
+  ros__parameters:
+    batch_size: 32
+    success_min: 0.2
+    generator: goalgan
+    buffer:
+      max_size: 100
+/**:
+  ros__parameters:
+    seed: 9
+other_node:
+  ros__parameters:
+    batch_size: 1
+"""
+
+
+def test_init_splits_ros_args_from_program_args():
+    ros_args, rest = parse_ros_args(
+        ["prog", "--env", "x", "--ros-args", "-p", "a:=1", "-r", "__ns:=/sim", "--", "--iterations", "3"]
+    )
+    assert rest == ["prog", "--env", "x", "--iterations", "3"]
+    assert ros_args.parameters == [(None, "a", 1)]
+    assert ros_args.remaps == [(None, "__ns", "/sim")]
+
+
+def test_params_file_and_command_line_overrides(ros_env, tmp_path):
+    params = tmp_path / "params.yaml"
+    params.write_text(PARAMS_YAML)
+    rest = ros.init(
+        [
+            "goid",
+            "--ros-args",
+            "--params-file",
+            str(params),
+            "-p",
+            "success_min:=0.3",
+            "-p",
+            "name:=[1, 2]",
+            "--",
+            "train",
+        ]
+    )
+    assert rest == ["goid", "train"]
+    node = ros.Node("curriculum")
+    assert node.declare_parameter("batch_size", 64, description="goals per batch").value == 32
+    assert node.declare_parameter("success_min", 0.1).value == 0.3  # -p wins over the file
+    assert node.declare_parameter("generator", "perturbation").value == "goalgan"
+    assert node.declare_parameter("buffer.max_size", 300).value == 100  # nested keys are dotted
+    assert node.declare_parameter("seed", 0).value == 9  # /** applies to every node
+    assert node.declare_parameter("untouched", 1.5).value == 1.5
+    assert node.get_parameter("batch_size").value == 32
+    other = ros.Node("other_node")
+    assert other.declare_parameter("batch_size", 64).value == 1
+
+
+def test_wrong_type_and_validator_rejections(ros_env):
+    ros.init(["x", "--ros-args", "-p", "batch_size:=abc", "-p", "rate:=0", "-p", "ratio:=2"])
+    node = ros.Node("learner")
+    with pytest.raises(ros.ParameterError, match=r"'batch_size'.*integer.*string 'abc'.*-p batch_size:=abc"):
+        node.declare_parameter("batch_size", 64)
+    with pytest.raises(ros.ParameterError, match="'rate'.*must be > 0"):
+        node.declare_parameter("rate", 10, validator=lambda v: v > 0 or "must be > 0")
+    assert node.declare_parameter("ratio", 0.5).value == 2.0  # an int is a fine double
+    results = node.set_parameters([ros.Parameter("ratio", "high")])
+    assert not results[0].successful and "double" in results[0].reason
+    with pytest.raises(ros.ParameterError, match="not declared"):
+        node.get_parameter("missing")
+
+
+def test_node_and_namespace_remapping(ros_env):
+    ros.init(["x", "--ros-args", "-r", "__ns:=/robot", "-r", "worker:__node:=sim_0", "-r", "/chatter:=/talk"])
+    node = ros.Node("worker")
+    assert node.get_fully_qualified_name() == "/robot/sim_0"
+    assert node.resolve_name("goals") == "/robot/goals"
+    assert node.resolve_name("~/stats") == "/robot/sim_0/stats"
+    assert node.resolve_name("/chatter") == "/talk"
+    local = ros.Node("plain", cli_args=["--ros-args", "-r", "__ns:=/other"])
+    assert local.get_namespace() == "/other"
+    assert node.get_logger().name == "robot.sim_0"
+
+
+def test_discovery_environment_to_cyclone_config():
+    assert config.domain_id({}) == 0 and config.domain_id({"ROS_DOMAIN_ID": "42"}) == 42
+    with pytest.raises(ValueError):
+        config.domain_id({"ROS_DOMAIN_ID": "300"})
+    assert config.discovery_range({"ROS_LOCALHOST_ONLY": "1"}) == "LOCALHOST"
+    localhost = config.cyclone_config({"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"})
+    assert (
+        "<AllowMulticast>false</AllowMulticast>" in localhost and '<Peer address="localhost"/>' in localhost
+    )
+    subnet = config.cyclone_config({})
+    assert "AllowMulticast" not in subnet and "<MaxMessageSize>65000B</MaxMessageSize>" in subnet
+    peers = config.cyclone_config({"ROS_STATIC_PEERS": "10.0.0.2;host.example"})
+    assert '<Peer address="10.0.0.2"/>' in peers and '<Peer address="host.example"/>' in peers
+    user = config.cyclone_config({"CYCLONEDDS_URI": "file:///etc/cyclone.xml"})
+    assert user.endswith(",file:///etc/cyclone.xml")  # the user's own configuration comes last and wins
+    env = ros.loopback_env(7)
+    assert env["ROS_DOMAIN_ID"] == "7" and '<NetworkInterface name="lo"/>' in env["CYCLONEDDS_URI"]
+    assert "<AllowMulticast>false</AllowMulticast>" in env["CYCLONEDDS_URI"]
+
+
+def test_logger_writes_stderr_and_rosout(ros_env, capsys):
+    ros.init([])
+    node = ros.Node("chatty")
+    lines = []
+    listener = ros.Node("rosout_listener")
+    listener.create_subscription(
+        ros.get_type("rcl_interfaces/msg/Log"), "/rosout", lines.append, ros.qos.ROSOUT
+    )
+    node.get_logger().info("hello rosout")
+    node.get_logger().debug("hidden at INFO")
+    assert "[INFO]" in capsys.readouterr().err
+    import time
+
+    deadline = time.monotonic() + 5.0
+    while not any(line.msg == "hello rosout" for line in lines) and time.monotonic() < deadline:
+        ros.spin_once(listener, timeout_sec=0.2)
+    (line,) = [line for line in lines if line.msg == "hello rosout"]
+    assert (
+        line.level == 20 and line.name == "chatty" and line.function == "test_logger_writes_stderr_and_rosout"
+    )
+    assert not any(line.msg == "hidden at INFO" for line in lines)
