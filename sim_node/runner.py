@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import threading
 from collections.abc import Callable, Iterator
 from typing import NamedTuple
 
@@ -53,15 +54,29 @@ class Outcomes(NamedTuple):
     lengths: np.ndarray  # (episodes,) uint32
 
 
+# torch's thread count is per process: sim nodes collecting at once in one process (`goid train`
+# with several namespaces) share one saved value, restored when the last of them finishes.
+_torch_threads_lock = threading.Lock()
+_torch_threads_users = 0
+_torch_threads_saved = 0
+
+
 @contextlib.contextmanager
 def torch_threads(count: int) -> Iterator[None]:
     """Run the block with `count` torch threads (a second thread only slows small batches down)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(count)
+    global _torch_threads_users, _torch_threads_saved
+    with _torch_threads_lock:
+        if _torch_threads_users == 0:
+            _torch_threads_saved = torch.get_num_threads()
+            torch.set_num_threads(count)
+        _torch_threads_users += 1
     try:
         yield
     finally:
-        torch.set_num_threads(previous)
+        with _torch_threads_lock:
+            _torch_threads_users -= 1
+            if _torch_threads_users == 0:
+                torch.set_num_threads(_torch_threads_saved)
 
 
 def check_goals(env: BatchedEnv, goals: np.ndarray) -> np.ndarray:
