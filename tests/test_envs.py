@@ -206,3 +206,14 @@ def test_batched_rollout_equals_plain_mj_step(name):
                     np.testing.assert_array_equal(batched[t, b], state)
                 else:
                     np.testing.assert_allclose(batched[t, b], state, rtol=0, atol=1e-6)
+
+
+def test_ant_touches_maze_walls():
+    task = make_task("maze_ant")
+    model = mujoco.MjModel.from_xml_string(task.xml)
+    data = mujoco.MjData(model)
+    data.qpos[0:3] = (-2.0, 2.8, 0.55)  # torso 0.2 m from the top wall's face at y = 3
+    mujoco.mj_forward(model, data)
+    names = {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, int(g))
+             for c in data.contact[: data.ncon] for g in (c.geom1, c.geom2)}
+    assert any(name.startswith("wall_") for name in names), names
