@@ -10,8 +10,12 @@ Integrators and timesteps (DESIGN §5 asks us to say which and why):
 - point mass: Euler, timestep 0.02 s, frame skip 5 (control at 10 Hz). The only forces are the motor,
   joint damping (which MuJoCo's Euler integrates implicitly) and wall contacts, so nothing needs more.
 - ant: implicitfast, timestep 0.01 s, frame skip 5 (control at 20 Hz, Gymnasium's Ant values). The
-  Gymnasium ant uses RK4; implicitfast is MuJoCo's recommended integrator, about 3-4x cheaper per
-  step here, and keeps the standing and randomly-actuated ant stable (tests/test_envs.py).
+  Gymnasium ant uses RK4; implicitfast is MuJoCo's recommended integrator, 3-5x cheaper per step
+  here, and keeps the standing and randomly-actuated ant stable (tests/test_envs.py). It is not the
+  same dynamics: under N(0, 1) actions (the initial policy) free-ant episodes end by the torso
+  jumping above 1.0 m after 30 control steps on average, against 48 with RK4 and 42 with
+  implicitfast at 0.005 s (measured over 64 envs x 300 steps). For this model implicitfast and
+  Euler compute the same thing (no velocity-dependent forces besides joint damping).
 """
 
 from __future__ import annotations
