@@ -83,13 +83,24 @@ class Player:
         self.published = 0
 
     def wait_for_subscribers(self, timeout_s: float) -> bool:
-        """Wait until every publisher has a matched subscriber, at most `timeout_s`; True if all do."""
+        """Wait up to `timeout_s` until every volatile topic has a subscriber; True if they all do.
+
+        Latched (transient_local) topics need not wait: a subscriber that joins later still gets
+        their last messages. With only latched topics, one subscriber on any of them suffices.
+        """
+        volatile = [pub for topic, pub in self.publishers.items() if not self.qos[topic].latched]
         deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            if all(pub.get_subscription_count() for pub in self.publishers.values()):
-                return True
+
+        def matched() -> bool:
+            if volatile:
+                return all(pub.get_subscription_count() for pub in volatile)
+            return any(pub.get_subscription_count() for pub in self.publishers.values())
+
+        while not matched():
+            if time.monotonic() >= deadline:
+                return False
             time.sleep(0.01)
-        return all(pub.get_subscription_count() for pub in self.publishers.values())
+        return True
 
     def play(self, keep_going: Callable[[], bool] = lambda: True) -> int:
         """Publish every selected message on time (once, or until `keep_going()` is False with loop)."""
