@@ -1,0 +1,516 @@
+"""curriculum_node: the GOID curriculum on the ROS graph (DESIGN §3), a thin shell around `Curriculum`.
+
+- service `/curriculum/request_goals` (RequestGoals): closes iteration i - 1 (labels it from the
+  episode reports, or from `/sim/evaluate` rollouts with `labeling: rollouts`; updates the buffers;
+  every `coverage_every` iterations evaluates coverage), publishes, then serves iteration i's goals.
+  At iteration 1 a non-empty `visited` cloud bootstraps the buffers (appendix A: subsample, label
+  with `/sim/evaluate` rollouts of the current policy, fill).
+- subscription `/curriculum/reports` (PointCloud2: goal dims, success, iteration; reliable, keep_all).
+- service `/curriculum/checkpoint` (Checkpoint): save / restore the whole curriculum state.
+- latched topics (transient_local, depth 1): `/curriculum/goals` (goal dims, source, iteration),
+  `/curriculum/labels` (goal dims, success, label), `/curriculum/goid_buffer`,
+  `/curriculum/easy_buffer`, `/curriculum/markers` (green easy / blue GOID / red hard, frame map),
+  `/curriculum/coverage_map` (goal dims, success); `/curriculum/stats` (DiagnosticArray, default QoS).
+
+Bad input gets ok=false (services) or a logged warning (reports) with a one-line reason; the
+curriculum's state stays untouched. Reports that arrive after their iteration was closed are dropped
+with a warning (and counted in the stats as `reports/rejected`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from goid_curriculum import ros
+from goid_curriculum.curriculum import (
+    GENERATORS,
+    LABEL_EASY,
+    LABEL_GOID,
+    LABEL_HARD,
+    MAX_GOALS_PER_REQUEST,
+    Curriculum,
+    CurriculumConfig,
+    CurriculumInputError,
+    GoalSpace,
+    coverage,
+)
+from goid_curriculum.pointcloud import cloud_to_goals, goals_to_cloud
+from goid_curriculum.ros.arguments import parse_ros_args
+from sim_node.tasks import TASKS, make_task
+
+NODE_NAME = "curriculum"
+FRAME_ID = "map"
+CHECKPOINT_FILE = "curriculum.safetensors"
+# RGBA of the label markers: easy green, GOID blue, hard red.
+MARKER_COLORS = {LABEL_EASY: (0.1, 0.8, 0.1), LABEL_GOID: (0.1, 0.3, 1.0), LABEL_HARD: (0.9, 0.1, 0.1)}
+MARKER_NAMESPACES = {LABEL_EASY: "easy", LABEL_GOID: "goid", LABEL_HARD: "hard"}
+
+
+def _param(default: Any, description: str, validator: Any = None) -> Any:
+    """A dataclass field that is also a ROS parameter with a description and a validator."""
+    return field(default=default, metadata={"description": description, "validator": validator})
+
+
+def _probability(v: float) -> bool | str:
+    return 0.0 <= v <= 1.0 or "must be in [0, 1]"
+
+
+def _positive(v: float) -> bool | str:
+    return v > 0 or "must be > 0"
+
+
+def _non_negative(v: float) -> bool | str:
+    return v >= 0 or "must be >= 0"
+
+
+@dataclass(frozen=True)
+class CurriculumParameters:
+    """The node's parameters (appendix A defaults), read once at start."""
+
+    env: str = _param(
+        "point_mass_multipath",
+        f"task whose goal space to use: {', '.join(sorted(TASKS))}",
+        lambda v: v in TASKS or f"unknown env; known: {', '.join(sorted(TASKS))}",
+    )
+    generator: str = _param(
+        "perturbation",
+        f"goal generator: {', '.join(sorted(GENERATORS))}",
+        lambda v: v in GENERATORS or f"unknown generator; known: {', '.join(sorted(GENERATORS))}",
+    )
+    labeling: str = _param(
+        "training",
+        "success estimates from the training episodes (training, the paper's "
+        "rollouts:False) or from separate /sim/evaluate rollouts (rollouts)",
+        lambda v: v in ("training", "rollouts") or "must be training or rollouts",
+    )
+    num_goid: int = _param(
+        200, "GOID-generator goals per iteration (paper: 200; each request gives its count)", _positive
+    )
+    num_easy: int = _param(
+        100, "easy-buffer goals per iteration (paper: 100; each request gives its count)", _non_negative
+    )
+    max_size: int = _param(300, "GOID buffer capacity (Algorithm 1)", _positive)
+    max_new: int = _param(
+        30, "at most this many GOID buffer insertions per iteration (Algorithm 1)", _positive
+    )
+    min_distance: float = _param(
+        0.0, "minimum distance between goals of a buffer; 0: the env's success radius (paper)", _non_negative
+    )
+    noise_variance: float = _param(
+        0.5, "variance per component of the Gaussian perturbation (Algorithm 2)", _non_negative
+    )
+    success_min: float = _param(
+        0.1, "success probability below which a goal is hard (discarded)", _probability
+    )
+    success_max: float = _param(0.9, "success probability above which a goal is easy", _probability)
+    eviction: str = _param(
+        "uniform",
+        "GOID buffer eviction: uniform (appendix B) or fifo (section 3.1)",
+        lambda v: v in ("uniform", "fifo") or "must be uniform or fifo",
+    )
+    rollouts_per_goal: int = _param(4, "rollouts per goal for rollouts labeling and the bootstrap", _positive)
+    bootstrap_goals: int = _param(200, "visited states subsampled and labelled at the bootstrap", _positive)
+    coverage_every: int = _param(
+        5, "evaluate coverage after every this many iterations; 0: never", _non_negative
+    )
+    coverage_rollouts: int = _param(3, "rollouts per coverage grid goal", _positive)
+    coverage_spacing: float = _param(0.5, "coverage grid spacing in m", _positive)
+    easy_max_size: int = _param(0, "easy buffer cap; 0: unbounded (the paper's list)", _non_negative)
+    gan_train_iterations: int = _param(
+        250, "GoalGAN: LSGAN training iterations per curriculum step", _non_negative
+    )
+    gan_noise_dim: int = _param(4, "GoalGAN: generator noise dimension", _positive)
+    gan_learning_rate: float = _param(1e-3, "GoalGAN: RMSProp learning rate", _positive)
+    gan_batch_size: int = _param(64, "GoalGAN: batch size", _positive)
+    gan_sample_noise_std: float = _param(
+        0.5, "GoalGAN: std (m) of the Gaussian noise on samples", _non_negative
+    )
+    seed: int = _param(0, "seed of the curriculum's random numbers", _non_negative)
+    sim_namespace: str = _param(
+        "/sim",
+        "namespace of the sim node whose evaluate service labels goals",
+        lambda v: v.startswith("/") or "must be an absolute namespace",
+    )
+    evaluate_timeout: float = _param(600.0, "seconds to wait for one /sim/evaluate call", _positive)
+    max_goals: int = _param(
+        MAX_GOALS_PER_REQUEST,
+        "largest num_goid + num_easy a request may ask for",
+        lambda v: 1 <= v <= MAX_GOALS_PER_REQUEST or f"must be in 1..{MAX_GOALS_PER_REQUEST}",
+    )
+
+    @classmethod
+    def declare(cls, node: ros.Node) -> CurriculumParameters:
+        """Declare every parameter on `node` (overrides applied) and read them into the dataclass."""
+        values = {}
+        for f in dataclasses.fields(cls):
+            parameter = node.declare_parameter(
+                f.name, f.default, description=f.metadata["description"], validator=f.metadata["validator"]
+            )
+            values[f.name] = parameter.value
+        return cls(**values)
+
+    def curriculum_config(self) -> CurriculumConfig:
+        """The pure curriculum's config from these parameters."""
+        return CurriculumConfig(
+            num_goid=self.num_goid,
+            num_easy=self.num_easy,
+            max_size=self.max_size,
+            max_new=self.max_new,
+            min_distance=self.min_distance or None,
+            noise_variance=self.noise_variance,
+            success_min=self.success_min,
+            success_max=self.success_max,
+            eviction=self.eviction,
+            labeling=self.labeling,
+            rollouts_per_goal=self.rollouts_per_goal,
+            bootstrap_goals=self.bootstrap_goals,
+            generator=self.generator,
+            coverage_rollouts=self.coverage_rollouts,
+            coverage_spacing=self.coverage_spacing,
+            easy_max_size=self.easy_max_size,
+            gan_noise_dim=self.gan_noise_dim,
+            gan_learning_rate=self.gan_learning_rate,
+            gan_batch_size=self.gan_batch_size,
+            gan_train_iterations=self.gan_train_iterations,
+            gan_sample_noise_std=self.gan_sample_noise_std,
+            seed=self.seed,
+        )
+
+
+class EvaluateError(RuntimeError):
+    """/sim/evaluate did not give success values (absent, timed out, or ok=false)."""
+
+
+class CurriculumNode(ros.Node):
+    """The curriculum node: owns one `Curriculum` and serves goal requests with it."""
+
+    def __init__(
+        self,
+        name: str = NODE_NAME,
+        namespace: str | None = None,
+        cli_args: list[str] | None = None,
+        parameter_overrides: dict[str, Any] | None = None,
+    ):
+        super().__init__(
+            name, namespace=namespace, cli_args=cli_args, parameter_overrides=parameter_overrides
+        )
+        try:
+            self.params = CurriculumParameters.declare(self)
+            if self.params.success_min > self.params.success_max:
+                raise ValueError(
+                    f"success_min {self.params.success_min} > success_max {self.params.success_max}"
+                )
+        except Exception:
+            super().destroy_node()  # a bad parameter must not leave a half-built node in the graph
+            raise
+        self.task = make_task(self.params.env)
+        self.space = GoalSpace(self.task.goal_low, self.task.goal_high, self.task.success_radius)
+        self.curriculum = Curriculum(self.params.curriculum_config(), self.space, self.task.is_feasible)
+        self.coverage_grid = self.task.coverage_grid(self.params.coverage_spacing)
+        self.last_coverage = float("nan")
+        self.rejected_reports = 0
+        self.evaluate_calls = 0
+        self.lock = threading.Lock()  # the curriculum is touched by the request and report callbacks
+
+        cloud_type = ros.get_type("sensor_msgs/msg/PointCloud2")
+        self.marker_type = ros.get_type("visualization_msgs/msg/Marker")
+        self.marker_array_type = ros.get_type("visualization_msgs/msg/MarkerArray")
+        self.diagnostic_array_type = ros.get_type("diagnostic_msgs/msg/DiagnosticArray")
+        self.diagnostic_status_type = ros.get_type("diagnostic_msgs/msg/DiagnosticStatus")
+        self.key_value_type = ros.get_type("diagnostic_msgs/msg/KeyValue")
+        self.point_type = ros.get_type("geometry_msgs/msg/Point")
+        self.color_type = ros.get_type("std_msgs/msg/ColorRGBA")
+        self.evaluate_type = ros.get_type("goid_interfaces/srv/Evaluate")
+
+        self.goals_pub = self.create_publisher(cloud_type, "/curriculum/goals", ros.qos.LATCHED)
+        self.labels_pub = self.create_publisher(cloud_type, "/curriculum/labels", ros.qos.LATCHED)
+        self.goid_buffer_pub = self.create_publisher(cloud_type, "/curriculum/goid_buffer", ros.qos.LATCHED)
+        self.easy_buffer_pub = self.create_publisher(cloud_type, "/curriculum/easy_buffer", ros.qos.LATCHED)
+        self.coverage_pub = self.create_publisher(cloud_type, "/curriculum/coverage_map", ros.qos.LATCHED)
+        self.markers_pub = self.create_publisher(
+            self.marker_array_type, "/curriculum/markers", ros.qos.LATCHED
+        )
+        self.stats_pub = self.create_publisher(
+            self.diagnostic_array_type, "/curriculum/stats", ros.qos.DEFAULT
+        )
+        reports_qos = ros.QoSProfile(
+            depth=1, reliability=ros.ReliabilityPolicy.RELIABLE, history=ros.HistoryPolicy.KEEP_ALL
+        )
+        self.create_subscription(cloud_type, "/curriculum/reports", self.on_reports, reports_qos)
+        self.evaluate_client = self.create_client(self.evaluate_type, f"{self.params.sim_namespace}/evaluate")
+        self.create_service(
+            ros.get_type("goid_interfaces/srv/RequestGoals"),
+            "/curriculum/request_goals",
+            self.on_request_goals,
+        )
+        self.create_service(
+            ros.get_type("goid_interfaces/srv/Checkpoint"), "/curriculum/checkpoint", self.on_checkpoint
+        )
+        self.get_logger().info(
+            f"{self.task.name}: generator {self.params.generator}, labeling {self.params.labeling}, "
+            f"min_distance {self.curriculum.min_distance:g}, coverage grid {len(self.coverage_grid)} goals"
+        )
+
+    # -- callbacks ---------------------------------------------------------------------------------
+
+    def on_reports(self, msg: Any) -> None:
+        """Episode outcomes: goal dims, success, iteration; bad or late ones are logged and dropped."""
+        try:
+            goals, attributes = cloud_to_goals(msg)
+            if "success" not in attributes or "iteration" not in attributes:
+                raise CurriculumInputError("reports need success and iteration fields")
+            iterations = attributes["iteration"]
+            if not np.all(np.isfinite(iterations)):
+                raise CurriculumInputError("report iteration values are not finite")
+        except (ValueError, CurriculumInputError) as error:
+            self.rejected_reports += 1
+            self.get_logger().warning(f"/curriculum/reports: {error}")
+            return
+        with self.lock:
+            for iteration in np.unique(iterations):
+                rows = iterations == iteration
+                try:
+                    self.curriculum.add_reports(int(iteration), goals[rows], attributes["success"][rows])
+                except CurriculumInputError as error:
+                    self.rejected_reports += int(rows.sum())
+                    self.get_logger().warning(f"/curriculum/reports: {error}")
+
+    def on_request_goals(self, request: Any, response: Any) -> Any:
+        """Close the previous iteration, publish, and serve this iteration's goals."""
+        iteration = int(request.iteration)
+        response.iteration = iteration
+        num_goid, num_easy = int(request.num_goid), int(request.num_easy)
+        try:
+            if not 1 <= num_goid + num_easy <= self.params.max_goals:
+                raise CurriculumInputError(
+                    f"num_goid {num_goid} + num_easy {num_easy} must be in 1..{self.params.max_goals}"
+                )
+            visited = self.cloud_goals(request.visited, "visited")
+            with self.lock:
+                closing = self.curriculum.iteration
+                if iteration != closing + 1:
+                    raise CurriculumInputError(f"iteration {iteration} requested, expected {closing + 1}")
+                if iteration == 1 and len(visited) and not self.curriculum.bootstrapped:
+                    self.curriculum.bootstrap(visited, self.evaluate_success)
+                success_of = self.evaluate_success if self.params.labeling == "rollouts" else None
+                goals, source = self.curriculum.request_goals(
+                    iteration, num_goid, num_easy, visited if len(visited) else None, success_of
+                )
+        except (CurriculumInputError, EvaluateError) as error:
+            reason = f"request_goals: {str(error).splitlines()[0]}"
+            self.get_logger().warning(reason)
+            response.ok, response.error = False, reason
+            return response
+        if closing >= 1 and self.params.coverage_every and closing % self.params.coverage_every == 0:
+            self.evaluate_coverage(closing)
+        self.publish_state(iteration, goals, source)
+        response.goals = self.goals_cloud(goals, source=source, iteration=np.full(len(goals), iteration))
+        response.ok, response.error = True, ""
+        return response
+
+    def on_checkpoint(self, request: Any, response: Any) -> Any:
+        """Save (restore=false) or restore the curriculum state at `path` (a directory gets our file name)."""
+        path = str(request.path)
+        if not path:
+            response.ok, response.error = False, "checkpoint: empty path"
+            return response
+        if os.path.isdir(path):
+            path = os.path.join(path, CHECKPOINT_FILE)
+        try:
+            with self.lock:
+                if request.restore:
+                    extra = self.curriculum.load_checkpoint(path)
+                    response.iteration = int(extra.get("iteration", self.curriculum.iteration))
+                else:
+                    self.curriculum.save_checkpoint(
+                        path, extra_metadata={"iteration": str(int(request.iteration))}
+                    )
+                    response.iteration = int(request.iteration)
+        except (CurriculumInputError, OSError) as error:
+            reason = f"checkpoint: {str(error).splitlines()[0]}"
+            self.get_logger().warning(reason)
+            response.ok, response.error = False, reason
+            return response
+        self.get_logger().info(f"checkpoint {'restored from' if request.restore else 'saved to'} {path}")
+        if request.restore:
+            goals, source = self.curriculum.served
+            self.publish_state(self.curriculum.iteration, goals, source)
+        response.ok, response.error = True, ""
+        return response
+
+    # -- the sim -----------------------------------------------------------------------------------
+
+    def evaluate_success(self, goals: np.ndarray, rollouts: int | None = None) -> np.ndarray:
+        """Success per goal from /sim/evaluate with the latest policy; EvaluateError if it fails."""
+        rollouts = self.params.rollouts_per_goal if rollouts is None else rollouts
+        name = f"{self.params.sim_namespace}/evaluate"
+        if not self.evaluate_client.wait_for_service(timeout_sec=5.0):
+            raise EvaluateError(f"{name} is not available")
+        # A seed per call, not from the curriculum's RNG: a failed call must leave its state as it was.
+        self.evaluate_calls += 1
+        request = self.evaluate_type.Request(
+            goals=self.goals_cloud(goals),
+            rollouts_per_goal=rollouts,
+            seed=(self.params.seed * 1_000_003 + self.evaluate_calls) % 2**32,
+        )
+        try:
+            response = self.evaluate_client.call(request, timeout_sec=self.params.evaluate_timeout)
+        except ros.ServiceTimeout as error:
+            raise EvaluateError(f"{name}: {error}") from None
+        if not response.ok:
+            raise EvaluateError(f"{name} refused: {response.error}")
+        success = np.asarray(response.success, dtype=np.float64)
+        if success.shape != (len(goals),):
+            raise EvaluateError(f"{name} returned {success.size} values for {len(goals)} goals")
+        return success
+
+    def evaluate_coverage(self, iteration: int) -> None:
+        """Coverage over the env's grid (coverage_rollouts each); publish the map; warn on failure."""
+        try:
+            success = self.evaluate_success(self.coverage_grid, self.params.coverage_rollouts)
+            self.last_coverage = coverage(np.clip(success, 0.0, 1.0))
+        except (EvaluateError, ValueError) as error:
+            self.get_logger().warning(f"coverage after iteration {iteration}: {error}")
+            return
+        self.coverage_pub.publish(self.goals_cloud(self.coverage_grid, success=success))
+        self.get_logger().info(f"coverage after iteration {iteration}: {self.last_coverage:.3f}")
+
+    # -- publishing --------------------------------------------------------------------------------
+
+    def publish_state(self, iteration: int, goals: np.ndarray, source: np.ndarray) -> None:
+        """Labels, both buffers, markers, served goals and stats."""
+        labelled, success, labels = self.curriculum.last_labeling
+        self.labels_pub.publish(self.goals_cloud(labelled, success=success, label=labels))
+        self.goid_buffer_pub.publish(self.goals_cloud(self.curriculum.goid_goals))
+        self.easy_buffer_pub.publish(self.goals_cloud(self.curriculum.easy_goals))
+        self.markers_pub.publish(self.markers(labelled, labels))
+        self.goals_pub.publish(
+            self.goals_cloud(goals, source=source, iteration=np.full(len(goals), iteration))
+        )
+        self.stats_pub.publish(self.stats_message())
+
+    def goals_cloud(self, goals: np.ndarray, **attributes: np.ndarray) -> Any:
+        """A PointCloud2 of goals with float32 attribute fields, frame map, stamped now."""
+        goals = np.asarray(goals, dtype=np.float64).reshape(-1, self.space.goal_dim)
+        return goals_to_cloud(goals, attributes=attributes, frame_id=FRAME_ID, stamp=time.time_ns())
+
+    def cloud_goals(self, cloud: Any, what: str) -> np.ndarray:
+        """(N, goal_dim) goals of a cloud (empty allowed), or CurriculumInputError."""
+        if int(cloud.width) * int(cloud.height) == 0:
+            return np.zeros((0, self.space.goal_dim))
+        try:
+            goals, _ = cloud_to_goals(cloud)
+        except ValueError as error:
+            raise CurriculumInputError(f"{what}: {error}") from None
+        if goals.shape[1] != self.space.goal_dim:
+            raise CurriculumInputError(
+                f"{what} goals have {goals.shape[1]} dimensions, {self.task.name} has {self.space.goal_dim}"
+            )
+        if not np.all(np.isfinite(goals)):
+            raise CurriculumInputError(f"{what} goals contain NaN or infinite values")
+        return goals.astype(np.float64)
+
+    def markers(self, goals: np.ndarray, labels: np.ndarray) -> Any:
+        """One SPHERE_LIST marker per label (easy green, GOID blue, hard red), frame map."""
+        now = time.time_ns()
+        markers = []
+        for index, (label, namespace) in enumerate(MARKER_NAMESPACES.items()):
+            marker = self.marker_type(
+                ns=namespace, id=index, type=self.marker_type.SPHERE_LIST, action=self.marker_type.ADD
+            )
+            marker.header.frame_id = FRAME_ID
+            marker.header.stamp.sec, marker.header.stamp.nanosec = divmod(now, 1_000_000_000)
+            marker.pose.orientation.w = 1.0
+            size = 2 * self.space.success_radius / 3
+            marker.scale.x = marker.scale.y = marker.scale.z = size
+            red, green, blue = MARKER_COLORS[label]
+            marker.color = self.color_type(r=red, g=green, b=blue, a=0.8)
+            marker.points = [
+                self.point_type(
+                    x=float(g[0]), y=float(g[1]) if len(g) > 1 else 0.0, z=float(g[2]) if len(g) > 2 else 0.0
+                )
+                for g in goals[labels == label]
+            ]
+            markers.append(marker)
+        return self.marker_array_type(markers=markers)
+
+    def stats_message(self) -> Any:
+        """/curriculum/stats: one DiagnosticStatus "curriculum" with every stat as a key/value."""
+        stats = self.curriculum.stats()
+        stats["coverage"] = self.last_coverage
+        stats["reports/rejected"] = float(self.rejected_reports)
+        values = [self.key_value_type(key=key, value=f"{value:g}") for key, value in stats.items()]
+        values.append(self.key_value_type(key="generator", value=self.params.generator))
+        status = self.diagnostic_status_type(
+            level=self.diagnostic_status_type.OK,
+            name="curriculum",
+            message=f"iteration {int(stats['iteration'])}",
+            hardware_id=self.task.name,
+            values=values,
+        )
+        message = self.diagnostic_array_type(status=[status])
+        message.header.stamp.sec, message.header.stamp.nanosec = divmod(time.time_ns(), 1_000_000_000)
+        return message
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """`curriculum_node --help`: every parameter as a flag, with its default and description."""
+    parser = argparse.ArgumentParser(
+        prog="curriculum_node",
+        description="GOID curriculum node of goid_curriculum: /curriculum/request_goals, "
+        "/curriculum/checkpoint, /curriculum/reports in; goals, labels, buffers, markers, coverage map "
+        "and stats out. "
+        "Flags set parameters; ROS arguments (--ros-args -p name:=value --params-file f.yaml --) "
+        "work as in any ROS 2 node.",
+        epilog="A flag overrides the same parameter given with --ros-args.",
+    )
+    for f in dataclasses.fields(CurriculumParameters):
+        kind = {"int": int, "float": float, "str": str}[str(f.type)]
+        parser.add_argument(
+            "--" + f.name.replace("_", "-"),
+            dest=f.name,
+            type=kind,
+            default=None,
+            help=f"{f.metadata['description']} (default: {f.default})",
+        )
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script `curriculum_node`: parse flags, start ROS, serve until SIGINT / SIGTERM."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        _ros_args, own_args = parse_ros_args(argv)
+    except ros.RosArgumentError as error:
+        print(f"curriculum_node: error: {error}", file=sys.stderr)
+        return 2
+    args = build_parser().parse_args(own_args)
+    overrides = {name: value for name, value in vars(args).items() if value is not None}
+    ros.init(args=argv)
+    try:
+        node = CurriculumNode(parameter_overrides=overrides)
+    except (ros.ParameterError, ValueError) as error:
+        print(f"curriculum_node: error: {error}", file=sys.stderr)
+        ros.shutdown()
+        return 2
+    try:
+        ros.spin(node)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        ros.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
