@@ -227,7 +227,8 @@ def bench_env(name: str, num_envs: int, num_envs_gym: int, nthread: int, rounds:
     print(f"  (c)  Gymnasium MujocoEnv in SyncVectorEnv     : {median['c']:10.0f} env-steps/s")
     print(f"  (c0) lean hand-written single-env loop        : {median['c0']:10.0f} env-steps/s")
     print(f"  (b)/(a)  = {ratio_ba:5.2f}  (target >= {target_ba})  {verdict_ba}")
-    print(f"  (b)/(a1) = {ratio_ba1:5.2f}")
+    print(f"  (b)/(a1) = {ratio_ba1:5.2f}   (ratios are medians of per-round ratios; of the medians: "
+          f"(b)/(a) {median['b'] / median['a']:.2f}, (b)/(c) {median['b'] / median['c']:.2f})")
     print(f"  (b)/(c)  = {ratio_bc:5.2f}  (target >= {target_bc})  {verdict_bc}")
     print(f"  (b)/(c0) = {ratio_bc0:5.2f}")
     env.close()
