@@ -200,3 +200,26 @@ def test_msgdef_and_type_hash():
     collect = ros.get_type("goid_interfaces/srv/Collect")
     assert collect.Request.__msgtype__ == "goid_interfaces/srv/Collect_Request"
     assert ros.get_type("visualization_msgs/msg/Marker").SPHERE == 2
+
+
+# RIHS01 hashes real ROS 2 Jazzy computes (rosidl) for std_srvs, as published in other projects' tests;
+# rosbags alone gets the event and service ones wrong (it hashes .msg `char` as CHAR, rosidl as uint8).
+JAZZY_STD_SRVS_HASHES = {
+    "std_srvs/srv/SetBool": "RIHS01_abe9e4bb6b41b40e6789712c00ec8871923e089af3f667a79992a428cff2da0a",
+    "std_srvs/srv/SetBool_Request": "RIHS01_c62fbb99d94e1b25e8ef9e109f9581956bb1b3361a45a4e5810c36a90d29932e",
+    "std_srvs/srv/SetBool_Response": (
+        "RIHS01_d0814e7f7b4880ab77e9c57426c7aa1562ab69f11eef8e2e968812f9cbd0b059"
+    ),
+    "std_srvs/srv/SetBool_Event": "RIHS01_3c4c20015afb4303eafd347b1d6a786f171a89c814726961a9593ef10df878cf",
+    "std_srvs/srv/Trigger": "RIHS01_eeff2cd6fa5ad9d27cdf4dec64818317839b62f212a91e6b5304b634b2062c5f",
+    "std_srvs/srv/Trigger_Request": "RIHS01_d010825374ce8918e72bfd826c82603e60f45419e932ea976f807b74a863a199",
+}
+
+
+def test_service_type_hashes_match_real_jazzy():
+    ros.register_service_definition("std_srvs/srv/SetBool", "bool data\n---\nbool success\nstring message\n")
+    ros.register_service_definition("std_srvs/srv/Trigger", "---\nbool success\nstring message\n")
+    for name, expected in JAZZY_STD_SRVS_HASHES.items():
+        assert ros.type_hash(name) == expected, name
+    trigger = ros.get_type("std_srvs/srv/Trigger")
+    assert ros.serialize(trigger.Request()) == bytes.fromhex("0001000000")

@@ -71,7 +71,15 @@ from goid_curriculum.ros.node import (
 )
 from goid_curriculum.ros.parameters import Parameter, ParameterError, ParameterType
 from goid_curriculum.ros.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from goid_curriculum.ros.typesys import Message, ServiceType, TypeNotFound, get_type, msgdef, type_hash
+from goid_curriculum.ros.typesys import (
+    Message,
+    ServiceType,
+    TypeNotFound,
+    get_type,
+    msgdef,
+    register_service_definition,
+    type_hash,
+)
 
 __all__ = [
     "Client",
@@ -109,6 +117,7 @@ __all__ = [
     "init",
     "loopback_env",
     "msgdef",
+    "register_service_definition",
     "ok",
     "qos",
     "serialize",

@@ -293,13 +293,59 @@ def msgdef(name: str) -> str:
     return typestore().generate_msgdef(normalize_name(name), ros_version=2)[0]
 
 
+def register_service_definition(name: str, text: str) -> None:
+    """Add a ``.srv`` definition (e.g. ``std_srvs/srv/Trigger``) that neither typestore holds."""
+    request_text, response_text = _split_srv(text)
+    types = {**_srv_half(request_text, f"{name}_Request"), **_srv_half(response_text, f"{name}_Response")}
+    with _lock:
+        typestore().register(types)
+        _extra_types.update(types)
+        _hash_store_cache.clear()
+        type_hash.cache_clear()
+
+
+_extra_types: dict = {}
+_hash_store_cache: list = []
+
+
+def _uint8_for_char(desc: tuple) -> tuple:
+    kind, detail = desc
+    if kind == Nodetype.BASE and detail[0] == "char":
+        return (kind, ("uint8", detail[1]))
+    if kind in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+        return (kind, (_uint8_for_char(detail[0]), detail[1]))
+    return desc
+
+
+def _hash_store():
+    """A private typestore for hashing, where ``char`` is ``uint8`` as rosidl makes it.
+
+    rosidl turns a ``.msg`` ``char`` into IDL ``uint8`` before hashing; rosbags hashes it as CHAR,
+    which gives wrong hashes for e.g. service_msgs/ServiceEventInfo (checked against real Jazzy
+    hashes of std_srvs/srv/SetBool in tests/test_ros_serialization.py).
+    """
+    with _lock:
+        if not _hash_store_cache:
+            store = get_typestore(Stores.ROS2_JAZZY)
+            dirs = interfaces_dirs()
+            types = dict(_package_types(dirs[0], "goid_interfaces")) if dirs else {}
+            types.update(_extra_types)
+            store.register(types)
+            store.fielddefs = {
+                name: (consts, [(field, _uint8_for_char(desc)) for field, desc in fields])
+                for name, (consts, fields) in store.fielddefs.items()
+            }
+            _hash_store_cache.append(store)
+        return _hash_store_cache[0]
+
+
 @cache
 def type_hash(name: str) -> str:
     """The RIHS01 type hash of a message, or of a service (request, response and event together)."""
     full = normalize_name(name)
-    if full.split("/")[1] == "srv":
+    if full.split("/")[1] == "srv" and full not in _hash_store().fielddefs:
         return _service_type_hash(full)
-    return typestore().hash_rihs01(full)
+    return _hash_store().hash_rihs01(full)
 
 
 def _service_type_hash(name: str) -> str:
@@ -308,35 +354,27 @@ def _service_type_hash(name: str) -> str:
     The service description is the message ``pkg/srv/X`` with fields ``request_message``,
     ``response_message`` and ``event_message`` (``pkg/srv/X_Event``: ``service_msgs/ServiceEventInfo
     info``, ``X_Request[<=1] request``, ``X_Response[<=1] response``). rosbags hashes messages only,
-    so the two synthetic types are registered in a private copy of the typestore.
+    so the two synthetic types are added to the private hashing typestore.
     """
-    store = get_typestore(Stores.ROS2_JAZZY)
-    dirs = interfaces_dirs()
-    if dirs:
-        store.register(_package_types(dirs[0], "goid_interfaces"))
     request, response, event = (f"{name}_Request", f"{name}_Response", f"{name}_Event")
-    store.register(
-        {
-            event: (
-                [],
-                [
-                    ("info", (Nodetype.NAME, "service_msgs/msg/ServiceEventInfo")),
-                    ("request", (Nodetype.SEQUENCE, ((Nodetype.NAME, request), 1))),
-                    ("response", (Nodetype.SEQUENCE, ((Nodetype.NAME, response), 1))),
-                ],
-            ),
-        }
-    )
-    store.register(
-        {
-            name: (
-                [],
-                [
-                    ("request_message", (Nodetype.NAME, request)),
-                    ("response_message", (Nodetype.NAME, response)),
-                    ("event_message", (Nodetype.NAME, event)),
-                ],
-            ),
-        }
-    )
+    store = _hash_store()
+    with _lock:
+        if request not in store.fielddefs:
+            raise TypeNotFound(f"unknown ROS service type {name!r}")
+        store.fielddefs[event] = (
+            [],
+            [
+                ("info", (Nodetype.NAME, "service_msgs/msg/ServiceEventInfo")),
+                ("request", (Nodetype.SEQUENCE, ((Nodetype.NAME, request), 1))),
+                ("response", (Nodetype.SEQUENCE, ((Nodetype.NAME, response), 1))),
+            ],
+        )
+        store.fielddefs[name] = (
+            [],
+            [
+                ("request_message", (Nodetype.NAME, request)),
+                ("response_message", (Nodetype.NAME, response)),
+                ("event_message", (Nodetype.NAME, event)),
+            ],
+        )
     return store.hash_rihs01(name)
