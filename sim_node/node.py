@@ -18,6 +18,7 @@ import argparse
 import dataclasses
 import sys
 import time
+import zlib
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -56,7 +57,8 @@ class SimParameters:
                            lambda v: 0 <= v <= 65536 or "must be in 0..65536")
     nthread: int = _param(0, "threads of the MuJoCo rollout pool; 0: every core this process may use",
                           lambda v: 0 <= v <= 1024 or "must be in 0..1024")
-    seed: int = _param(0, "base seed; each request's seed is combined with it",
+    seed: int = _param(0, "base seed; mixed with the node's full name (so /sim_0 and /sim_1 differ) and "
+                          "with each request's seed",
                        lambda v: v >= 0 or "must be >= 0")
     pose_rate: float = _param(10.0, "Hz of simulated time at which the watched env's pose and goal are "
                                     "published; 0 turns them off",
@@ -101,10 +103,13 @@ class SimNode(ros.Node):
             super().destroy_node()  # a bad parameter must not leave a half-built node in the graph
             raise
         self.task: Task = make_task(self.params.env)
+        # Sim nodes side by side (/sim_0, /sim_1) share the seed parameter but must not share episodes.
+        self.name_stream = zlib.crc32(self.get_fully_qualified_name().encode())
         horizon = self.params.horizon or self.task.horizon
         num_envs = self.params.num_envs or max(1, self.task.samples_per_update // horizon)
-        self.env = BatchedEnv(self.task, num_envs, nthread=self.params.nthread or None,
-                              seed=self.params.seed, horizon=horizon)
+        env_seed = int(np.random.SeedSequence([self.params.seed, self.name_stream]).generate_state(1)[0])
+        self.env = BatchedEnv(self.task, num_envs, nthread=self.params.nthread or None, seed=env_seed,
+                              horizon=horizon)
         self.control_dt = self.task.frame_skip * self.env.model.opt.timestep
         # Which (iteration, goals) the copies' running episodes belong to; None: restart next collect.
         self.episodes_key: tuple[int, bytes] | None = None
@@ -238,8 +243,9 @@ class SimNode(ros.Node):
         return np.clip(goals, low, high)
 
     def request_seed(self, request_seed: int) -> int:
-        """The node's seed and the request's, mixed into one."""
-        return int(np.random.SeedSequence([self.params.seed, request_seed]).generate_state(1)[0])
+        """The node's seed, its name and the request's seed, mixed into one."""
+        sequence = np.random.SeedSequence([self.params.seed, self.name_stream, request_seed])
+        return int(sequence.generate_state(1)[0])
 
     # -- publishing --------------------------------------------------------------------------------
 

@@ -197,3 +197,22 @@ def test_help_lists_every_parameter(capsys):
     for name in ("--env", "--num-envs", "--nthread", "--seed", "--pose-rate", "--horizon"):
         assert name in text
     assert "point_mass_multipath" in text
+
+
+def test_side_by_side_nodes_do_not_repeat_each_other(ros_env):
+    Collect = ros.get_type("goid_interfaces/srv/Collect")
+    request = Collect.Request(policy=np.frombuffer(point_mass_policy(), np.uint8), iteration=0,
+                              goals=goals_to_cloud(np.array([[1.0, 1.0], [-1.0, 3.0]])), num_samples=40,
+                              seed=9)
+    overrides = {"num_envs": 4, "nthread": 1, "horizon": 10, "pose_rate": 0.0}
+    observations = {}
+    for label, namespace in (("first", "/sim_0"), ("again", "/sim_0"), ("other", "/sim_1")):
+        node = SimNode(namespace=namespace, parameter_overrides=overrides)
+        try:
+            response = node.on_collect(request, Collect.Response())
+            assert response.ok, response.error
+            observations[label] = np.asarray(response.batch.observations)
+        finally:
+            node.destroy_node()
+    np.testing.assert_array_equal(observations["first"], observations["again"])
+    assert not np.array_equal(observations["first"], observations["other"])
