@@ -237,15 +237,21 @@ class Context:
         self._wakeup.set(True)
         if threading.current_thread() is not self._thread:
             self._thread.join(timeout=5.0)
+        # Delete children before the participant so no Python object keeps a stale DDS handle
+        # (handles could be reused by a later context's entities).
         with self.lock:
-            self._readers.clear()
-            self._topics.clear()
-            self._graph_readers.clear()
-            self._discovery_writer = None
-        participant = self.participant
-        del self._waitset, self._wakeup, self._discovery_reader
-        participant._delete(participant._ref)
-        self._domain._delete(self._domain._ref)
+            entries, self._readers = list(self._readers.values()), {}
+            topics, self._topics = list(self._topics.values()), {}
+            graph_readers, self._graph_readers = list(self._graph_readers.values()), {}
+            writer, self._discovery_writer = self._discovery_writer, None
+        self._waitset.__del__()
+        children = [entry.condition for entry in entries] + [entry.reader for entry in entries]
+        children += [self._wakeup, writer, *graph_readers, *topics]
+        for entity in children:
+            if entity is not None:
+                entity.__del__()
+        self.participant.__del__()
+        self._domain.__del__()
 
 
 def write_raw(writer: DataWriter, data: bytes | bytearray, timestamp_ns: int | None = None) -> None:
