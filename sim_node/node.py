@@ -69,7 +69,8 @@ class SimParameters:
                                            "has the same goals and iteration (else every collect restarts)")
     deterministic_evaluation: bool = _param(False, "evaluate with the policy's mean action instead of "
                                                    "sampling")
-    max_samples: int = _param(2_000_000, "largest num_samples a collect accepts",
+    max_samples: int = _param(1_000_000, "largest num_samples a collect accepts (the ant: 172 MB of "
+                                         "observations)",
                               lambda v: v > 0 or "must be > 0")
     max_episodes: int = _param(200_000, "largest goals x rollouts_per_goal an evaluate accepts",
                                lambda v: v > 0 or "must be > 0")
