@@ -1,0 +1,225 @@
+"""`goid train`, `goid launch`, `goid plot`, `goid eval`: parser → typed command → library call."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from goid_curriculum.cli.main import CliError
+from goid_curriculum.train import ENVS, LABELINGS, METHODS, TrainError, TrainOptions
+
+
+def add_run_options(parser: argparse.ArgumentParser) -> None:
+    """Options shared by `train` and `launch` (defaults None: resume keeps the stored ones)."""
+    defaults = TrainOptions()
+    parser.add_argument("--env", choices=ENVS, help=f"task (default {defaults.env})")
+    parser.add_argument("--method", choices=METHODS,
+                        help=f"goal generator: the paper's perturbation, GoalGAN, trajectory, uniform "
+                             f"(default {defaults.method})")
+    parser.add_argument("--labeling", choices=LABELINGS,
+                        help=f"success estimates from training episodes or from separate rollouts "
+                             f"(default {defaults.labeling})")
+    parser.add_argument("--iterations", type=int, help=f"outer iterations N (default {defaults.iterations})")
+    parser.add_argument("--seed", type=int, help=f"random seed (default {defaults.seed})")
+    parser.add_argument("--updates-per-iteration", type=int,
+                        help=f"TRPO updates K per outer iteration (default {defaults.updates_per_iteration})")
+    parser.add_argument("--samples-per-update", type=int,
+                        help="samples per TRPO update (default: the paper's 20,000 point mass / 100,000 ant)")
+    parser.add_argument("--num-goid", type=int, help=f"GOID goals per iteration (default {defaults.num_goid})")
+    parser.add_argument("--num-easy", type=int, help=f"easy goals per iteration (default {defaults.num_easy})")
+    parser.add_argument("--num-envs", type=int, help="environments per sim node (default: the sim's)")
+    parser.add_argument("--coverage-every", type=int,
+                        help=f"evaluate coverage every N iterations (default {defaults.coverage_every})")
+    parser.add_argument("--coverage-rollouts", type=int,
+                        help=f"rollouts per coverage goal (default {defaults.coverage_rollouts})")
+    place = parser.add_mutually_exclusive_group()
+    place.add_argument("--out", type=Path, help="new run directory, e.g. bags/NAME (default bags/<env>_<method>_s<seed>)")
+    place.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the run in RUN_DIR")
+
+
+def options_from_args(args: argparse.Namespace) -> tuple[TrainOptions, dict]:
+    """TrainOptions from the command line, and the values the user gave explicitly."""
+    given = {}
+    for name in TrainOptions.__dataclass_fields__:
+        value = getattr(args, name, None)
+        if value is not None:
+            given[name] = value
+    try:
+        return TrainOptions(**given).check(), given
+    except TrainError as error:
+        raise CliError(str(error)) from None
+
+
+class ProgressBar:
+    """A tqdm bar over outer iterations with coverage, success rate, samples/s and ETA."""
+
+    def __init__(self, total: int, initial: int) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, initial=initial, unit="it", dynamic_ncols=True,
+                        bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}] {postfix}")
+        self.coverage = float("nan")
+
+    def __call__(self, info: dict) -> None:
+        """Called by the learner after each update and iteration."""
+        if info.get("coverage") is not None and info.get("coverage") == info.get("coverage"):
+            self.coverage = float(info["coverage"])
+        iteration = int(info.get("iteration", self.bar.n))
+        self.bar.set_description(f"iteration {iteration} update {info.get('update', '-')}")
+        self.bar.set_postfix_str(
+            f"coverage {self.coverage:.2f} success {float(info.get('success_rate', float('nan'))):.2f} "
+            f"{float(info.get('samples_per_s', 0.0)):,.0f} samples/s", refresh=False)
+        if info.get("iteration_done"):
+            self.bar.update(max(0, iteration - self.bar.n))
+        else:
+            self.bar.refresh()
+
+    def close(self) -> None:
+        """Finish the bar line."""
+        self.bar.close()
+
+
+def install_stop_handlers(stop: threading.Event) -> None:
+    """Ctrl-C / SIGTERM stop the run after the current step; a second Ctrl-C is the user insisting."""
+    def handler(signum, frame):
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+        print("\nstopping: finishing the bag and keeping the last checkpoint (Ctrl-C again to force)",
+              file=sys.stderr)
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+
+
+def default_out(options: TrainOptions) -> Path:
+    """bags/<env>_<method>_<labeling>_s<seed>, numbered if taken."""
+    base = Path("bags") / f"{options.env}_{options.method}_{options.labeling}_s{options.seed}"
+    path, k = base, 1
+    while path.exists():
+        path, k = Path(f"{base}_{k}"), k + 1
+    return path
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    """Run the whole graph in this process."""
+    from goid_curriculum.train import prepare_run_dir, train
+
+    options, given = options_from_args(args)
+    out = None if args.resume else (args.out or default_out(options))
+    try:
+        run_dir, options, bag_path = prepare_run_dir(out, args.resume, options, given)
+    except TrainError as error:
+        raise CliError(str(error)) from None
+    print(f"run {run_dir}: {options.env}, {options.method}, labeling {options.labeling}, "
+          f"{options.iterations} iterations, seed {options.seed}", file=sys.stderr)
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    bar = ProgressBar(options.iterations, 0)
+    try:
+        result = train(options, run_dir, bag_path, resume=args.resume is not None, progress=bar, stop=stop)
+    finally:
+        bar.close()
+    state = "interrupted" if result.interrupted else "done"
+    print(f"{state} after iteration {result.completed_iterations}: bag {result.bag}, "
+          f"checkpoint {run_dir / 'checkpoint'}")
+    for figure in result.figures:
+        print(f"figure {figure}")
+    if result.interrupted:
+        print(f"continue with: goid train --resume {run_dir}")
+    return 130 if result.interrupted else 0
+
+
+def cmd_launch(args: argparse.Namespace) -> int:
+    """Every node as its own OS process, shut down together."""
+    from goid_curriculum.launch import launch
+
+    options, given = options_from_args(args)
+    if args.sim_nodes < 1:
+        raise CliError(f"--sim-nodes {args.sim_nodes} must be at least 1")
+    options = TrainOptions(**{**options.__dict__, "sim_nodes": args.sim_nodes})
+    out = None if args.resume else (args.out or default_out(options))
+    try:
+        return launch(options, out, args.resume, given)
+    except TrainError as error:
+        raise CliError(str(error)) from None
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    """The paper's figures from bags alone."""
+    from goid_curriculum.bag.reader import BagError
+    from goid_curriculum.run_data import write_figures
+
+    for path in args.bags:
+        if not path.exists():
+            raise CliError(f"{path} does not exist; give a run directory (bags/NAME) or a bag")
+    out = args.out or (args.bags[0] / "figures" if len(args.bags) == 1 else Path("figures"))
+    try:
+        written = write_figures(args.bags, out, iterations=args.iterations)
+    except (BagError, ValueError) as error:
+        raise CliError(str(error).splitlines()[0]) from None
+    for path in written:
+        print(path)
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    """Coverage of a policy logged in a bag."""
+    from goid_curriculum.bag.reader import BagError
+    from goid_curriculum.evaluation import evaluate_logged_policy
+
+    if not args.bag.exists():
+        raise CliError(f"{args.bag} does not exist; give a run directory (bags/NAME) or a bag")
+    if args.rollouts < 1:
+        raise CliError(f"--rollouts {args.rollouts} must be at least 1")
+    start = time.perf_counter()
+    try:
+        result = evaluate_logged_policy(args.bag, args.iteration, rollouts=args.rollouts, seed=args.seed,
+                                        env=args.env, figure=args.figure)
+    except (BagError, ValueError) as error:
+        raise CliError(str(error).splitlines()[0]) from None
+    print(f"{result.env}: policy version {result.version} (iteration {result.iteration}) coverage "
+          f"{result.coverage:.3f} over {result.grid_size} goals x {args.rollouts} rollouts "
+          f"in {time.perf_counter() - start:.1f} s")
+    if result.figure:
+        print(f"figure {result.figure}")
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add train, launch, plot and eval to `goid`."""
+    train = subparsers.add_parser("train", help="train with the whole graph in this process",
+                                  description="Run curriculum, sim, learner and recorder nodes in one "
+                                              "process on LOCALHOST DDS; writes a bag, a checkpoint and figures.")
+    add_run_options(train)
+    train.set_defaults(func=cmd_train)
+
+    launch = subparsers.add_parser("launch", help="train with every node as its own process",
+                                   description="Start curriculum, K sim, learner and recorder processes "
+                                               "(as `ros2 launch` would) and stop them together.")
+    add_run_options(launch)
+    launch.add_argument("--sim-nodes", type=int, default=1, help="sim node processes (default 1)")
+    launch.set_defaults(func=cmd_launch)
+
+    plot = subparsers.add_parser("plot", help="draw the paper's figures from bags",
+                                 description="Goal evolution (Figs. 1, 2, 4) per run and coverage against "
+                                             "iterations and samples (Fig. 3), runs of a method averaged.")
+    plot.add_argument("bags", nargs="+", type=Path, metavar="RUN_OR_BAG")
+    plot.add_argument("--out", type=Path, help="figure directory (default RUN/figures for one run)")
+    plot.add_argument("--iterations", type=int, nargs="+", help="iterations for the goal panels")
+    plot.set_defaults(func=cmd_plot)
+
+    evaluate = subparsers.add_parser("eval", help="coverage of a policy logged in a bag",
+                                     description="Rebuild the policy of /learner/policy at an iteration "
+                                                 "and measure its coverage on the env's grid.")
+    evaluate.add_argument("bag", type=Path, metavar="RUN_OR_BAG")
+    evaluate.add_argument("--iteration", type=int, help="outer iteration (default: the last logged)")
+    evaluate.add_argument("--rollouts", type=int, default=3, help="rollouts per grid goal (default 3)")
+    evaluate.add_argument("--seed", type=int, default=0)
+    evaluate.add_argument("--env", choices=ENVS, help="override the env recorded in the bag")
+    evaluate.add_argument("--figure", type=Path, help="also draw the coverage map to this PNG")
+    evaluate.set_defaults(func=cmd_eval)

@@ -1,0 +1,116 @@
+"""`goid launch`: every node of the graph as its own OS process, as `ros2 launch` would start them.
+
+The processes get one ROS params file (`params.yaml` in the run directory, the `/node:
+ros__parameters:` format) and the same DDS environment; the learner drives the run, and when it
+exits the others get SIGINT and finish (the recorder closes the bag).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from goid_curriculum.train import (
+    TrainOptions,
+    default_discovery_env,
+    node_parameters,
+    prepare_run_dir,
+    sim_namespaces,
+)
+
+SHUTDOWN_TIMEOUT_S = 20.0
+
+
+def params_document(options: TrainOptions, run_dir: Path, resume: bool, bag_path: Path) -> dict[str, Any]:
+    """One params file for the whole graph, keyed by each node's fully qualified name."""
+    params = node_parameters(options, run_dir, resume)
+    document: dict[str, Any] = {
+        "/curriculum": {"ros__parameters": params["curriculum"]},
+        "/learner": {"ros__parameters": params["learner"]},
+        "/recorder": {"ros__parameters": {"output": str(bag_path)}},
+    }
+    for namespace in sim_namespaces(options.sim_nodes):
+        document[f"{namespace}/sim_node"] = {"ros__parameters": params["sim"]}
+    return document
+
+
+def node_commands(options: TrainOptions, params_file: Path) -> list[tuple[str, list[str]]]:
+    """(label, argv) of every process, recorder first so it sees the graph from the start."""
+    python = sys.executable
+    ros_args = ["--ros-args", "--params-file", str(params_file)]
+    commands = [
+        ("recorder", [python, "-m", "goid_curriculum.bag.recorder_node", *ros_args, "-r", "__node:=recorder"]),
+        ("curriculum", [python, "-m", "goid_curriculum.curriculum_node", *ros_args]),
+    ]
+    for namespace in sim_namespaces(options.sim_nodes):
+        commands.append((namespace.strip("/"), [python, "-m", "sim_node.node", *ros_args,
+                                                "-r", f"__ns:={namespace}"]))
+    commands.append(("learner", [python, "-m", "learner_node.node", *ros_args]))
+    return commands
+
+
+def stop_processes(processes: list[tuple[str, subprocess.Popen]]) -> None:
+    """SIGINT every live process, then SIGKILL whatever has not exited in time."""
+    for _, process in processes:
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+    deadline = time.monotonic() + SHUTDOWN_TIMEOUT_S
+    for label, process in processes:
+        try:
+            process.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            print(f"goid launch: {label} did not stop in {SHUTDOWN_TIMEOUT_S:.0f} s; killing it", file=sys.stderr)
+            process.kill()
+            process.wait()
+
+
+def launch(options: TrainOptions, out: Path | None, resume: Path | None, given: dict[str, Any]) -> int:
+    """Start the graph's processes, wait for the learner, stop the rest; returns the learner's status."""
+    run_dir, options, bag_path = prepare_run_dir(out, resume, options, given)
+    default_discovery_env()
+    params_file = run_dir / "params.yaml"
+    params_file.write_text(yaml.safe_dump(params_document(options, run_dir, resume is not None, bag_path),
+                                          sort_keys=False))
+    logs = run_dir / "logs"
+    logs.mkdir(exist_ok=True)
+    processes: list[tuple[str, subprocess.Popen]] = []
+    print(f"run {run_dir}: {len(node_commands(options, params_file))} processes, logs in {logs}", file=sys.stderr)
+    status = 1
+    try:
+        for label, argv in node_commands(options, params_file):
+            log = open(logs / f"{label}.log", "ab")  # noqa: SIM115 - the child owns it
+            # The learner's progress goes to the terminal; the others log to files.
+            output = None if label == "learner" else log
+            processes.append((label, subprocess.Popen(argv, stdout=output, stderr=output, env=os.environ.copy())))
+            if label == "recorder":
+                time.sleep(1.0)  # let the recorder subscribe before the first latched topics appear
+        learner = processes[-1][1]
+        while learner.poll() is None:
+            for label, process in processes[:-1]:
+                if process.poll() is not None and label in ("curriculum", "recorder"):
+                    print(f"goid launch: {label} exited with {process.returncode}; see {logs / label}.log",
+                          file=sys.stderr)
+                    learner.send_signal(signal.SIGINT)
+                    break
+            time.sleep(0.5)
+        status = learner.returncode
+    except KeyboardInterrupt:
+        status = 130
+    finally:
+        stop_processes(processes)
+    try:
+        from goid_curriculum.run_data import write_figures
+
+        for figure in write_figures([run_dir], run_dir / "figures"):
+            print(f"figure {figure}")
+    except ValueError as error:
+        print(f"goid launch: no figures: {error}", file=sys.stderr)
+    print(f"bag {bag_path}, checkpoint {run_dir / 'checkpoint'}")
+    return status

@@ -1,0 +1,180 @@
+"""The paper's figures, drawn from plain arrays (see `goid_curriculum.run_data` for reading a bag).
+
+- `goal_evolution_figure`: Figs. 1, 2 and 4 — coverage maps (top row) and the goals of the same
+  iterations coloured easy / GOID / hard (bottom row), over the maze walls.
+- `coverage_figure`: Fig. 3 — coverage against outer iterations and against samples, several runs
+  of a method averaged with a band of one standard deviation.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # figures are files; never needs a display
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.colors import LinearSegmentedColormap  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
+
+from goid_curriculum.curriculum.labels import LABEL_EASY, LABEL_GOID, LABEL_HARD  # noqa: E402
+
+# The paper's colours: success 1 brown, 0 blue; labels green easy, blue GOID, red hard.
+COVERAGE_CMAP = LinearSegmentedColormap.from_list("goid_coverage", ["#2c5aa0", "#f2efe6", "#8c510a"])
+LABEL_COLOURS = {LABEL_EASY: "#2ca02c", LABEL_GOID: "#1f5fd1", LABEL_HARD: "#d62728"}
+LABEL_NAMES = {LABEL_EASY: "easy", LABEL_GOID: "GOID", LABEL_HARD: "hard"}
+WALL_COLOUR = "#4d4d4d"
+
+
+@dataclass(frozen=True)
+class Arena:
+    """What a panel draws besides data: goal-space bounds, wall boxes, start, grid spacing."""
+
+    low: tuple[float, float]
+    high: tuple[float, float]
+    walls: tuple[tuple[float, float, float, float], ...]  # (centre x, centre y, half x, half y)
+    start: tuple[float, float]
+    spacing: float = 0.5
+
+
+@dataclass(frozen=True)
+class EvolutionPanel:
+    """One column of a goal-evolution figure."""
+
+    iteration: int
+    grid: np.ndarray | None  # (G, 2) coverage goals, or None if no coverage was logged
+    grid_success: np.ndarray | None  # (G,)
+    goals: np.ndarray  # (N, 2) goals trained on in this iteration
+    labels: np.ndarray  # (N,) label codes
+
+
+def arena_for_env(env: str) -> Arena:
+    """The arena of a registered environment, walls included."""
+    from sim_node.tasks import arena_boxes, make_task, wall_boxes
+
+    task = make_task(env)
+    if task.maze is not None:
+        walls = wall_boxes(task.maze, task.cell_size)
+    else:
+        walls = arena_boxes(max(abs(v) for v in (*task.goal_low, *task.goal_high)) + 1.0, 0.5)
+    return Arena(low=tuple(task.goal_low), high=tuple(task.goal_high), walls=tuple(walls),
+                 start=tuple(task.start))
+
+
+def _draw_arena(ax: plt.Axes, arena: Arena) -> None:
+    margin = 0.25
+    for cx, cy, hx, hy in arena.walls:
+        ax.add_patch(Rectangle((cx - hx, cy - hy), 2 * hx, 2 * hy, color=WALL_COLOUR, zorder=3, lw=0))
+    ax.plot(*arena.start, marker="*", color="black", markersize=10, zorder=5)
+    ax.set_xlim(arena.low[0] - margin, arena.high[0] + margin)
+    ax.set_ylim(arena.low[1] - margin, arena.high[1] + margin)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def _draw_coverage(ax: plt.Axes, arena: Arena, grid: np.ndarray, success: np.ndarray):
+    half = arena.spacing / 2
+    image = None
+    for (x, y), p in zip(grid, success):
+        ax.add_patch(Rectangle((x - half, y - half), 2 * half, 2 * half,
+                               color=COVERAGE_CMAP(float(p)), zorder=1, lw=0))
+    image = ax.scatter([], [], c=[], cmap=COVERAGE_CMAP, vmin=0.0, vmax=1.0)
+    return image
+
+
+def goal_evolution_figure(arena: Arena, panels: Sequence[EvolutionPanel], path: str | Path,
+                          title: str = "") -> Path:
+    """Coverage (top) and goals by label (bottom) at each panel's iteration; saves a PNG."""
+    if not panels:
+        raise ValueError("no iterations to draw: the bag has no /curriculum/labels messages")
+    n = len(panels)
+    fig, axes = plt.subplots(2, n, figsize=(2.6 * n + 0.8, 5.6), squeeze=False,
+                             gridspec_kw={"wspace": 0.05, "hspace": 0.12})
+    image = None
+    for column, panel in enumerate(panels):
+        top, bottom = axes[0, column], axes[1, column]
+        if panel.grid is not None and panel.grid_success is not None:
+            image = _draw_coverage(top, arena, panel.grid, panel.grid_success)
+            top.set_title(f"iteration {panel.iteration}: coverage {np.mean(panel.grid_success):.2f}",
+                          fontsize=9)
+        else:
+            top.set_title(f"iteration {panel.iteration}: no coverage logged", fontsize=9)
+        _draw_arena(top, arena)
+        for code in (LABEL_HARD, LABEL_GOID, LABEL_EASY):
+            chosen = panel.labels == code
+            if np.any(chosen):
+                bottom.scatter(panel.goals[chosen, 0], panel.goals[chosen, 1], s=7,
+                               color=LABEL_COLOURS[code], label=LABEL_NAMES[code], zorder=4, lw=0)
+        bottom.set_title(f"goals of iteration {panel.iteration}", fontsize=9)
+        _draw_arena(bottom, arena)
+        top.text(0.02, 0.98, f"({chr(ord('a') + column)})", transform=top.transAxes, va="top", fontsize=9)
+        bottom.text(0.02, 0.98, f"({chr(ord('a') + n + column)})", transform=bottom.transAxes,
+                    va="top", fontsize=9)
+    handles = [plt.Line2D([], [], ls="", marker="o", color=LABEL_COLOURS[c], label=LABEL_NAMES[c])
+               for c in (LABEL_EASY, LABEL_GOID, LABEL_HARD)]
+    fig.legend(handles=handles, loc="lower center", ncol=3, frameon=False, fontsize=9)
+    if image is not None:
+        bar = fig.colorbar(image, ax=axes.ravel().tolist(), fraction=0.02, pad=0.01, shrink=0.5, anchor=(0, 1))
+        bar.set_label("success probability", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=11)
+    return _save(fig, path)
+
+
+@dataclass(frozen=True)
+class CoverageSeries:
+    """Coverage of one run at the iterations it was evaluated, with cumulative samples then."""
+
+    iterations: np.ndarray
+    samples: np.ndarray
+    coverage: np.ndarray
+
+
+def _mean_band(series: Sequence[CoverageSeries], x_of) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mean and std over runs on a common x grid (linear interpolation, shortest run's range)."""
+    x_end = min(float(x_of(s)[-1]) for s in series)
+    x_start = max(float(x_of(s)[0]) for s in series)
+    grid = np.linspace(x_start, x_end, 100) if x_end > x_start else np.array([x_start])
+    values = np.stack([np.interp(grid, x_of(s), s.coverage) for s in series])
+    return grid, values.mean(axis=0), values.std(axis=0)
+
+
+def coverage_figure(runs: Mapping[str, Sequence[CoverageSeries]], path: str | Path, title: str = "") -> Path:
+    """Fig. 3: coverage against iterations and against samples, one line + band per method."""
+    runs = {name: [s for s in series if len(s.iterations)] for name, series in runs.items()}
+    runs = {name: series for name, series in runs.items() if series}
+    if not runs:
+        raise ValueError("no coverage to draw: the bags have no coverage in /curriculum/stats")
+    fig, (by_iteration, by_samples) = plt.subplots(1, 2, figsize=(10, 3.8))
+    for colour, (name, series) in zip(plt.cm.tab10.colors, sorted(runs.items())):
+        label = f"{name} (n={len(series)})"
+        for ax, x_of in ((by_iteration, lambda s: s.iterations), (by_samples, lambda s: s.samples)):
+            if len(series) == 1:
+                ax.plot(x_of(series[0]), series[0].coverage, color=colour, label=label, marker=".")
+                continue
+            x, mean, std = _mean_band(series, x_of)
+            ax.plot(x, mean, color=colour, label=label)
+            ax.fill_between(x, np.clip(mean - std, 0, 1), np.clip(mean + std, 0, 1), color=colour, alpha=0.2)
+    by_iteration.set_xlabel("outer iteration")
+    by_samples.set_xlabel("environment samples")
+    for ax in (by_iteration, by_samples):
+        ax.set_ylabel("coverage")
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+    by_iteration.legend(fontsize=8, loc="lower right")
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def _save(fig: plt.Figure, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=150, bbox_inches="tight")
+    plt.close(fig)
+    return path

@@ -1,0 +1,210 @@
+"""`goid train`: the whole graph (curriculum, sim, learner, recorder) in one process.
+
+A run directory holds everything a run leaves:
+
+    bags/NAME/
+      run.json            the options, so `--resume bags/NAME` needs nothing else
+      bag/                the rosbag2 MCAP bag of every topic (one more bag_<k>/ per resumed session)
+      checkpoint/         the learner's and the curriculum's state after the last complete iteration
+      figures/            the paper's figures, drawn from the bags at the end
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+ENVS = ("point_mass_multipath", "free_ant", "maze_ant")
+METHODS = ("perturbation", "goalgan", "trajectory", "uniform")
+LABELINGS = ("training", "rollouts")
+RUN_FILE = "run.json"
+
+
+class TrainError(ValueError):
+    """Options or a run directory that cannot be used; the message names the bad value."""
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    """Everything that defines a run; stored in run.json."""
+
+    env: str = "point_mass_multipath"
+    method: str = "perturbation"
+    labeling: str = "training"
+    iterations: int = 20
+    seed: int = 0
+    updates_per_iteration: int = 5
+    samples_per_update: int = 0  # 0: the env's paper value (20,000 point mass, 100,000 ant)
+    num_goid: int = 200
+    num_easy: int = 100
+    num_envs: int = 0  # 0: the sim node's default
+    coverage_every: int = 5
+    coverage_rollouts: int = 3
+    sim_nodes: int = 1
+
+    def check(self) -> TrainOptions:
+        """Raise TrainError naming the first bad value."""
+        for name, value, allowed in (("env", self.env, ENVS), ("method", self.method, METHODS),
+                                     ("labeling", self.labeling, LABELINGS)):
+            if value not in allowed:
+                raise TrainError(f"--{name} {value!r} is unknown; choose one of {', '.join(allowed)}")
+        for name in ("iterations", "updates_per_iteration", "coverage_every", "coverage_rollouts", "sim_nodes"):
+            if getattr(self, name) < 1:
+                raise TrainError(f"--{name.replace('_', '-')} {getattr(self, name)} must be at least 1")
+        for name in ("samples_per_update", "num_envs", "num_goid", "num_easy", "seed"):
+            if getattr(self, name) < 0:
+                raise TrainError(f"--{name.replace('_', '-')} {getattr(self, name)} must not be negative")
+        if self.num_goid + self.num_easy < 1:
+            raise TrainError("--num-goid and --num-easy are both 0; ask for at least one goal")
+        return self
+
+
+def sim_namespaces(count: int) -> list[str]:
+    """`/sim` for one sim node, `/sim_0` … `/sim_{k-1}` for several."""
+    return ["/sim"] if count == 1 else [f"/sim_{i}" for i in range(count)]
+
+
+def node_parameters(options: TrainOptions, run_dir: Path, resume: bool) -> dict[str, dict[str, Any]]:
+    """Parameter overrides for each node of the graph, from the run's options."""
+    namespaces = sim_namespaces(options.sim_nodes)
+    curriculum = {
+        "env": options.env, "generator": options.method, "labeling": options.labeling,
+        "seed": options.seed, "coverage_every": options.coverage_every,
+        "coverage_rollouts": options.coverage_rollouts, "sim_namespace": namespaces[0],
+    }
+    sim = {"env": options.env, "seed": options.seed}
+    if options.num_envs:
+        sim["num_envs"] = options.num_envs
+    learner = {
+        "env": options.env, "iterations": options.iterations, "seed": options.seed,
+        "updates_per_iteration": options.updates_per_iteration,
+        "samples_per_update": options.samples_per_update, "num_goid": options.num_goid,
+        "num_easy": options.num_easy, "sim_namespaces": namespaces,
+        "checkpoint_dir": str(run_dir / "checkpoint"), "resume": resume,
+    }
+    return {"curriculum": curriculum, "sim": sim, "learner": learner}
+
+
+def prepare_run_dir(out: Path | None, resume: Path | None, options: TrainOptions,
+                    overrides: dict[str, Any]) -> tuple[Path, TrainOptions, Path]:
+    """Create or reopen the run directory; returns (run_dir, options, new bag path)."""
+    if resume is not None:
+        run_dir = Path(resume)
+        run_file = run_dir / RUN_FILE
+        if not run_file.is_file():
+            raise TrainError(f"--resume {run_dir}: no {RUN_FILE} there; give the directory a run wrote")
+        stored = json.loads(run_file.read_text())
+        known = {f.name for f in fields(TrainOptions)}
+        options = TrainOptions(**{k: v for k, v in stored.items() if k in known})
+        # Only the budget may change on resume; the rest defines the run.
+        options = replace(options, **{k: v for k, v in overrides.items() if k == "iterations"}).check()
+        if not (run_dir / "checkpoint").is_dir():
+            raise TrainError(f"--resume {run_dir}: no checkpoint/ yet (the run ended before iteration 1)")
+    else:
+        run_dir = Path(out)
+        if run_dir.exists() and any(run_dir.iterdir()):
+            raise TrainError(f"--out {run_dir} already holds a run; use --resume {run_dir} or a new --out")
+        run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / RUN_FILE).write_text(json.dumps(asdict(options), indent=2) + "\n")
+    session = 0
+    while (run_dir / bag_name(session)).exists():
+        session += 1
+    return run_dir, options, run_dir / bag_name(session)
+
+
+def bag_name(session: int) -> str:
+    """Bag directory of a run's session: bag, bag_1, bag_2 and so on."""
+    return "bag" if session == 0 else f"bag_{session}"
+
+
+def run_bags(run_dir: Path) -> list[Path]:
+    """The bag directories of a run, oldest first."""
+    bags = []
+    session = 0
+    while (run_dir / bag_name(session)).exists():
+        bags.append(run_dir / bag_name(session))
+        session += 1
+    return bags
+
+
+def default_discovery_env() -> None:
+    """`goid train` needs no setup: LOCALHOST discovery unless the user chose otherwise."""
+    if not any(k in os.environ for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOCALHOST_ONLY",
+                                         "CYCLONEDDS_URI", "ROS_STATIC_PEERS")):
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+
+@dataclass
+class TrainResult:
+    """What a finished or interrupted run left."""
+
+    run_dir: Path
+    bag: Path
+    completed_iterations: int
+    interrupted: bool
+    figures: list[Path]
+
+
+def train(options: TrainOptions, run_dir: Path, bag_path: Path, resume: bool,
+          progress: Callable[[dict[str, Any]], None] | None = None,
+          stop: threading.Event | None = None) -> TrainResult:
+    """Run the graph in this process until the iterations are done or `stop` is set."""
+    from goid_curriculum import ros
+    from goid_curriculum.bag.recorder import Recorder
+    from goid_curriculum.curriculum_node import CurriculumNode
+    from learner_node.node import LearnerNode
+    from sim_node.node import SimNode
+
+    default_discovery_env()
+    params = node_parameters(options, run_dir, resume)
+    ros.init([], install_signal_handlers=False)
+    nodes = []
+    recorder = None
+    executor = ros.MultiThreadedExecutor(num_threads=4 + options.sim_nodes)
+    spinner = None
+    interrupted = False
+    completed = 0
+    try:
+        recorder_node = ros.Node("recorder")
+        nodes.append(recorder_node)
+        recorder = Recorder(recorder_node, bag_path)
+        recorder.start()
+        nodes.append(CurriculumNode(parameter_overrides=params["curriculum"]))
+        for namespace in sim_namespaces(options.sim_nodes):
+            nodes.append(SimNode(namespace=namespace, parameter_overrides=params["sim"]))
+        learner = LearnerNode(parameter_overrides=params["learner"])
+        nodes.append(learner)
+        for node in nodes:
+            executor.add_node(node)
+        spinner = threading.Thread(target=executor.spin, name="goid-executor", daemon=True)
+        spinner.start()
+        # Let the recorder discover the graph's topics before the first message flows.
+        time.sleep(1.0)
+        completed = learner.run(progress=progress, stop=stop)
+        interrupted = bool(stop is not None and stop.is_set())
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if recorder is not None:
+            # Give latched topics and the last stats a moment to reach the recorder.
+            time.sleep(0.5)
+            recorder.stop()
+        executor.shutdown() if hasattr(executor, "shutdown") else None
+        for node in reversed(nodes):
+            node.destroy_node()
+        ros.shutdown()
+    figures = []
+    try:
+        from goid_curriculum.run_data import write_figures
+
+        figures = write_figures([run_dir], run_dir / "figures")
+    except ValueError:
+        figures = []
+    return TrainResult(run_dir=run_dir, bag=bag_path, completed_iterations=completed,
+                       interrupted=interrupted, figures=figures)
