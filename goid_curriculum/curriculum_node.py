@@ -381,7 +381,9 @@ class CurriculumNode(ros.Node):
         except (EvaluateError, ValueError) as error:
             self.get_logger().warning(f"coverage after iteration {iteration}: {error}")
             return
-        self.coverage_pub.publish(self.goals_cloud(self.coverage_grid, success=success))
+        self.coverage_pub.publish(
+            self.goals_cloud(self.coverage_grid, success=success, iteration=np.full(len(success), iteration))
+        )
         self.get_logger().info(f"coverage after iteration {iteration}: {self.last_coverage:.3f}")
 
     # -- publishing --------------------------------------------------------------------------------
@@ -389,7 +391,9 @@ class CurriculumNode(ros.Node):
     def publish_state(self, iteration: int, goals: np.ndarray, source: np.ndarray) -> None:
         """Labels, both buffers, markers, served goals and stats."""
         labelled, success, labels = self.curriculum.last_labeling
-        self.labels_pub.publish(self.goals_cloud(labelled, success=success, label=labels))
+        # The labeling closed iteration - 1 (0: the bootstrap); plots read the iteration from the cloud.
+        closed = np.full(len(labelled), iteration - 1)
+        self.labels_pub.publish(self.goals_cloud(labelled, success=success, label=labels, iteration=closed))
         self.goid_buffer_pub.publish(self.goals_cloud(self.curriculum.goid_goals))
         self.easy_buffer_pub.publish(self.goals_cloud(self.curriculum.easy_goals))
         self.markers_pub.publish(self.markers(labelled, labels))
