@@ -23,7 +23,7 @@ from goid_curriculum.bag.qos import INFINITE_NS, TopicQos, request_qos_for_offer
 from goid_curriculum.bag.writer import BagWriteError, BagWriter
 
 TOPIC_PREFIX = "rt/"
-# DDS-side history of the recorder's readers; the node queues taken samples without limit anyway.
+# DDS-side history of the recorder's best-effort readers (reliable ones keep all).
 READER_DEPTH = 1000
 
 
@@ -80,6 +80,22 @@ def runtime_qos(qos: TopicQos, depth: int | None = None) -> ros.QoSProfile:
         history="keep_all" if keep_all else "keep_last",
         lifespan_ns=0 if qos.lifespan_ns >= INFINITE_NS else qos.lifespan_ns,
     )
+
+
+def reader_qos(request: TopicQos) -> ros.QoSProfile:
+    """The recorder's subscription QoS: KEEP_ALL when reliable, so a burst is never overwritten.
+
+    (rosbag2 subscribes with keep_last 10 and can lose messages of a burst it cannot keep up with.)
+    """
+    profile = runtime_qos(request, depth=READER_DEPTH)
+    if request.reliability == "reliable":
+        return ros.QoSProfile(
+            depth=READER_DEPTH,
+            reliability=profile.reliability,
+            durability=profile.durability,
+            history="keep_all",
+        )
+    return profile
 
 
 class TopicFilter:
@@ -264,9 +280,7 @@ class Recorder:
                 if not self._stop.is_set():  # a sample racing stop() may find the bag closed
                     raise
 
-        return self.node.create_subscription(
-            msg_class, topic, on_sample, runtime_qos(request, depth=READER_DEPTH), raw=True, with_info=True
-        )
+        return self.node.create_subscription(msg_class, topic, on_sample, reader_qos(request), raw=True, with_info=True)
 
     def _log(self, level: str, text: str) -> None:
         logger = getattr(self.node, "get_logger", None)
