@@ -1,0 +1,636 @@
+"""learner_node: TRPO on the ROS graph, and the owner of the paper's outer loop (procedure TRAIN).
+
+One run (DESIGN §3, §4, §6):
+
+1. Bootstrap: publish the initial policy on `/learner/policy` (transient_local, depth 1), collect a
+   batch with it from the sim nodes (`<ns>/collect`, no update), keep the achieved goals it visited.
+2. For each outer iteration i: `/curriculum/request_goals` (num_goid GOID + num_easy easy goals; at
+   i = 1 with the bootstrap's visited states, later with the last iteration's), then K updates, each
+   collecting samples_per_update samples from every sim node in parallel (split evenly, a timeout per
+   call, a failed node's share re-collected from the others), one TRPO update, the new policy on
+   `/learner/policy` (version = update count) and one `/learner/stats` DiagnosticArray.
+3. After iteration i: checkpoint atomically into `checkpoint_dir` (learner state + the curriculum's
+   via `/curriculum/checkpoint`, manifest last); `resume: true` continues from the last one.
+
+`LearnerNode.run()` drives the loop from the calling thread; callbacks (the `/curriculum/stats`
+subscription) need the node spun by an executor in another thread, as `main` and `goid train` do.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from goid_curriculum import ros
+from goid_curriculum.pointcloud import cloud_to_goals, goals_to_cloud
+from goid_curriculum.ros.arguments import parse_ros_args
+from learner_node.batch import as_experience_batch
+from learner_node.checkpoint import (
+    CheckpointError,
+    LearnerState,
+    latest_checkpoint,
+    load_checkpoint,
+    save_checkpoint,
+)
+from learner_node.policy import GaussianActor, ValueFunction, actor_to_bytes
+from learner_node.trpo import TRPOConfig, make_critic_optimizer, trpo_update
+from sim_node.tasks import TASKS, make_task
+
+NODE_NAME = "learner"
+POLICY_TOPIC = "/learner/policy"
+STATS_TOPIC = "/learner/stats"
+CURRICULUM_STATS_TOPIC = "/curriculum/stats"
+REQUEST_GOALS_SERVICE = "/curriculum/request_goals"
+CHECKPOINT_SERVICE = "/curriculum/checkpoint"
+FRAME_ID = "map"
+POLL_SECONDS = 0.02  # how often waits look at futures, stop requests and vanished servers
+REQUEST_GOALS_RETRIES = 3  # the curriculum's bootstrap may need a moment to see the first policy
+
+
+class LearnerError(RuntimeError):
+    """The loop cannot go on: a service is missing, refuses, or every sim node failed."""
+
+
+def _param(default: Any, description: str, validator: Any = None) -> Any:
+    """A dataclass field that is also a ROS parameter with a description and a validator."""
+    return field(default=default, metadata={"description": description, "validator": validator})
+
+
+def _positive(v: float) -> bool | str:
+    return v > 0 or "must be > 0"
+
+
+def _non_negative(v: float) -> bool | str:
+    return v >= 0 or "must be >= 0"
+
+
+def _namespaces(v: list[str]) -> bool | str:
+    if not v:
+        return "needs at least one namespace"
+    bad = [ns for ns in v if not ns.startswith("/")]
+    return not bad or f"{bad[0]!r} is not an absolute namespace (start it with /)"
+
+
+@dataclass(frozen=True)
+class LearnerParameters:
+    """The node's parameters (the paper's appendix A defaults), read once at start."""
+
+    env: str = _param("point_mass_multipath", f"task being learned: {', '.join(sorted(TASKS))}",
+                      lambda v: v in TASKS or f"unknown env; known: {', '.join(sorted(TASKS))}")
+    iterations: int = _param(500, "outer iterations N of procedure TRAIN (paper: 500)", _positive)
+    updates_per_iteration: int = _param(5, "TRPO updates K per outer iteration (paper: 5)", _positive)
+    samples_per_update: int = _param(0, "samples collected per update; 0: the env's paper value "
+                                        "(20,000 point mass, 100,000 ant)", _non_negative)
+    bootstrap_samples: int = _param(0, "samples of initial-policy rollouts for the bootstrap; "
+                                       "0: samples_per_update", _non_negative)
+    num_goid: int = _param(200, "goals from the GOID generator per iteration (paper: 200)", _non_negative)
+    num_easy: int = _param(100, "goals from the easy buffer per iteration (paper: 100)", _non_negative)
+    visited_points: int = _param(2000, "achieved goals (subsampled) sent as RequestGoals.visited: the "
+                                       "bootstrap's at iteration 1, the last iteration's later", _positive)
+    seed: int = _param(0, "seed of the networks' initialisation, the value fit and the collect seeds",
+                       _non_negative)
+    gamma: float = _param(0.998, "discount factor (paper: 0.998)", lambda v: 0 < v <= 1 or "must be in (0, 1]")
+    lam: float = _param(0.995, "GAE lambda (paper: 0.995)", lambda v: 0 <= v <= 1 or "must be in [0, 1]")
+    max_kl: float = _param(0.01, "TRPO trust region: mean KL per update (paper: 0.01)", _positive)
+    cg_iters: int = _param(10, "conjugate gradient iterations (paper: 10)", _positive)
+    cg_damping: float = _param(0.1, "damping added to the Fisher-vector products", _non_negative)
+    fisher_subsample: int = _param(1, "Fisher-vector products on every k-th sample (1: all)", _positive)
+    line_search_backtracks: int = _param(10, "line search step shrinkages before restoring", _positive)
+    line_search_ratio: float = _param(0.8, "line search shrink factor per backtrack",
+                                      lambda v: 0 < v < 1 or "must be in (0, 1)")
+    value_lr: float = _param(1e-3, "value function Adam learning rate", _positive)
+    value_epochs: int = _param(5, "value function epochs per update", _non_negative)
+    value_minibatch: int = _param(256, "value function minibatch size", _positive)
+    init_log_std: float = _param(0.0, "initial log standard deviation of the policy")
+    collect_timeout: float = _param(600.0, "seconds to wait for one sim node's collect before its share "
+                                           "goes to the others", _positive)
+    service_timeout: float = _param(600.0, "seconds to wait for request_goals (it may run evaluation "
+                                           "rollouts) and checkpoint calls", _positive)
+    discovery_timeout: float = _param(30.0, "seconds to wait at start for the services to appear", _positive)
+    sim_namespaces: tuple[str, ...] = _param(("/sim",), "namespaces of the sim nodes to collect from "
+                                                        "(each serves <ns>/collect)", _namespaces)
+    checkpoint_dir: str = _param("", "directory for per-iteration checkpoints; empty: none")
+    resume: bool = _param(False, "continue from the last complete checkpoint in checkpoint_dir")
+
+    @classmethod
+    def declare(cls, node: ros.Node) -> LearnerParameters:
+        """Declare every parameter on `node` (overrides applied) and read them into the dataclass."""
+        values = {}
+        for f in dataclasses.fields(cls):
+            default = list(f.default) if isinstance(f.default, tuple) else f.default
+            parameter = node.declare_parameter(f.name, default, description=f.metadata["description"],
+                                               validator=f.metadata["validator"])
+            value = parameter.value
+            values[f.name] = tuple(value) if isinstance(value, list) else value
+        return cls(**values)
+
+    def trpo_config(self) -> TRPOConfig:
+        """The TRPO hyperparameters among these parameters."""
+        names = {f.name for f in dataclasses.fields(TRPOConfig)}
+        return TRPOConfig(**{k: v for k, v in dataclasses.asdict(self).items() if k in names})
+
+
+def split_samples(total: int, parts: int) -> list[int]:
+    """`total` samples over `parts` collectors as evenly as possible (the first ones get the remainder)."""
+    if parts < 1:
+        raise ValueError(f"cannot split samples over {parts} collectors")
+    base, remainder = divmod(int(total), parts)
+    return [base + (1 if i < remainder else 0) for i in range(parts)]
+
+
+def collect_seed(seed: int, iteration: int, update: int, attempt: int, index: int) -> int:
+    """A uint32 seed per collect call, from the run's seed and the call's place in the run."""
+    return int(np.random.SeedSequence([seed, iteration, update, attempt, index]).generate_state(1)[0])
+
+
+@dataclass
+class CollectResult:
+    """The batches and outcomes one update gathered from the sim nodes."""
+
+    batches: list[Any]
+    success: np.ndarray  # (episodes,) success of the episodes that finished
+    lengths: np.ndarray  # (episodes,)
+    achieved: np.ndarray  # (rows, goal_dim) achieved goals of every sample
+    samples: int
+    contributors: list[str]  # namespaces that returned a batch
+    failures: list[str]  # "ns: reason" for every failed call
+
+
+class LearnerNode(ros.Node):
+    """The learner node: owns the actor, the critic and the outer loop of training."""
+
+    def __init__(self, name: str = NODE_NAME, namespace: str | None = None, cli_args: list[str] | None = None,
+                 parameter_overrides: dict[str, Any] | None = None):
+        super().__init__(name, namespace=namespace, cli_args=cli_args, parameter_overrides=parameter_overrides)
+        try:
+            self.params = LearnerParameters.declare(self)
+            self.config = self.params.trpo_config()
+        except Exception:
+            super().destroy_node()  # a bad parameter must not leave a half-built node in the graph
+            raise
+        self.task = make_task(self.params.env)
+        self.samples_per_update = self.params.samples_per_update or self.task.samples_per_update
+        torch.manual_seed(self.params.seed)
+        self.actor = GaussianActor(self.task.obs_dim, self.task.act_dim, init_log_std=self.params.init_log_std)
+        self.critic = ValueFunction(self.task.obs_dim)
+        self.optimizer = make_critic_optimizer(self.critic, self.config)
+        self.value_generator = torch.Generator().manual_seed(self.params.seed)
+        self.numpy_rng = np.random.default_rng(self.params.seed)
+        self.iteration = 0  # last complete outer iteration
+        self.updates = 0  # TRPO updates so far: the policy version
+        self.visited = np.zeros((0, self.task.goal_dim), dtype=np.float32)
+        self.total_samples = 0
+        self.resumed_from: Path | None = None
+        self.started = False
+        self.coverage = float("nan")
+        self.curriculum_stats: dict[str, str] = {}
+        self.dead_sims: dict[str, bool] = {}  # namespace -> seen gone since it failed
+
+        self.policy_type = ros.get_type("std_msgs/msg/UInt8MultiArray")
+        self.dimension_type = ros.get_type("std_msgs/msg/MultiArrayDimension")
+        self.diagnostic_array_type = ros.get_type("diagnostic_msgs/msg/DiagnosticArray")
+        self.diagnostic_status_type = ros.get_type("diagnostic_msgs/msg/DiagnosticStatus")
+        self.key_value_type = ros.get_type("diagnostic_msgs/msg/KeyValue")
+        self.collect_type = ros.get_type("goid_interfaces/srv/Collect")
+        self.request_goals_type = ros.get_type("goid_interfaces/srv/RequestGoals")
+        self.checkpoint_type = ros.get_type("goid_interfaces/srv/Checkpoint")
+
+        self.policy_pub = self.create_publisher(self.policy_type, POLICY_TOPIC, ros.qos.LATCHED)
+        self.stats_pub = self.create_publisher(self.diagnostic_array_type, STATS_TOPIC, ros.qos.DEFAULT)
+        self.create_subscription(self.diagnostic_array_type, CURRICULUM_STATS_TOPIC, self.on_curriculum_stats,
+                                 ros.qos.DEFAULT)
+        self.request_goals_client = self.create_client(self.request_goals_type, REQUEST_GOALS_SERVICE)
+        self.checkpoint_client = self.create_client(self.checkpoint_type, CHECKPOINT_SERVICE)
+        self.collect_clients = {ns: self.create_client(self.collect_type, f"{ns.rstrip('/')}/collect")
+                                for ns in self.params.sim_namespaces}
+        self.get_logger().info(
+            f"{self.task.name}: {self.params.iterations} iterations x {self.params.updates_per_iteration} "
+            f"updates x {self.samples_per_update} samples from {', '.join(self.params.sim_namespaces)}; "
+            f"checkpoints {'in ' + self.params.checkpoint_dir if self.params.checkpoint_dir else 'off'}")
+
+    # -- callbacks ---------------------------------------------------------------------------------
+
+    def on_curriculum_stats(self, msg: Any) -> None:
+        """Keep the curriculum's latest stats; coverage goes into the progress reports."""
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            self.curriculum_stats = values
+            try:
+                self.coverage = float(values.get("coverage", "nan"))
+            except ValueError:
+                pass
+
+    # -- the loop ----------------------------------------------------------------------------------
+
+    def run(self, iterations: int | None = None, progress: Callable[[dict[str, Any]], None] | None = None,
+            stop: threading.Event | None = None) -> int:
+        """Train until `iterations` outer iterations are complete; returns how many are (resumed ones too).
+
+        `iterations` defaults to the parameter.
+        `progress(info)` gets a dict per update (`event: "update"`) and per iteration
+        (`event: "iteration"`): iteration, update, success_rate, samples_per_second, coverage (NaN until
+        the curriculum reports it), elapsed seconds, and the update's KL, entropy, line search, etc.
+        Setting `stop` (or a ROS shutdown) ends the run after the current update; an unfinished
+        iteration is not checkpointed and is redone on resume.
+        """
+        target = self.params.iterations if iterations is None else int(iterations)
+        start = time.monotonic()
+
+        def stopped() -> bool:
+            return (stop is not None and stop.is_set()) or not ros.ok()
+
+        def report(info: dict[str, Any]) -> None:
+            if progress is not None:
+                progress({**info, "iterations": target, "coverage": self.coverage,
+                          "elapsed": time.monotonic() - start})
+
+        self.wait_for_graph()
+        if not self.started:
+            self.started = True
+            if self.params.resume and self.restore():
+                self.publish_policy()
+            else:
+                self.publish_policy()
+                if self.iteration == 0:
+                    self.bootstrap()
+                    report({"event": "bootstrap", "iteration": 0, "update": 0,
+                            "updates": self.updates, "visited": len(self.visited)})
+        while self.iteration < target and not stopped():
+            iteration = self.iteration + 1
+            goals_cloud = self.request_goals(iteration)
+            visited_parts: list[np.ndarray] = []
+            iteration_successes: list[np.ndarray] = []
+            for update in range(1, self.params.updates_per_iteration + 1):
+                if stopped():
+                    return self.iteration
+                info = self.update(iteration, update, goals_cloud, visited_parts, iteration_successes)
+                report({"event": "update", **info})
+            self.visited = (np.concatenate(visited_parts) if visited_parts
+                            else np.zeros((0, self.task.goal_dim), np.float32))
+            self.iteration = iteration
+            self.checkpoint()
+            successes = np.concatenate(iteration_successes) if iteration_successes else np.zeros(0)
+            report({"event": "iteration", "iteration": iteration, "update": self.params.updates_per_iteration,
+                    "updates": self.updates,
+                    "success_rate": float(successes.mean()) if successes.size else float("nan"),
+                    "samples_per_second": float("nan")})
+        return self.iteration
+
+    def update(self, iteration: int, update: int, goals_cloud: Any, visited_parts: list[np.ndarray],
+               iteration_successes: list[np.ndarray]) -> dict[str, Any]:
+        """One update of an iteration: collect from every sim node, TRPO, publish policy and stats."""
+        t0 = time.monotonic()
+        result = self.collect(iteration, update, goals_cloud, self.samples_per_update)
+        t1 = time.monotonic()
+        stats = trpo_update(self.actor, self.critic, self.optimizer, result.batches, self.config,
+                            self.value_generator)
+        t2 = time.monotonic()
+        self.updates += 1
+        self.total_samples += result.samples
+        self.publish_policy()
+        share = max(1, self.params.visited_points // self.params.updates_per_iteration)
+        if len(result.achieved):
+            pick = self.numpy_rng.choice(len(result.achieved), size=min(share, len(result.achieved)),
+                                         replace=False)
+            visited_parts.append(result.achieved[pick])
+        iteration_successes.append(result.success)
+        success_rate = float(result.success.mean()) if result.success.size else float("nan")
+        info = {
+            "iteration": iteration, "update": update, "updates": self.updates,
+            # Sparse indicator reward that ends the episode: an episode's return is its success.
+            "return": success_rate, "success_rate": success_rate, "episodes": int(result.success.size),
+            "episode_length": float(result.lengths.mean()) if result.lengths.size else float("nan"),
+            "samples": result.samples, "total_samples": self.total_samples,
+            "samples_per_second": result.samples / max(t2 - t0, 1e-9),
+            "collect_seconds": t1 - t0, "update_seconds": t2 - t1, "sim_nodes": len(result.contributors),
+            "kl": stats["train/kl"], "entropy": stats["train/entropy"],
+            "line_search_success": stats["train/line_search_success"],
+            "explained_variance": stats["train/explained_variance"],
+        }
+        self.publish_stats(info, stats)
+        return info
+
+    def bootstrap(self) -> None:
+        """Initial-policy rollouts (no update); their achieved goals are iteration 1's visited states."""
+        samples = self.params.bootstrap_samples or self.samples_per_update
+        # Episodes need goals to be conditioned on; before any curriculum, uniform feasible ones.
+        goals = self.task.sample_feasible(max(1, self.params.num_goid + self.params.num_easy), self.numpy_rng)
+        cloud = goals_to_cloud(goals, frame_id=FRAME_ID)
+        result = self.collect(0, 0, cloud, samples)
+        self.visited = self.subsample(result.achieved, self.params.visited_points)
+        self.get_logger().info(f"bootstrap: {result.samples} samples of the initial policy, "
+                               f"{len(self.visited)} visited states for the curriculum")
+
+    def subsample(self, points: np.ndarray, count: int) -> np.ndarray:
+        """At most `count` rows of points, drawn without replacement."""
+        if len(points) <= count:
+            return points.astype(np.float32)
+        return points[self.numpy_rng.choice(len(points), size=count, replace=False)].astype(np.float32)
+
+    # -- services ----------------------------------------------------------------------------------
+
+    def wait_for_graph(self) -> None:
+        """Wait for request_goals and at least one sim node; warn about the ones that do not appear."""
+        deadline = time.monotonic() + self.params.discovery_timeout
+        if not self.request_goals_client.wait_for_service(timeout_sec=self.params.discovery_timeout):
+            raise LearnerError(f"{REQUEST_GOALS_SERVICE} did not appear within "
+                               f"{self.params.discovery_timeout:g} s; is the curriculum node running?")
+        while time.monotonic() < deadline and not all(c.service_is_ready() for c in self.collect_clients.values()):
+            time.sleep(POLL_SECONDS)
+        missing = [ns for ns, c in self.collect_clients.items() if not c.service_is_ready()]
+        if len(missing) == len(self.collect_clients):
+            raise LearnerError(f"no sim node serves collect ({', '.join(self.params.sim_namespaces)}) after "
+                               f"{self.params.discovery_timeout:g} s")
+        if missing:
+            self.get_logger().warning(f"sim nodes not (yet) available: {', '.join(missing)}")
+
+    def call(self, client: Any, request: Any, timeout: float, what: str) -> Any:
+        """A service call that raises LearnerError with a clear reason for a timeout or ok=false."""
+        if not client.wait_for_service(timeout_sec=min(timeout, self.params.discovery_timeout)):
+            raise LearnerError(f"{what}: {client.srv_name} is not available")
+        try:
+            response = client.call(request, timeout_sec=timeout)
+        except ros.ServiceTimeout as error:
+            raise LearnerError(f"{what}: {error}") from None
+        if not response.ok:
+            raise LearnerError(f"{what}: {response.error}")
+        return response
+
+    def request_goals(self, iteration: int) -> Any:
+        """Goals for `iteration` from the curriculum (which first closes iteration - 1)."""
+        request = self.request_goals_type.Request(
+            iteration=iteration, num_goid=self.params.num_goid, num_easy=self.params.num_easy,
+            visited=goals_to_cloud(self.visited, frame_id=FRAME_ID))
+        for attempt in range(REQUEST_GOALS_RETRIES):
+            try:
+                response = self.call(self.request_goals_client, request, self.params.service_timeout,
+                                     f"request_goals for iteration {iteration}")
+                break
+            except LearnerError as error:
+                if attempt == REQUEST_GOALS_RETRIES - 1:
+                    raise
+                self.get_logger().warning(f"{error}; retrying in 1 s")
+                time.sleep(1.0)
+        goals, _attributes = cloud_to_goals(response.goals)
+        self.get_logger().info(f"iteration {iteration}: {len(goals)} goals")
+        return response.goals
+
+    def collect(self, iteration: int, update: int, goals_cloud: Any, num_samples: int) -> CollectResult:
+        """`num_samples` samples from the sim nodes in parallel; a failed node's share goes to the rest.
+
+        A node fails when its call times out (collect_timeout), answers ok=false, or its service
+        disappears from the graph while it is collecting. Failed nodes are skipped until they are seen
+        gone and back, or until the next iteration. Raises LearnerError if no node is left.
+        """
+        policy = np.frombuffer(actor_to_bytes(self.actor, self.updates), dtype=np.uint8)
+        if update == 1:
+            self.dead_sims.clear()  # a new iteration retries every node
+        batches: list[Any] = []
+        successes, lengths, achieved, contributors, failures = [], [], [], [], []
+        remaining, attempt = num_samples, 0
+        while remaining > 0:
+            alive = [ns for ns in self.params.sim_namespaces if self.sim_available(ns)]
+            if not alive:
+                raise LearnerError(f"iteration {iteration} update {update}: no sim node left to collect "
+                                   f"{remaining} samples ({'; '.join(failures) or 'none available'})")
+            shares = split_samples(remaining, len(alive))
+            pending: dict[str, tuple[Any, int]] = {}
+            for index, (ns, share) in enumerate(zip(alive, shares)):
+                if share == 0:
+                    continue
+                request = self.collect_type.Request(
+                    policy=policy, iteration=iteration, goals=goals_cloud, num_samples=share,
+                    seed=collect_seed(self.params.seed, iteration, update, attempt, index))
+                pending[ns] = (self.collect_clients[ns].call_async(request), share)
+            deadline = time.monotonic() + self.params.collect_timeout
+            while any(not future.done() for future, _ in pending.values()):
+                if not ros.ok():
+                    for future, _share in pending.values():
+                        future.cancel()
+                    raise LearnerError(f"iteration {iteration} update {update}: shut down while collecting")
+                if time.monotonic() > deadline:
+                    break
+                for ns, (future, _share) in pending.items():
+                    # A node that left the graph mid-collect will never answer.
+                    if not future.done() and not self.collect_clients[ns].service_is_ready():
+                        future.cancel()
+                time.sleep(POLL_SECONDS)
+            for ns, (future, share) in pending.items():
+                reason = None
+                if future.cancelled():
+                    reason = "left the graph during collect"
+                elif not future.done():
+                    future.cancel()
+                    reason = f"no reply within {self.params.collect_timeout:g} s"
+                else:
+                    try:
+                        response = future.result(timeout=0)
+                    except Exception as error:  # noqa: BLE001 - a bad reply is one more failed node
+                        response, reason = None, f"bad reply ({error})"
+                    if response is not None and not response.ok:
+                        reason = f"refused: {response.error}"
+                if reason is not None:
+                    failures.append(f"{ns}: {reason}")
+                    self.dead_sims[ns] = False
+                    self.get_logger().warning(f"collect from {ns} failed ({reason}); its {share} samples go "
+                                              "to the other sim nodes")
+                    continue
+                batch = as_experience_batch(response.batch)
+                batches.append(batch)
+                successes.append(np.asarray(response.outcomes.success, dtype=np.float64))
+                lengths.append(np.asarray(response.outcomes.lengths, dtype=np.float64))
+                achieved.append(batch.achieved_goals)
+                contributors.append(ns)
+                remaining -= share
+            attempt += 1
+        return CollectResult(
+            batches=batches,
+            success=np.concatenate(successes) if successes else np.zeros(0),
+            lengths=np.concatenate(lengths) if lengths else np.zeros(0),
+            achieved=np.concatenate(achieved) if achieved else np.zeros((0, self.task.goal_dim), np.float32),
+            samples=sum(b.num_steps * b.num_envs for b in batches), contributors=contributors,
+            failures=failures)
+
+    def sim_available(self, ns: str) -> bool:
+        """Whether to ask this sim node now: its service is matched and it has not failed lately."""
+        ready = self.collect_clients[ns].service_is_ready()
+        if ns in self.dead_sims:
+            if not ready:
+                self.dead_sims[ns] = True  # seen gone: a later reappearance is a restarted node
+                return False
+            if not self.dead_sims[ns]:
+                return False
+            del self.dead_sims[ns]
+            self.get_logger().info(f"sim node {ns} is back")
+        return ready
+
+    # -- publishing --------------------------------------------------------------------------------
+
+    def publish_policy(self) -> None:
+        """The actor on /learner/policy: safetensors bytes, version = update count."""
+        data = actor_to_bytes(self.actor, self.updates)
+        msg = self.policy_type(data=np.frombuffer(data, dtype=np.uint8))
+        msg.layout.dim = [self.dimension_type(label=f"safetensors v{self.updates}", size=len(data),
+                                              stride=len(data))]
+        self.policy_pub.publish(msg)
+
+    def publish_stats(self, info: dict[str, Any], stats: dict[str, float]) -> None:
+        """One DiagnosticStatus "learner" per update with the loop's numbers and every TRPO stat."""
+        values = {key: value for key, value in info.items()}
+        values.update(stats)
+        values["coverage"] = self.coverage
+        key_values = [self.key_value_type(key=key, value=f"{value:g}" if isinstance(value, float) else str(value))
+                      for key, value in values.items()]
+        status = self.diagnostic_status_type(
+            level=self.diagnostic_status_type.OK, name="learner",
+            message=f"iteration {info['iteration']} update {info['update']}", hardware_id=self.task.name,
+            values=key_values)
+        msg = self.diagnostic_array_type(status=[status])
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(time.time_ns(), 1_000_000_000)
+        self.stats_pub.publish(msg)
+
+    # -- checkpoints -------------------------------------------------------------------------------
+
+    def learner_state(self) -> LearnerState:
+        """The state a checkpoint stores."""
+        return LearnerState(
+            iteration=self.iteration, updates=self.updates, actor=self.actor, critic=self.critic,
+            optimizer=self.optimizer, value_generator=self.value_generator, numpy_rng=self.numpy_rng,
+            visited=self.visited, extra={"total_samples": self.total_samples, "env": self.task.name,
+                                         "seed": self.params.seed})
+
+    def checkpoint(self) -> Path | None:
+        """Checkpoint the completed iteration (learner + curriculum); a failure is logged, not fatal."""
+        if not self.params.checkpoint_dir:
+            return None
+
+        def save_curriculum(directory: Path) -> None:
+            request = self.checkpoint_type.Request(path=str(directory.resolve()), restore=False,
+                                                   iteration=self.iteration)
+            self.call(self.checkpoint_client, request, self.params.service_timeout,
+                      f"saving the curriculum for iteration {self.iteration}")
+
+        try:
+            path = save_checkpoint(self.params.checkpoint_dir, self.learner_state(), save_curriculum)
+        except (LearnerError, OSError) as error:
+            self.get_logger().error(f"checkpoint of iteration {self.iteration} not written: {error}")
+            return None
+        self.get_logger().info(f"checkpoint: iteration {self.iteration} in {path}")
+        return path
+
+    def restore(self) -> bool:
+        """Load the last complete checkpoint and restore the curriculum from it; False if there is none."""
+        if not self.params.checkpoint_dir:
+            raise LearnerError("resume: true needs checkpoint_dir")
+        try:
+            directory = latest_checkpoint(self.params.checkpoint_dir)
+        except CheckpointError as error:
+            raise LearnerError(f"resume: {error}") from None
+        if directory is None:
+            self.get_logger().warning(f"resume: no complete checkpoint in {self.params.checkpoint_dir}; "
+                                      "starting from scratch")
+            return False
+        state = load_checkpoint(directory, lambda critic: make_critic_optimizer(critic, self.config))
+        if (state.actor.obs_dim, state.actor.act_dim) != (self.task.obs_dim, self.task.act_dim):
+            raise LearnerError(f"resume: {directory} holds a policy for obs_dim {state.actor.obs_dim}, act_dim "
+                               f"{state.actor.act_dim}; {self.task.name} needs {self.task.obs_dim}, "
+                               f"{self.task.act_dim}")
+        request = self.checkpoint_type.Request(path=str(directory.resolve()), restore=True,
+                                               iteration=state.iteration)
+        response = self.call(self.checkpoint_client, request, self.params.service_timeout,
+                             f"restoring the curriculum from {directory}")
+        if int(response.iteration) != state.iteration:
+            raise LearnerError(f"resume: the curriculum restored iteration {response.iteration}, "
+                               f"the learner's checkpoint is iteration {state.iteration}")
+        self.actor, self.critic, self.optimizer = state.actor, state.critic, state.optimizer
+        self.value_generator, self.numpy_rng = state.value_generator, state.numpy_rng
+        self.iteration, self.updates, self.visited = state.iteration, state.updates, state.visited
+        self.total_samples = int(state.extra.get("total_samples", 0))
+        self.resumed_from = directory
+        self.get_logger().info(f"resumed from {directory}: iteration {self.iteration}, {self.updates} updates")
+        return True
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """`learner_node --help`: every parameter as a flag, with its default and description."""
+    parser = argparse.ArgumentParser(
+        prog="learner_node",
+        description="TRPO learner of goid_curriculum, owner of the outer training loop: calls "
+                    "/curriculum/request_goals, <sim>/collect and /curriculum/checkpoint; publishes "
+                    "/learner/policy and /learner/stats. Flags set parameters; ROS arguments (--ros-args "
+                    "-p name:=value --params-file f.yaml --) work as in any ROS 2 node.",
+        epilog="A flag overrides the same parameter given with --ros-args.")
+    for f in dataclasses.fields(LearnerParameters):
+        flag = "--" + f.name.replace("_", "-")
+        help_text = f"{f.metadata['description']} (default: {f.default})"
+        kind = str(f.type)
+        if kind == "bool":
+            parser.add_argument(flag, dest=f.name, type=parse_bool, default=None, metavar="true|false",
+                                help=help_text)
+        elif kind.startswith("tuple"):
+            parser.add_argument(flag, dest=f.name, nargs="+", default=None, metavar="NS", help=help_text)
+        else:
+            parser.add_argument(flag, dest=f.name, type={"int": int, "float": float, "str": str}[kind],
+                                default=None, help=help_text)
+    return parser
+
+
+def parse_bool(text: str) -> bool:
+    """'true' / 'false' (any case, or 1 / 0) for boolean flags."""
+    lowered = text.lower()
+    if lowered in ("true", "1", "yes"):
+        return True
+    if lowered in ("false", "0", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"{text!r} is not true or false")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script `learner_node`: parse flags, start ROS, train, shut down on SIGINT / SIGTERM."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        _ros_args, own_args = parse_ros_args(argv)
+    except ros.RosArgumentError as error:
+        print(f"learner_node: error: {error}", file=sys.stderr)
+        return 2
+    args = build_parser().parse_args(own_args)
+    overrides = {name: value for name, value in vars(args).items() if value is not None}
+    ros.init(args=argv)
+    try:
+        node = LearnerNode(parameter_overrides=overrides)
+    except (ros.ParameterError, ValueError) as error:
+        print(f"learner_node: error: {error}", file=sys.stderr)
+        ros.shutdown()
+        return 2
+    executor = ros.SingleThreadedExecutor()
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, name="learner-spin", daemon=True)
+    spinner.start()
+    code = 0
+    try:
+        done = node.run()
+        node.get_logger().info(f"finished: {done} iterations complete")
+    except LearnerError as error:
+        node.get_logger().error(str(error))
+        code = 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        ros.shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
