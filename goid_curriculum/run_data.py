@@ -83,8 +83,8 @@ def load_run(path: str | Path) -> RunData:
                     run.method = values.get("generator", run.method) or run.method
                 elif item.topic == LEARNER_STATS_TOPIC:
                     values = _diagnostic_values(item.message)
-                    if "iteration" in values and "samples_total" in values:
-                        run.samples_at[int(float(values["iteration"]))] = float(values["samples_total"])
+                    if "iteration" in values and "total_samples" in values:
+                        run.samples_at[int(float(values["iteration"]))] = float(values["total_samples"])
                 else:
                     goals, attributes = cloud_to_goals(item.message)
                     if not len(goals) or "iteration" not in attributes:

@@ -37,7 +37,8 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--coverage-rollouts", type=int,
                         help=f"rollouts per coverage goal (default {defaults.coverage_rollouts})")
     place = parser.add_mutually_exclusive_group()
-    place.add_argument("--out", type=Path, help="new run directory, e.g. bags/NAME (default bags/<env>_<method>_s<seed>)")
+    place.add_argument("--out", type=Path,
+                       help="new run directory, e.g. bags/NAME (default bags/<env>_<method>_<labeling>_s<seed>)")
     place.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the run in RUN_DIR")
 
 
@@ -62,18 +63,27 @@ class ProgressBar:
 
         self.bar = tqdm(total=total, initial=initial, unit="it", dynamic_ncols=True,
                         bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}] {postfix}")
-        self.coverage = float("nan")
+        self.coverage = self.success = float("nan")
+        self.rate = 0.0
 
     def __call__(self, info: dict) -> None:
-        """Called by the learner after each update and iteration."""
-        if info.get("coverage") is not None and info.get("coverage") == info.get("coverage"):
-            self.coverage = float(info["coverage"])
+        """Called by the learner after the bootstrap, each update and each iteration."""
+        coverage = info.get("coverage")
+        if coverage is not None and coverage == coverage:  # NaN until the curriculum measures it
+            self.coverage = float(coverage)
+        event = info.get("event")
+        if event == "bootstrap":
+            self.bar.set_description("bootstrap done")
+            self.bar.refresh()
+            return
         iteration = int(info.get("iteration", self.bar.n))
         self.bar.set_description(f"iteration {iteration} update {info.get('update', '-')}")
-        self.bar.set_postfix_str(
-            f"coverage {self.coverage:.2f} success {float(info.get('success_rate', float('nan'))):.2f} "
-            f"{float(info.get('samples_per_s', 0.0)):,.0f} samples/s", refresh=False)
-        if info.get("iteration_done"):
+        if event == "update":
+            self.success = float(info.get("success_rate", float("nan")))
+            self.rate = float(info.get("samples_per_second", 0.0))
+        self.bar.set_postfix_str(f"coverage {self.coverage:.2f} success {self.success:.2f} "
+                                 f"{self.rate:,.0f} samples/s", refresh=False)
+        if event == "iteration":
             self.bar.update(max(0, iteration - self.bar.n))
         else:
             self.bar.refresh()

@@ -1,0 +1,31 @@
+# free_ant: the paper's experiment (appendix A) for `ros2 launch goid_curriculum goid_launch.py env:=free_ant`
+# or `<node> --ros-args --params-file config/free_ant.yaml`. Keys are fully qualified node names.
+/curriculum:
+  ros__parameters:
+    env: free_ant
+    generator: perturbation
+    labeling: training
+    seed: 0
+    coverage_every: 5
+    coverage_rollouts: 3
+    sim_namespace: /sim
+/sim/sim_node:
+  ros__parameters:
+    env: free_ant
+    seed: 0
+/learner:
+  ros__parameters:
+    env: free_ant
+    iterations: 500
+    seed: 0
+    updates_per_iteration: 5
+    samples_per_update: 0
+    num_goid: 200
+    num_easy: 100
+    sim_namespaces:
+    - /sim
+    checkpoint_dir: bags/free_ant/checkpoint
+    resume: false
+/recorder:
+  ros__parameters:
+    output: bags/free_ant/bag

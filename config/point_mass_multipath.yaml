@@ -1,0 +1,31 @@
+# point_mass_multipath: the paper's experiment (appendix A) for `ros2 launch goid_curriculum goid_launch.py env:=point_mass_multipath`
+# or `<node> --ros-args --params-file config/point_mass_multipath.yaml`. Keys are fully qualified node names.
+/curriculum:
+  ros__parameters:
+    env: point_mass_multipath
+    generator: perturbation
+    labeling: training
+    seed: 0
+    coverage_every: 5
+    coverage_rollouts: 3
+    sim_namespace: /sim
+/sim/sim_node:
+  ros__parameters:
+    env: point_mass_multipath
+    seed: 0
+/learner:
+  ros__parameters:
+    env: point_mass_multipath
+    iterations: 500
+    seed: 0
+    updates_per_iteration: 5
+    samples_per_update: 0
+    num_goid: 200
+    num_easy: 100
+    sim_namespaces:
+    - /sim
+    checkpoint_dir: bags/point_mass_multipath/checkpoint
+    resume: false
+/recorder:
+  ros__parameters:
+    output: bags/point_mass_multipath/bag
