@@ -533,3 +533,20 @@ def test_request_and_playback_qos():
     assert playback_qos([reliable_latched]) == reliable_latched
     assert playback_qos([reliable_latched, best_effort]) == TopicQos()
     assert playback_qos([]) == TopicQos()
+
+
+def test_damaged_chunk_in_a_finished_file_is_an_error_when_read(tmp_path, capsys):
+    write_sample_bag(tmp_path / "run")
+    mcap_file = tmp_path / "run" / "run_0.mcap"
+    data = bytearray(mcap_file.read_bytes())
+    with open(mcap_file, "rb") as f:
+        chunk = make_reader(f).get_summary().chunk_indexes[0]
+    middle = chunk.chunk_start_offset + chunk.chunk_length // 2
+    data[middle : middle + 16] = b"\xff" * 16  # garbage inside the compressed chunk
+    mcap_file.write_bytes(bytes(data))
+    bag = open_bag(tmp_path / "run")  # the summary is intact: info still works
+    assert bag.message_count == len(sample_messages()) and not bag.recovered
+    with pytest.raises(BagFormatError, match="is damaged"):
+        list(bag)
+    assert goid_main(["export", str(tmp_path / "run"), "--topic", "/curriculum/stats"]) == 2
+    assert "is damaged" in capsys.readouterr().err

@@ -18,6 +18,7 @@ from typing import IO, Any
 import yaml
 import zstandard
 from mcap.exceptions import McapError
+from mcap.reader import make_reader
 from mcap.records import Channel, Footer, Header, Message, Schema, Statistics
 from mcap.stream_reader import CRCValidationError, StreamReader
 from rosbags.typesys import get_types_from_msg
@@ -172,6 +173,36 @@ class Bag:
                 yield record
 
     def _scan(self, file: Path) -> _FileScan:
+        summary = self._summary_scan(file)
+        return summary if summary is not None else self._full_scan(file)
+
+    def _summary_scan(self, file: Path) -> _FileScan | None:
+        """Counts and channels from the file's summary (no decompression); None without one."""
+        if self.compression_mode == "file" or file.suffix == ".zstd":
+            return None
+        try:
+            with open(file, "rb") as stream:
+                if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                    return None
+                stream.seek(0)
+                summary = make_reader(stream).get_summary()
+        except (*_STREAM_ERRORS, OSError):
+            return None
+        if summary is None or summary.statistics is None:
+            return None
+        stats = summary.statistics
+        scan = _FileScan(
+            schemas=dict(summary.schemas),
+            channels=dict(summary.channels),
+            counts=dict(stats.channel_message_counts),
+            complete=True,
+            message_count=stats.message_count,
+        )
+        if stats.message_count:
+            scan.start_ns, scan.end_ns = stats.message_start_time, stats.message_end_time
+        return scan
+
+    def _full_scan(self, file: Path) -> _FileScan:
         scan = _FileScan()
         summary_stats: Statistics | None = None
         for record in self._records(file):
@@ -222,8 +253,7 @@ class Bag:
                 qos=qos,
                 type_hash=str(topic.get("type_description_hash") or channel_meta.get("topic_type_hash", "")),
                 serialization_format=str(
-                    topic.get("serialization_format")
-                    or (channel.message_encoding if channel is not None else "cdr")
+                    topic.get("serialization_format") or (channel.message_encoding if channel is not None else "cdr")
                 ),
             )
         return topics
@@ -236,10 +266,12 @@ class Bag:
         Raises BagError if a topic in `topics` is not in the bag.
         """
         wanted = self._check_topics(topics)
-        for file in self.files:
+        for file, scan in zip(self.files, self._scans):
             schemas: dict[int, Schema] = {}
             channels: dict[int, Channel] = {}
             for record in self._records(file):
+                if isinstance(record, _Damaged) and scan.complete:
+                    raise BagFormatError(f"{file} is damaged: its records stop before the summary says")
                 if isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Channel):
@@ -253,13 +285,9 @@ class Bag:
                         data = zstandard.ZstdDecompressor().decompress(data)
                     msgtype = self.topics[channel.topic].type
                     message = (
-                        self._decode(channel.topic, msgtype, data, schemas.get(channel.schema_id))
-                        if decode
-                        else None
+                        self._decode(channel.topic, msgtype, data, schemas.get(channel.schema_id)) if decode else None
                     )
-                    yield BagMessage(
-                        channel.topic, msgtype, data, record.log_time, record.publish_time, message
-                    )
+                    yield BagMessage(channel.topic, msgtype, data, record.log_time, record.publish_time, message)
 
     def __iter__(self) -> Iterator[BagMessage]:
         """All messages, decoded."""
@@ -271,9 +299,7 @@ class Bag:
         wanted = set(topics)
         unknown = sorted(wanted - set(self.topics))
         if unknown:
-            raise BagError(
-                f"topic {unknown[0]} is not in {self.path}; its topics are: {', '.join(self.topics)}"
-            )
+            raise BagError(f"topic {unknown[0]} is not in {self.path}; its topics are: {', '.join(self.topics)}")
         return wanted
 
     def _decode(self, topic: str, msgtype: str, data: bytes, schema: Schema | None) -> Any:
