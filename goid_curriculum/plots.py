@@ -20,12 +20,12 @@ import numpy as np  # noqa: E402
 from matplotlib.colors import LinearSegmentedColormap  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
-from goid_curriculum.curriculum.labels import LABEL_EASY, LABEL_GOID, LABEL_HARD  # noqa: E402
+from goid_curriculum.curriculum.labels import LABEL_EASY, LABEL_GOID, LABEL_HARD, LABEL_UNLABELED  # noqa: E402
 
 # The paper's colours: success 1 brown, 0 blue; labels green easy, blue GOID, red hard.
 COVERAGE_CMAP = LinearSegmentedColormap.from_list("goid_coverage", ["#2c5aa0", "#f2efe6", "#8c510a"])
-LABEL_COLOURS = {LABEL_EASY: "#2ca02c", LABEL_GOID: "#1f5fd1", LABEL_HARD: "#d62728"}
-LABEL_NAMES = {LABEL_EASY: "easy", LABEL_GOID: "GOID", LABEL_HARD: "hard"}
+LABEL_COLOURS = {LABEL_EASY: "#2ca02c", LABEL_GOID: "#1f5fd1", LABEL_HARD: "#d62728", LABEL_UNLABELED: "#b0b0b0"}
+LABEL_NAMES = {LABEL_EASY: "easy", LABEL_GOID: "GOID", LABEL_HARD: "hard", LABEL_UNLABELED: "no episode"}
 WALL_COLOUR = "#4d4d4d"
 
 
@@ -104,7 +104,7 @@ def goal_evolution_figure(arena: Arena, panels: Sequence[EvolutionPanel], path: 
         else:
             top.set_title(f"iteration {panel.iteration}: no coverage logged", fontsize=9)
         _draw_arena(top, arena)
-        for code in (LABEL_HARD, LABEL_GOID, LABEL_EASY):
+        for code in (LABEL_UNLABELED, LABEL_HARD, LABEL_GOID, LABEL_EASY):
             chosen = panel.labels == code
             if np.any(chosen):
                 bottom.scatter(panel.goals[chosen, 0], panel.goals[chosen, 1], s=7,
@@ -115,8 +115,8 @@ def goal_evolution_figure(arena: Arena, panels: Sequence[EvolutionPanel], path: 
         bottom.text(0.02, 0.98, f"({chr(ord('a') + n + column)})", transform=bottom.transAxes,
                     va="top", fontsize=9)
     handles = [plt.Line2D([], [], ls="", marker="o", color=LABEL_COLOURS[c], label=LABEL_NAMES[c])
-               for c in (LABEL_EASY, LABEL_GOID, LABEL_HARD)]
-    fig.legend(handles=handles, loc="lower center", ncol=3, frameon=False, fontsize=9)
+               for c in (LABEL_EASY, LABEL_GOID, LABEL_HARD, LABEL_UNLABELED)]
+    fig.legend(handles=handles, loc="lower center", ncol=4, frameon=False, fontsize=9)
     if image is not None:
         bar = fig.colorbar(image, ax=axes.ravel().tolist(), fraction=0.02, pad=0.01, shrink=0.5, anchor=(0, 1))
         bar.set_label("success probability", fontsize=8)

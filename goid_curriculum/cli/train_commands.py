@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import signal
 import sys
 import threading
@@ -106,6 +107,23 @@ def install_stop_handlers(stop: threading.Event) -> None:
     signal.signal(signal.SIGTERM, handler)
 
 
+def completed_iterations(run_dir: Path) -> int:
+    """The iteration of the run's last complete checkpoint (0 for a new run)."""
+    manifest = run_dir / "checkpoint" / "manifest.json"
+    if not manifest.is_file():
+        return 0
+    return int(json.loads(manifest.read_text()).get("iteration", 0))
+
+
+def route_logs_around(bar: ProgressBar, verbose: bool) -> None:
+    """Node log lines print above the bar; below WARN only with --verbose (all reach /rosout and the bag)."""
+    from tqdm import tqdm
+
+    from goid_curriculum.ros.logging import set_console
+
+    set_console(lambda line: tqdm.write(line, file=sys.stderr), level="info" if verbose else "warn")
+
+
 def default_out(options: TrainOptions) -> Path:
     """bags/<env>_<method>_<labeling>_s<seed>, numbered if taken."""
     base = Path("bags") / f"{options.env}_{options.method}_{options.labeling}_s{options.seed}"
@@ -129,7 +147,8 @@ def cmd_train(args: argparse.Namespace) -> int:
           f"{options.iterations} iterations, seed {options.seed}", file=sys.stderr)
     stop = threading.Event()
     install_stop_handlers(stop)
-    bar = ProgressBar(options.iterations, 0)
+    bar = ProgressBar(options.iterations, completed_iterations(run_dir))
+    route_logs_around(bar, verbose=args.verbose)
     try:
         result = train(options, run_dir, bag_path, resume=args.resume is not None, progress=bar, stop=stop)
     finally:
@@ -206,6 +225,7 @@ def register(subparsers) -> None:
                                   description="Run curriculum, sim, learner and recorder nodes in one "
                                               "process on LOCALHOST DDS; writes a bag, a checkpoint and figures.")
     add_run_options(train)
+    train.add_argument("--verbose", action="store_true", help="print the nodes' INFO log lines too")
     train.set_defaults(func=cmd_train)
 
     launch = subparsers.add_parser("launch", help="train with every node as its own process",

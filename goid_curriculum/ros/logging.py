@@ -21,6 +21,16 @@ def level_number(level: str | int) -> int:
         raise ValueError(f"unknown log level {level!r}; use one of {sorted(LEVELS)}") from None
 
 
+# Where log lines go besides /rosout; `goid train` routes them around its progress bar.
+_console: dict[str, Any] = {"level": 0, "write": None}
+
+
+def set_console(write: Callable[[str], None] | None = None, level: str | int = 0) -> None:
+    """Send stderr lines at or above `level` through `write` (None: print to stderr)."""
+    _console["write"] = write
+    _console["level"] = level_number(level)
+
+
 class Logger:
     """A named logger; ``publish(level, text, file, function, line)`` sends the line to /rosout."""
 
@@ -52,9 +62,12 @@ class Logger:
             return False
         now = time.time()
         text = str(message)
-        print(
-            f"[{_NAMES.get(number, number)}] [{now:.9f}] [{self.name}]: {text}", file=sys.stderr, flush=True
-        )
+        if number >= _console["level"]:
+            line = f"[{_NAMES.get(number, number)}] [{now:.9f}] [{self.name}]: {text}"
+            if _console["write"] is not None:
+                _console["write"](line)
+            else:
+                print(line, file=sys.stderr, flush=True)
         if self._publish is not None:
             frame = sys._getframe(_depth)
             try:
