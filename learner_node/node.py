@@ -237,9 +237,9 @@ class LearnerNode(ros.Node):
         """Train until `iterations` outer iterations are complete; returns how many are (resumed ones too).
 
         `iterations` defaults to the parameter.
-        `progress(info)` gets a dict per update (`event: "update"`) and per iteration
-        (`event: "iteration"`): iteration, update, success_rate, samples_per_second, coverage (NaN until
-        the curriculum reports it), elapsed seconds, and the update's KL, entropy, line search, etc.
+        `progress(info)` gets a dict per update (`event: "update"`), per iteration (`event: "iteration"`)
+        and once after the bootstrap or the resume: iteration, update, success_rate, samples_per_second,
+        coverage (NaN until the curriculum reports it), elapsed seconds, the update's KL, entropy, etc.
         Setting `stop` (or a ROS shutdown) ends the run after the current update; an unfinished
         iteration is not checkpointed and is redone on resume.
         """
@@ -259,6 +259,8 @@ class LearnerNode(ros.Node):
             self.started = True
             if self.params.resume and self.restore():
                 self.publish_policy()
+                report({"event": "resumed", "iteration": self.iteration, "update": 0,
+                        "updates": self.updates, "checkpoint": str(self.resumed_from)})
             else:
                 self.publish_policy()
                 if self.iteration == 0:
@@ -312,7 +314,7 @@ class LearnerNode(ros.Node):
             "episode_length": float(result.lengths.mean()) if result.lengths.size else float("nan"),
             "samples": result.samples, "total_samples": self.total_samples,
             "samples_per_second": result.samples / max(t2 - t0, 1e-9),
-            "collect_seconds": t1 - t0, "update_seconds": t2 - t1, "sim_nodes": len(result.contributors),
+            "collect_seconds": t1 - t0, "update_seconds": t2 - t1, "sim_nodes": len(set(result.contributors)),
             "kl": stats["train/kl"], "entropy": stats["train/entropy"],
             "line_search_success": stats["train/line_search_success"],
             "explained_variance": stats["train/explained_variance"],
