@@ -61,6 +61,10 @@ class LearnerError(RuntimeError):
     """The loop cannot go on: a service is missing, refuses, or every sim node failed."""
 
 
+class LearnerShutdown(LearnerError):
+    """ROS shut down (SIGINT / SIGTERM) while the learner was waiting for a reply."""
+
+
 def _param(default: Any, description: str, validator: Any = None) -> Any:
     """A dataclass field that is also a ROS parameter with a description and a validator."""
     return field(default=default, metadata={"description": description, "validator": validator})
@@ -359,11 +363,24 @@ class LearnerNode(ros.Node):
     def call(self, client: Any, request: Any, timeout: float, what: str) -> Any:
         """A service call that raises LearnerError with a clear reason for a timeout or ok=false."""
         if not client.wait_for_service(timeout_sec=min(timeout, self.params.discovery_timeout)):
+            if not ros.ok():
+                raise LearnerShutdown(f"{what}: shut down")
             raise LearnerError(f"{what}: {client.srv_name} is not available")
+        future = client.call_async(request)
+        deadline = time.monotonic() + timeout
+        # Poll rather than block, so SIGINT / SIGTERM end a long wait promptly.
+        while not future.done():
+            if not ros.ok():
+                future.cancel()
+                raise LearnerShutdown(f"{what}: shut down while waiting for {client.srv_name}")
+            if time.monotonic() > deadline:
+                future.cancel()
+                raise LearnerError(f"{what}: {client.srv_name} did not reply within {timeout:g} s")
+            time.sleep(POLL_SECONDS)
         try:
-            response = client.call(request, timeout_sec=timeout)
-        except ros.ServiceTimeout as error:
-            raise LearnerError(f"{what}: {error}") from None
+            response = future.result(timeout=0)
+        except Exception as error:  # noqa: BLE001 - cancelled or undecodable: one clear message
+            raise LearnerError(f"{what}: {client.srv_name} gave no usable reply ({error})") from None
         if not response.ok:
             raise LearnerError(f"{what}: {response.error}")
         return response
@@ -378,6 +395,8 @@ class LearnerNode(ros.Node):
                 response = self.call(self.request_goals_client, request, self.params.service_timeout,
                                      f"request_goals for iteration {iteration}")
                 break
+            except LearnerShutdown:
+                raise
             except LearnerError as error:
                 if attempt == REQUEST_GOALS_RETRIES - 1:
                     raise
@@ -419,7 +438,7 @@ class LearnerNode(ros.Node):
                 if not ros.ok():
                     for future, _share in pending.values():
                         future.cancel()
-                    raise LearnerError(f"iteration {iteration} update {update}: shut down while collecting")
+                    raise LearnerShutdown(f"iteration {iteration} update {update}: shut down while collecting")
                 if time.monotonic() > deadline:
                     break
                 for ns, (future, _share) in pending.items():
@@ -622,6 +641,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         done = node.run()
         node.get_logger().info(f"finished: {done} iterations complete")
+    except LearnerShutdown as error:
+        node.get_logger().info(f"stopped: {error}")
     except LearnerError as error:
         node.get_logger().error(str(error))
         code = 1
