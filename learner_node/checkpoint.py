@@ -5,7 +5,7 @@ Layout of a checkpoint directory:
     checkpoint_dir/
       manifest.json                 written last (tmp file + os.replace): the last complete iteration
       iteration_000003/             one directory per kept iteration, renamed into place when complete
-        learner.safetensors         actor.*, critic.*, optimizer.<param>.<slot>, rng.* tensors
+        learner.safetensors         actor.*, critic.*, optimizer.<param>.<slot>, rng.value_generator, visited
         learner.json                iteration, update count, optimiser param groups, numpy RNG, extras
         curriculum.safetensors      the curriculum node's state (written by it via /curriculum/checkpoint)
 
@@ -99,7 +99,6 @@ def save_checkpoint(checkpoint_dir: str | Path, state: LearnerState,
     tensors.update({f"critic.{k}": v.detach().contiguous().clone() for k, v in state.critic.state_dict().items()})
     optim, param_groups = optimizer_tensors(state.optimizer)
     tensors.update(optim)
-    tensors["rng.torch"] = torch.get_rng_state()
     tensors["rng.value_generator"] = state.value_generator.get_state()
     tensors["visited"] = torch.as_tensor(np.asarray(state.visited, dtype=np.float32))
     save_file(tensors, str(tmp / LEARNER_TENSORS), metadata={"format": FORMAT})
@@ -191,7 +190,6 @@ def load_checkpoint(directory: str | Path, optimizer_factory: Any) -> LearnerSta
     critic.load_state_dict({k[len("critic."):]: v for k, v in tensors.items() if k.startswith("critic.")})
     optimizer = optimizer_factory(critic)
     load_optimizer_tensors(optimizer, tensors, meta["optimizer_param_groups"])
-    torch.set_rng_state(tensors["rng.torch"])
     value_generator = torch.Generator()
     value_generator.set_state(tensors["rng.value_generator"])
     numpy_rng = np.random.default_rng()

@@ -184,9 +184,12 @@ class LearnerNode(ros.Node):
             raise
         self.task = make_task(self.params.env)
         self.samples_per_update = self.params.samples_per_update or self.task.samples_per_update
-        torch.manual_seed(self.params.seed)
-        self.actor = GaussianActor(self.task.obs_dim, self.task.act_dim, init_log_std=self.params.init_log_std)
-        self.critic = ValueFunction(self.task.obs_dim)
+        # Seeded initialisation without touching the process's global torch RNG (other nodes share it).
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.params.seed)
+            self.actor = GaussianActor(self.task.obs_dim, self.task.act_dim,
+                                       init_log_std=self.params.init_log_std)
+            self.critic = ValueFunction(self.task.obs_dim)
         self.optimizer = make_critic_optimizer(self.critic, self.config)
         self.value_generator = torch.Generator().manual_seed(self.params.seed)
         self.numpy_rng = np.random.default_rng(self.params.seed)
