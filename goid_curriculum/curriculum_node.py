@@ -278,6 +278,10 @@ class CurriculumNode(ros.Node):
         with self.lock:
             for iteration in np.unique(iterations):
                 rows = iterations == iteration
+                if iteration == 0:
+                    # Iteration 0 is the learner's bootstrap collect: its visited states come in the
+                    # request for iteration 1, and its outcomes label nothing.
+                    continue
                 try:
                     self.curriculum.add_reports(int(iteration), goals[rows], attributes["success"][rows])
                 except CurriculumInputError as error:

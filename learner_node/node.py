@@ -199,6 +199,8 @@ class LearnerNode(ros.Node):
         self.total_samples = 0
         self.resumed_from: Path | None = None
         self.started = False
+        # Goals the curriculum served for the iteration after the last one trained (see close_last_iteration).
+        self.next_goals: tuple[int, Any] | None = None
         self.coverage = float("nan")
         self.curriculum_stats: dict[str, str] = {}
         self.dead_sims: dict[str, bool] = {}  # namespace -> seen gone since it failed
@@ -293,7 +295,21 @@ class LearnerNode(ros.Node):
                     "updates": self.updates,
                     "success_rate": float(successes.mean()) if successes.size else float("nan"),
                     "samples_per_second": float("nan")})
+        if self.iteration >= target and not stopped():
+            self.close_last_iteration()
         return self.iteration
+
+    def close_last_iteration(self) -> None:
+        """Ask for iteration N + 1's goals so the curriculum labels iteration N and logs its coverage.
+
+        The curriculum closes an iteration when the next one's goals are requested (DESIGN §3); without
+        this the bag would lack the last labeling. The goals are kept for a later `run` that goes on.
+        """
+        iteration = self.iteration + 1
+        try:
+            self.next_goals = (iteration, self.request_goals(iteration))
+        except LearnerError as error:
+            self.get_logger().warning(f"could not close iteration {self.iteration}: {error}")
 
     def update(self, iteration: int, update: int, goals_cloud: Any, visited_parts: list[np.ndarray],
                iteration_successes: list[np.ndarray]) -> dict[str, Any]:
@@ -390,6 +406,8 @@ class LearnerNode(ros.Node):
 
     def request_goals(self, iteration: int) -> Any:
         """Goals for `iteration` from the curriculum (which first closes iteration - 1)."""
+        if self.next_goals is not None and self.next_goals[0] == iteration:
+            return self.next_goals[1]
         request = self.request_goals_type.Request(
             iteration=iteration, num_goid=self.params.num_goid, num_easy=self.params.num_easy,
             visited=goals_to_cloud(self.visited, frame_id=FRAME_ID))
