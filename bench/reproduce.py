@@ -1,0 +1,319 @@
+"""Reproduce Table 1 and Fig. 3 of the paper: methods x labeling modes x seeds, one `goid train` per cell.
+
+Each cell is one `goid train` subprocess with its own run directory (ROOT/<env>_<method>_<labeling>_s<seed>)
+and its own DDS domain id on loopback. Cells are resumable: a cell whose checkpoint already holds the
+requested iterations is skipped; a cell that stopped early (killed, machine restarted, or a larger
+--iterations asked for) is continued with `goid train --resume` when --resume is given, and reported
+otherwise. At the end (and with --table-only, without running anything) the results are written:
+
+    RESULTS/<name>.md     Table-1-style markdown: final coverage mean ± std over seeds, wall-clock per run
+    RESULTS/<name>.json   the same numbers per cell
+    RESULTS/<name>.png    Fig. 3: coverage against iterations and samples, every run (plots.coverage_figure)
+
+Default budget is the paper's: 500 iterations x 5 updates x 20,000 samples, perturbation and goalgan,
+both labeling modes, 5 seeds, on the point-mass maze. Reduce with the flags, e.g.
+
+    nice -n 10 .venv/bin/python bench/reproduce.py --iterations 60 --labeling training --seeds 0 --jobs 1
+    .venv/bin/python bench/reproduce.py --iterations 60 --labeling training --seeds 0 --table-only
+
+Wall-clock per run is the sum of the run's `goid train` sessions (process start to exit) as measured here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from goid_curriculum.ros import loopback_env
+from goid_curriculum.train import ENVS, LABELINGS, METHODS
+
+CELL_FILE = "reproduce.json"  # sessions of this cell, written by this script next to run.json
+PAPER_TABLE_1 = {  # paper Table 1: (GoalGAN rollout, GoalGAN, Perturbation rollout, Perturbation)
+    "maze_ant": {("goalgan", "rollouts"): 0.59, ("goalgan", "training"): 0.55,
+                 ("perturbation", "rollouts"): 0.55, ("perturbation", "training"): 0.54},
+    "free_ant": {("goalgan", "rollouts"): 0.88, ("goalgan", "training"): 0.80,
+                 ("perturbation", "rollouts"): 0.88, ("perturbation", "training"): 0.91},
+    "point_mass_multipath": {("goalgan", "rollouts"): 0.85, ("goalgan", "training"): 0.91,
+                             ("perturbation", "rollouts"): 0.93, ("perturbation", "training"): 0.93},
+}
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One run of the grid."""
+
+    env: str
+    method: str
+    labeling: str
+    seed: int
+    domain_id: int
+    run_dir: Path
+
+    @property
+    def name(self) -> str:
+        """Directory name of the run, as `goid train` would choose it."""
+        return self.run_dir.name
+
+
+def make_cells(args: argparse.Namespace) -> list[Cell]:
+    """The grid in run order: seeds outermost, so every method gets a first seed before any gets a second."""
+    cells = []
+    for seed in args.seeds:
+        for labeling in args.labeling:
+            for method in args.methods:
+                index = len(cells)
+                domain_id = args.domain_base + index
+                if domain_id > 232:
+                    raise SystemExit(f"domain id {domain_id} > 232: lower --domain-base or the grid size")
+                name = f"{args.env}_{method}_{labeling}_s{seed}"
+                cells.append(Cell(args.env, method, labeling, seed, domain_id, args.root / name))
+    return cells
+
+
+def completed_iterations(run_dir: Path) -> int:
+    """Iteration of the run's last complete checkpoint (0 if none)."""
+    manifest = run_dir / "checkpoint" / "manifest.json"
+    if not manifest.is_file():
+        return 0
+    return int(json.loads(manifest.read_text()).get("iteration", 0))
+
+
+def read_sessions(run_dir: Path) -> list[dict]:
+    """The `goid train` sessions this script ran for a cell."""
+    path = run_dir / CELL_FILE
+    return json.loads(path.read_text())["sessions"] if path.is_file() else []
+
+
+def write_sessions(run_dir: Path, sessions: list[dict]) -> None:
+    """Store the cell's sessions atomically (a killed script leaves the previous file)."""
+    path = run_dir / CELL_FILE
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({"sessions": sessions}, indent=2) + "\n")
+    tmp.replace(path)
+
+
+def cell_state(cell: Cell, iterations: int) -> str:
+    """'new', 'done', 'partial' (has a checkpoint, fewer iterations) or 'broken' (no checkpoint)."""
+    if not (cell.run_dir / "run.json").is_file():
+        return "new"
+    done = completed_iterations(cell.run_dir)
+    if done >= iterations:
+        return "done"
+    return "partial" if done >= 1 else "broken"
+
+
+def train_command(cell: Cell, args: argparse.Namespace, state: str) -> list[str]:
+    """The `goid train` command line for a cell: a new run, or a resume of a partial one."""
+    command = [sys.executable, "-m", "goid_curriculum.cli.main", "train"]
+    if state == "partial":
+        return command + ["--resume", str(cell.run_dir), "--iterations", str(args.iterations)]
+    command += ["--env", cell.env, "--method", cell.method, "--labeling", cell.labeling,
+                "--seed", str(cell.seed), "--iterations", str(args.iterations),
+                "--updates-per-iteration", str(args.updates_per_iteration),
+                "--coverage-every", str(args.coverage_every),
+                "--coverage-rollouts", str(args.coverage_rollouts), "--out", str(cell.run_dir)]
+    if args.samples_per_update:
+        command += ["--samples-per-update", str(args.samples_per_update)]
+    if args.num_envs:
+        command += ["--num-envs", str(args.num_envs)]
+    return command
+
+
+class Session:
+    """A running `goid train` subprocess of one cell, with its start time and log."""
+
+    def __init__(self, cell: Cell, command: list[str], log_path: Path) -> None:
+        self.cell = cell
+        self.from_iteration = completed_iterations(cell.run_dir)
+        self.log = open(log_path, "ab")
+        self.log.write(f"\n$ {' '.join(command)}\n".encode())
+        self.log.flush()
+        env = {**os.environ, **loopback_env(cell.domain_id)}
+        self.started = time.time()
+        self.process = subprocess.Popen(command, stdout=self.log, stderr=subprocess.STDOUT, env=env)
+
+    def finish(self) -> dict:
+        """Record the finished session in the cell's file; returns the record."""
+        wall = time.time() - self.started
+        self.log.close()
+        record = {"started": self.started, "wall_s": round(wall, 1), "rc": self.process.returncode,
+                  "from_iteration": self.from_iteration,
+                  "to_iteration": completed_iterations(self.cell.run_dir)}
+        if self.cell.run_dir.is_dir():
+            write_sessions(self.cell.run_dir, read_sessions(self.cell.run_dir) + [record])
+        return record
+
+
+def run_grid(cells: list[Cell], args: argparse.Namespace) -> None:
+    """Run the cells that need it, at most --jobs at a time."""
+    pending = []
+    for cell in cells:
+        state = cell_state(cell, args.iterations)
+        if state == "done":
+            print(f"skip {cell.name}: done ({completed_iterations(cell.run_dir)} iterations)", flush=True)
+        elif state == "new":
+            pending.append((cell, state))
+        elif not args.resume:
+            print(f"skip {cell.name}: {state} at iteration {completed_iterations(cell.run_dir)}; "
+                  f"pass --resume to continue it", flush=True)
+        elif state == "broken":
+            # No complete iteration to resume from: set the stub aside and start the cell again.
+            aside = cell.run_dir.with_name(f"{cell.name}.aborted-{int(time.time())}")
+            cell.run_dir.rename(aside)
+            print(f"{cell.name}: no checkpoint; moved to {aside.name}, starting again", flush=True)
+            pending.append((cell, "new"))
+        else:
+            pending.append((cell, state))
+    args.root.mkdir(parents=True, exist_ok=True)
+    running: list[Session] = []
+    while pending or running:
+        while pending and len(running) < args.jobs:
+            cell, state = pending.pop(0)
+            command = train_command(cell, args, state)
+            print(f"start {cell.name} ({state}, domain {cell.domain_id}): {' '.join(command[3:])}", flush=True)
+            running.append(Session(cell, command, args.root / f"{cell.name}.log"))
+        time.sleep(2.0)
+        for session in [s for s in running if s.process.poll() is not None]:
+            running.remove(session)
+            record = session.finish()
+            print(f"end {session.cell.name}: rc {record['rc']}, iterations {record['from_iteration']}"
+                  f"->{record['to_iteration']}, {record['wall_s'] / 60:.1f} min", flush=True)
+
+
+def final_coverage(run) -> tuple[float, int]:
+    """(coverage, iteration) of the last logged coverage of a loaded run; (nan, 0) if none."""
+    series = run.coverage_series()
+    if not len(series.iterations):
+        return float("nan"), 0
+    return float(series.coverage[-1]), int(series.iterations[-1])
+
+
+def summarize(cells: list[Cell], args: argparse.Namespace) -> dict:
+    """Per-cell numbers from the bags and the session records; draws Fig. 3 from the same runs."""
+    from goid_curriculum.plots import coverage_figure
+    from goid_curriculum.run_data import load_run
+
+    rows, series_by_method = [], {}
+    for cell in cells:
+        if not (cell.run_dir / "run.json").is_file():
+            continue
+        run = load_run(cell.run_dir)
+        coverage, at_iteration = final_coverage(run)
+        sessions = read_sessions(cell.run_dir)
+        wall = sum(s["wall_s"] for s in sessions)
+        done = completed_iterations(cell.run_dir)
+        run_samples = max(run.samples_at.values()) if run.samples_at else float("nan")
+        rows.append({"name": cell.name, "method": cell.method, "labeling": cell.labeling, "seed": cell.seed,
+                     "iterations_done": done, "iterations_asked": args.iterations,
+                     "coverage": coverage, "coverage_iteration": at_iteration, "samples": run_samples,
+                     "wall_s": wall, "sessions": len(sessions),
+                     "s_per_iteration": wall / done if done and wall else float("nan")})
+        if len(run.coverage_maps):
+            key = f"{cell.method} (labeling {cell.labeling})"
+            series_by_method.setdefault(key, []).append(run.coverage_series())
+    figure = None
+    if series_by_method:
+        figure = coverage_figure(series_by_method, args.results / f"{args.name}.png",
+                                 title=f"{args.env}: coverage ({args.iterations} iterations x "
+                                       f"{args.updates_per_iteration} updates budget)")
+    return {"rows": rows, "figure": str(figure) if figure else None}
+
+
+def mean_std(values: list[float]) -> str:
+    """'m ± s' over seeds (sample std, ddof 1), 'm' for a single seed."""
+    values = [v for v in values if v == v]
+    if not values:
+        return "–"
+    if len(values) == 1:
+        return f"{values[0]:.3f} (1 seed)"
+    return f"{np.mean(values):.3f} ± {np.std(values, ddof=1):.3f}"
+
+
+def table_markdown(summary: dict, args: argparse.Namespace) -> str:
+    """Table 1 layout: one row per method x labeling, final coverage over seeds, wall-clock per run."""
+    samples = args.samples_per_update or (20_000 if args.env.startswith("point_mass") else 100_000)
+    lines = [f"# {args.env}: final coverage (reproduction of Table 1)", "",
+             f"Budget: {args.iterations} iterations x {args.updates_per_iteration} updates x {samples:,} "
+             f"samples per run (the paper: 500 x 5 x {samples:,}); coverage every {args.coverage_every} "
+             f"iterations, {args.coverage_rollouts} rollouts per grid goal. `bench/reproduce.py` on "
+             f"{os.cpu_count()} cores, --jobs {args.jobs}.", "",
+             "| method | labeling | final coverage (mean ± std over seeds) | seeds | per seed | iterations "
+             "| wall-clock per run (min) | s / iteration | paper |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for row in summary["rows"]:
+        groups.setdefault((row["method"], row["labeling"]), []).append(row)
+    for (method, labeling), rows in sorted(groups.items()):
+        coverages = [r["coverage"] for r in rows]
+        per_seed = ", ".join(f"s{r['seed']}: {r['coverage']:.3f}@{r['coverage_iteration']}" for r in rows)
+        iterations = ", ".join(sorted({f"{r['iterations_done']}/{r['iterations_asked']}" for r in rows}))
+        walls = [r["wall_s"] / 60 for r in rows if r["wall_s"]]
+        wall = f"{np.mean(walls):.1f}" if walls else "–"
+        rates = [r["s_per_iteration"] for r in rows if r["s_per_iteration"] == r["s_per_iteration"]]
+        rate = f"{np.median(rates):.1f}" if rates else "–"
+        paper = PAPER_TABLE_1.get(args.env, {}).get((method, labeling))
+        lines.append(f"| {method} | {labeling} | {mean_std(coverages)} | {len(rows)} | {per_seed} | "
+                     f"{iterations} | {wall} | {rate} | {paper if paper is not None else '–'} |")
+    lines += ["", "per seed: coverage@iteration it was measured. Wall-clock: `goid train` process start to "
+              "exit, summed over resumed sessions (bootstrap, coverage evaluations and figures included)."]
+    if summary["figure"]:
+        lines += ["", f"![coverage]({Path(summary['figure']).name})"]
+    return "\n".join(lines) + "\n"
+
+
+def write_results(cells: list[Cell], args: argparse.Namespace) -> None:
+    """Write RESULTS/<name>.md, .json and .png from the runs there are."""
+    args.results.mkdir(parents=True, exist_ok=True)
+    summary = summarize(cells, args)
+    markdown = table_markdown(summary, args)
+    (args.results / f"{args.name}.md").write_text(markdown)
+    budget = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    (args.results / f"{args.name}.json").write_text(json.dumps({"budget": budget, **summary}, indent=2) + "\n")
+    print(markdown)
+
+
+def main() -> None:
+    """Run (or only tabulate) the grid."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", choices=ENVS, default="point_mass_multipath")
+    parser.add_argument("--methods", nargs="+", choices=METHODS, default=["perturbation", "goalgan"])
+    parser.add_argument("--labeling", nargs="+", choices=LABELINGS, default=["training", "rollouts"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    parser.add_argument("--iterations", type=int, default=500)
+    parser.add_argument("--updates-per-iteration", type=int, default=5)
+    parser.add_argument("--samples-per-update", type=int, default=0, help="0: the env's paper value")
+    parser.add_argument("--num-envs", type=int, default=0, help="0: the sim's default")
+    parser.add_argument("--coverage-every", type=int, default=5)
+    parser.add_argument("--coverage-rollouts", type=int, default=3)
+    parser.add_argument("--jobs", type=int, default=1, help="cells run at once")
+    parser.add_argument("--domain-base", type=int, default=120, help="DDS domain id of the first cell")
+    parser.add_argument("--root", type=Path, default=Path("bags/reproduce"), help="run directories")
+    parser.add_argument("--results", type=Path, default=Path("results"))
+    parser.add_argument("--name", default="", help="results file name (default reproduce_<env>)")
+    parser.add_argument("--resume", action="store_true", help="continue cells that stopped early")
+    parser.add_argument("--table-only", action="store_true", help="only write the results of existing runs")
+    args = parser.parse_args()
+    if args.iterations % args.coverage_every:
+        parser.error(f"--iterations {args.iterations} is not a multiple of --coverage-every "
+                     f"{args.coverage_every}: the final coverage would not be measured at the last iteration")
+    if args.jobs < 1:
+        parser.error("--jobs must be at least 1")
+    args.name = args.name or f"reproduce_{args.env}"
+    cells = make_cells(args)
+    if not args.table_only:
+        start = time.time()
+        run_grid(cells, args)
+        print(f"grid finished in {(time.time() - start) / 60:.1f} min", flush=True)
+    write_results(cells, args)
+
+
+if __name__ == "__main__":
+    main()
