@@ -21,7 +21,7 @@ test: lint
 	$(PY) -m pytest -q
 
 demo: $(STAMP)
-	$(VENV)/bin/goid train --env point_mass_multipath --iterations 20 --out bags/demo
+	$(VENV)/bin/goid train --env point_mass_multipath --iterations 20 --coverage-every 5
 
 bench: $(STAMP)
 	for b in bench/*.py; do $(PY) $$b || exit 1; done
