@@ -17,13 +17,14 @@ from goid_curriculum.train import ENVS, LABELINGS, METHODS, TrainError, TrainOpt
 def add_run_options(parser: argparse.ArgumentParser) -> None:
     """Options shared by `train` and `launch` (defaults None: resume keeps the stored ones)."""
     defaults = TrainOptions()
-    parser.add_argument("--env", choices=ENVS, help=f"task (default {defaults.env})")
-    parser.add_argument("--method", choices=METHODS,
-                        help=f"goal generator: the paper's perturbation, GoalGAN, trajectory, uniform "
-                             f"(default {defaults.method})")
-    parser.add_argument("--labeling", choices=LABELINGS,
-                        help=f"success estimates from training episodes or from separate rollouts "
-                             f"(default {defaults.labeling})")
+    # No argparse choices: TrainOptions.check names a bad value in one line, without the usage block.
+    parser.add_argument("--env", metavar="ENV", help=f"task: {', '.join(ENVS)} (default {defaults.env})")
+    parser.add_argument("--method", metavar="METHOD",
+                        help=f"goal generator: {', '.join(METHODS)} (the paper's perturbation, GoalGAN, "
+                             f"trajectory, uniform; default {defaults.method})")
+    parser.add_argument("--labeling", metavar="LABELING",
+                        help=f"success estimates from {' or '.join(LABELINGS)} (training episodes or "
+                             f"separate rollouts; default {defaults.labeling})")
     parser.add_argument("--iterations", type=int, help=f"outer iterations N (default {defaults.iterations})")
     parser.add_argument("--seed", type=int, help=f"random seed (default {defaults.seed})")
     parser.add_argument("--updates-per-iteration", type=int,
