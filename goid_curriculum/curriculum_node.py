@@ -20,12 +20,11 @@ with a warning (and counted in the stats as `reports/rejected`).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -44,7 +43,15 @@ from goid_curriculum.curriculum import (
     coverage,
 )
 from goid_curriculum.pointcloud import cloud_to_goals, goals_to_cloud
-from goid_curriculum.ros.arguments import parse_ros_args
+from goid_curriculum.ros.shell import (
+    declare_all,
+    non_negative,
+    parameter,
+    parameter_parser,
+    positive,
+    probability,
+    run_node_main,
+)
 from sim_node.tasks import TASKS, make_task
 
 NODE_NAME = "curriculum"
@@ -55,93 +62,76 @@ MARKER_COLORS = {LABEL_EASY: (0.1, 0.8, 0.1), LABEL_GOID: (0.1, 0.3, 1.0), LABEL
 MARKER_NAMESPACES = {LABEL_EASY: "easy", LABEL_GOID: "goid", LABEL_HARD: "hard"}
 
 
-def _param(default: Any, description: str, validator: Any = None) -> Any:
-    """A dataclass field that is also a ROS parameter with a description and a validator."""
-    return field(default=default, metadata={"description": description, "validator": validator})
-
-
-def _probability(v: float) -> bool | str:
-    return 0.0 <= v <= 1.0 or "must be in [0, 1]"
-
-
-def _positive(v: float) -> bool | str:
-    return v > 0 or "must be > 0"
-
-
-def _non_negative(v: float) -> bool | str:
-    return v >= 0 or "must be >= 0"
-
-
 @dataclass(frozen=True)
 class CurriculumParameters:
     """The node's parameters (appendix A defaults), read once at start."""
 
-    env: str = _param(
+    env: str = parameter(
         "point_mass_multipath",
         f"task whose goal space to use: {', '.join(sorted(TASKS))}",
         lambda v: v in TASKS or f"unknown env; known: {', '.join(sorted(TASKS))}",
     )
-    generator: str = _param(
+    generator: str = parameter(
         "perturbation",
         f"goal generator: {', '.join(sorted(GENERATORS))}",
         lambda v: v in GENERATORS or f"unknown generator; known: {', '.join(sorted(GENERATORS))}",
     )
-    labeling: str = _param(
+    labeling: str = parameter(
         "training",
         "success estimates from the training episodes (training, the paper's "
         "rollouts:False) or from separate /sim/evaluate rollouts (rollouts)",
         lambda v: v in ("training", "rollouts") or "must be training or rollouts",
     )
-    num_goid: int = _param(
-        200, "GOID-generator goals per iteration (paper: 200; each request gives its count)", _positive
+    num_goid: int = parameter(
+        200, "GOID-generator goals per iteration (paper: 200; each request gives its count)", positive
     )
-    num_easy: int = _param(
-        100, "easy-buffer goals per iteration (paper: 100; each request gives its count)", _non_negative
+    num_easy: int = parameter(
+        100, "easy-buffer goals per iteration (paper: 100; each request gives its count)", non_negative
     )
-    max_size: int = _param(300, "GOID buffer capacity (Algorithm 1)", _positive)
-    max_new: int = _param(
-        30, "at most this many GOID buffer insertions per iteration (Algorithm 1)", _positive
+    max_size: int = parameter(300, "GOID buffer capacity (Algorithm 1)", positive)
+    max_new: int = parameter(
+        30, "at most this many GOID buffer insertions per iteration (Algorithm 1)", positive
     )
-    min_distance: float = _param(
-        0.0, "minimum distance between goals of a buffer; 0: the env's success radius (paper)", _non_negative
+    min_distance: float = parameter(
+        0.0, "minimum distance between goals of a buffer; 0: the env's success radius (paper)", non_negative
     )
-    noise_variance: float = _param(
-        0.5, "variance per component of the Gaussian perturbation (Algorithm 2)", _non_negative
+    noise_variance: float = parameter(
+        0.5, "variance per component of the Gaussian perturbation (Algorithm 2)", non_negative
     )
-    success_min: float = _param(
-        0.1, "success probability below which a goal is hard (discarded)", _probability
+    success_min: float = parameter(
+        0.1, "success probability below which a goal is hard (discarded)", probability
     )
-    success_max: float = _param(0.9, "success probability above which a goal is easy", _probability)
-    eviction: str = _param(
+    success_max: float = parameter(0.9, "success probability above which a goal is easy", probability)
+    eviction: str = parameter(
         "uniform",
         "GOID buffer eviction: uniform (appendix B) or fifo (section 3.1)",
         lambda v: v in ("uniform", "fifo") or "must be uniform or fifo",
     )
-    rollouts_per_goal: int = _param(4, "rollouts per goal for rollouts labeling and the bootstrap", _positive)
-    bootstrap_goals: int = _param(200, "visited states subsampled and labelled at the bootstrap", _positive)
-    coverage_every: int = _param(
-        5, "evaluate coverage after every this many iterations; 0: never", _non_negative
+    rollouts_per_goal: int = parameter(4, "rollouts per goal for rollouts labeling and the bootstrap", positive)
+    bootstrap_goals: int = parameter(200, "visited states subsampled and labelled at the bootstrap", positive)
+    coverage_every: int = parameter(
+        5, "evaluate coverage after every this many iterations; 0: never", non_negative
     )
-    coverage_rollouts: int = _param(3, "rollouts per coverage grid goal", _positive)
-    coverage_spacing: float = _param(0.5, "coverage grid spacing in m", _positive)
-    easy_max_size: int = _param(0, "easy buffer cap; 0: unbounded (the paper's list)", _non_negative)
-    gan_train_iterations: int = _param(
-        250, "GoalGAN: LSGAN training iterations per curriculum step", _non_negative
+    coverage_rollouts: int = parameter(3, "rollouts per coverage grid goal", positive)
+    coverage_spacing: float = parameter(0.5, "coverage grid spacing in m", positive)
+    easy_max_size: int = parameter(0, "easy buffer cap; 0: unbounded (the paper's list)", non_negative)
+    gan_train_iterations: int = parameter(
+        250, "GoalGAN: LSGAN training iterations per curriculum step", non_negative
     )
-    gan_noise_dim: int = _param(4, "GoalGAN: generator noise dimension", _positive)
-    gan_learning_rate: float = _param(1e-3, "GoalGAN: RMSProp learning rate", _positive)
-    gan_batch_size: int = _param(64, "GoalGAN: batch size", _positive)
-    gan_sample_noise_std: float = _param(
-        0.5, "GoalGAN: std (m) of the Gaussian noise on samples", _non_negative
+    gan_noise_dim: int = parameter(4, "GoalGAN: generator noise dimension", positive)
+    gan_learning_rate: float = parameter(1e-3, "GoalGAN: RMSProp learning rate", positive)
+    gan_batch_size: int = parameter(64, "GoalGAN: batch size", positive)
+    gan_sample_noise_std: float = parameter(
+        0.5, "GoalGAN: std (m) of the Gaussian noise on samples", non_negative
     )
-    seed: int = _param(0, "seed of the curriculum's random numbers", _non_negative)
-    sim_namespace: str = _param(
+    seed: int = parameter(0, "seed of the curriculum's random numbers", non_negative)
+    sim_namespace: str = parameter(
         "/sim",
         "namespace of the sim node whose evaluate service labels goals",
         lambda v: v.startswith("/") or "must be an absolute namespace",
     )
-    evaluate_timeout: float = _param(600.0, "seconds to wait for one /sim/evaluate call", _positive)
-    max_goals: int = _param(
+    evaluate_timeout: float = parameter(600.0, "seconds to wait for one /sim/evaluate call", positive)
+    max_goals: int = parameter(
         MAX_GOALS_PER_REQUEST,
         "largest num_goid + num_easy a request may ask for",
         lambda v: 1 <= v <= MAX_GOALS_PER_REQUEST or f"must be in 1..{MAX_GOALS_PER_REQUEST}",
@@ -150,13 +140,7 @@ class CurriculumParameters:
     @classmethod
     def declare(cls, node: ros.Node) -> CurriculumParameters:
         """Declare every parameter on `node` (overrides applied) and read them into the dataclass."""
-        values = {}
-        for f in dataclasses.fields(cls):
-            parameter = node.declare_parameter(
-                f.name, f.default, description=f.metadata["description"], validator=f.metadata["validator"]
-            )
-            values[f.name] = parameter.value
-        return cls(**values)
+        return declare_all(cls, node)
 
     def curriculum_config(self) -> CurriculumConfig:
         """The pure curriculum's config from these parameters."""
@@ -472,52 +456,16 @@ class CurriculumNode(ros.Node):
 
 def build_parser() -> argparse.ArgumentParser:
     """`curriculum_node --help`: every parameter as a flag, with its default and description."""
-    parser = argparse.ArgumentParser(
-        prog="curriculum_node",
-        description="GOID curriculum node of goid_curriculum: /curriculum/request_goals, "
-        "/curriculum/checkpoint, /curriculum/reports in; goals, labels, buffers, markers, coverage map "
-        "and stats out. "
-        "Flags set parameters; ROS arguments (--ros-args -p name:=value --params-file f.yaml --) "
-        "work as in any ROS 2 node.",
-        epilog="A flag overrides the same parameter given with --ros-args.",
-    )
-    for f in dataclasses.fields(CurriculumParameters):
-        kind = {"int": int, "float": float, "str": str}[str(f.type)]
-        parser.add_argument(
-            "--" + f.name.replace("_", "-"),
-            dest=f.name,
-            type=kind,
-            default=None,
-            help=f"{f.metadata['description']} (default: {f.default})",
-        )
-    return parser
+    return parameter_parser(
+        CurriculumParameters, "curriculum_node",
+        "GOID curriculum node of goid_curriculum: /curriculum/request_goals, /curriculum/checkpoint, "
+        "/curriculum/reports in; goals, labels, buffers, markers, coverage map and stats out.")
 
 
 def main(argv: list[str] | None = None) -> int:
     """Console script `curriculum_node`: parse flags, start ROS, serve until SIGINT / SIGTERM."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    try:
-        _ros_args, own_args = parse_ros_args(argv)
-    except ros.RosArgumentError as error:
-        print(f"curriculum_node: error: {error}", file=sys.stderr)
-        return 2
-    args = build_parser().parse_args(own_args)
-    overrides = {name: value for name, value in vars(args).items() if value is not None}
-    ros.init(args=argv)
-    try:
-        node = CurriculumNode(parameter_overrides=overrides)
-    except (ros.ParameterError, ValueError) as error:
-        print(f"curriculum_node: error: {error}", file=sys.stderr)
-        ros.shutdown()
-        return 2
-    try:
-        ros.spin(node)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        node.destroy_node()
-        ros.shutdown()
-    return 0
+    return run_node_main("curriculum_node", build_parser(),
+                         lambda overrides: CurriculumNode(parameter_overrides=overrides), argv)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,7 @@ import torch
 
 from goid_curriculum import ros
 from goid_curriculum.pointcloud import cloud_to_goals, goals_to_cloud
-from goid_curriculum.ros.arguments import parse_ros_args
+from goid_curriculum.ros.shell import declare_all, non_negative, parameter, parameter_parser, positive, run_node_main
 from learner_node.batch import as_experience_batch
 from learner_node.checkpoint import (
     CheckpointError,
@@ -65,19 +65,6 @@ class LearnerShutdown(LearnerError):
     """ROS shut down (SIGINT / SIGTERM) while the learner was waiting for a reply."""
 
 
-def _param(default: Any, description: str, validator: Any = None) -> Any:
-    """A dataclass field that is also a ROS parameter with a description and a validator."""
-    return field(default=default, metadata={"description": description, "validator": validator})
-
-
-def _positive(v: float) -> bool | str:
-    return v > 0 or "must be > 0"
-
-
-def _non_negative(v: float) -> bool | str:
-    return v >= 0 or "must be >= 0"
-
-
 def _namespaces(v: list[str]) -> bool | str:
     if not v:
         return "needs at least one namespace"
@@ -89,54 +76,47 @@ def _namespaces(v: list[str]) -> bool | str:
 class LearnerParameters:
     """The node's parameters (the paper's appendix A defaults), read once at start."""
 
-    env: str = _param("point_mass_multipath", f"task being learned: {', '.join(sorted(TASKS))}",
+    env: str = parameter("point_mass_multipath", f"task being learned: {', '.join(sorted(TASKS))}",
                       lambda v: v in TASKS or f"unknown env; known: {', '.join(sorted(TASKS))}")
-    iterations: int = _param(500, "outer iterations N of procedure TRAIN (paper: 500)", _positive)
-    updates_per_iteration: int = _param(5, "TRPO updates K per outer iteration (paper: 5)", _positive)
-    samples_per_update: int = _param(0, "samples collected per update; 0: the env's paper value "
-                                        "(20,000 point mass, 100,000 ant)", _non_negative)
-    bootstrap_samples: int = _param(0, "samples of initial-policy rollouts for the bootstrap; "
-                                       "0: samples_per_update", _non_negative)
-    num_goid: int = _param(200, "goals from the GOID generator per iteration (paper: 200)", _non_negative)
-    num_easy: int = _param(100, "goals from the easy buffer per iteration (paper: 100)", _non_negative)
-    visited_points: int = _param(2000, "achieved goals (subsampled) sent as RequestGoals.visited: the "
-                                       "bootstrap's at iteration 1, the last iteration's later", _positive)
-    seed: int = _param(0, "seed of the networks' initialisation, the value fit and the collect seeds",
-                       _non_negative)
-    gamma: float = _param(0.998, "discount factor (paper: 0.998)", lambda v: 0 < v <= 1 or "must be in (0, 1]")
-    lam: float = _param(0.995, "GAE lambda (paper: 0.995)", lambda v: 0 <= v <= 1 or "must be in [0, 1]")
-    max_kl: float = _param(0.01, "TRPO trust region: mean KL per update (paper: 0.01)", _positive)
-    cg_iters: int = _param(10, "conjugate gradient iterations (paper: 10)", _positive)
-    cg_damping: float = _param(0.1, "damping added to the Fisher-vector products", _non_negative)
-    fisher_subsample: int = _param(1, "Fisher-vector products on every k-th sample (1: all)", _positive)
-    line_search_backtracks: int = _param(10, "line search step shrinkages before restoring", _positive)
-    line_search_ratio: float = _param(0.8, "line search shrink factor per backtrack",
+    iterations: int = parameter(500, "outer iterations N of procedure TRAIN (paper: 500)", positive)
+    updates_per_iteration: int = parameter(5, "TRPO updates K per outer iteration (paper: 5)", positive)
+    samples_per_update: int = parameter(0, "samples collected per update; 0: the env's paper value "
+                                        "(20,000 point mass, 100,000 ant)", non_negative)
+    bootstrap_samples: int = parameter(0, "samples of initial-policy rollouts for the bootstrap; "
+                                       "0: samples_per_update", non_negative)
+    num_goid: int = parameter(200, "goals from the GOID generator per iteration (paper: 200)", non_negative)
+    num_easy: int = parameter(100, "goals from the easy buffer per iteration (paper: 100)", non_negative)
+    visited_points: int = parameter(2000, "achieved goals (subsampled) sent as RequestGoals.visited: the "
+                                       "bootstrap's at iteration 1, the last iteration's later", positive)
+    seed: int = parameter(0, "seed of the networks' initialisation, the value fit and the collect seeds",
+                       non_negative)
+    gamma: float = parameter(0.998, "discount factor (paper: 0.998)", lambda v: 0 < v <= 1 or "must be in (0, 1]")
+    lam: float = parameter(0.995, "GAE lambda (paper: 0.995)", lambda v: 0 <= v <= 1 or "must be in [0, 1]")
+    max_kl: float = parameter(0.01, "TRPO trust region: mean KL per update (paper: 0.01)", positive)
+    cg_iters: int = parameter(10, "conjugate gradient iterations (paper: 10)", positive)
+    cg_damping: float = parameter(0.1, "damping added to the Fisher-vector products", non_negative)
+    fisher_subsample: int = parameter(1, "Fisher-vector products on every k-th sample (1: all)", positive)
+    line_search_backtracks: int = parameter(10, "line search step shrinkages before restoring", positive)
+    line_search_ratio: float = parameter(0.8, "line search shrink factor per backtrack",
                                       lambda v: 0 < v < 1 or "must be in (0, 1)")
-    value_lr: float = _param(1e-3, "value function Adam learning rate", _positive)
-    value_epochs: int = _param(5, "value function epochs per update", _non_negative)
-    value_minibatch: int = _param(256, "value function minibatch size", _positive)
-    init_log_std: float = _param(0.0, "initial log standard deviation of the policy")
-    collect_timeout: float = _param(600.0, "seconds to wait for one sim node's collect before its share "
-                                           "goes to the others", _positive)
-    service_timeout: float = _param(600.0, "seconds to wait for request_goals (it may run evaluation "
-                                           "rollouts) and checkpoint calls", _positive)
-    discovery_timeout: float = _param(30.0, "seconds to wait at start for the services to appear", _positive)
-    sim_namespaces: tuple[str, ...] = _param(("/sim",), "namespaces of the sim nodes to collect from "
+    value_lr: float = parameter(1e-3, "value function Adam learning rate", positive)
+    value_epochs: int = parameter(5, "value function epochs per update", non_negative)
+    value_minibatch: int = parameter(256, "value function minibatch size", positive)
+    init_log_std: float = parameter(0.0, "initial log standard deviation of the policy")
+    collect_timeout: float = parameter(600.0, "seconds to wait for one sim node's collect before its share "
+                                           "goes to the others", positive)
+    service_timeout: float = parameter(600.0, "seconds to wait for request_goals (it may run evaluation "
+                                           "rollouts) and checkpoint calls", positive)
+    discovery_timeout: float = parameter(30.0, "seconds to wait at start for the services to appear", positive)
+    sim_namespaces: tuple[str, ...] = parameter(("/sim",), "namespaces of the sim nodes to collect from "
                                                         "(each serves <ns>/collect)", _namespaces)
-    checkpoint_dir: str = _param("", "directory for per-iteration checkpoints; empty: none")
-    resume: bool = _param(False, "continue from the last complete checkpoint in checkpoint_dir")
+    checkpoint_dir: str = parameter("", "directory for per-iteration checkpoints; empty: none")
+    resume: bool = parameter(False, "continue from the last complete checkpoint in checkpoint_dir")
 
     @classmethod
     def declare(cls, node: ros.Node) -> LearnerParameters:
         """Declare every parameter on `node` (overrides applied) and read them into the dataclass."""
-        values = {}
-        for f in dataclasses.fields(cls):
-            default = list(f.default) if isinstance(f.default, tuple) else f.default
-            parameter = node.declare_parameter(f.name, default, description=f.metadata["description"],
-                                               validator=f.metadata["validator"])
-            value = parameter.value
-            values[f.name] = tuple(value) if isinstance(value, list) else value
-        return cls(**values)
+        return declare_all(cls, node)
 
     def trpo_config(self) -> TRPOConfig:
         """The TRPO hyperparameters among these parameters."""
@@ -605,60 +585,18 @@ class LearnerNode(ros.Node):
 
 def build_parser() -> argparse.ArgumentParser:
     """`learner_node --help`: every parameter as a flag, with its default and description."""
-    parser = argparse.ArgumentParser(
-        prog="learner_node",
-        description="TRPO learner of goid_curriculum, owner of the outer training loop: calls "
-                    "/curriculum/request_goals, <sim>/collect and /curriculum/checkpoint; publishes "
-                    "/learner/policy and /learner/stats. Flags set parameters; ROS arguments (--ros-args "
-                    "-p name:=value --params-file f.yaml --) work as in any ROS 2 node.",
-        epilog="A flag overrides the same parameter given with --ros-args.")
-    for f in dataclasses.fields(LearnerParameters):
-        flag = "--" + f.name.replace("_", "-")
-        help_text = f"{f.metadata['description']} (default: {f.default})"
-        kind = str(f.type)
-        if kind == "bool":
-            parser.add_argument(flag, dest=f.name, type=parse_bool, default=None, metavar="true|false",
-                                help=help_text)
-        elif kind.startswith("tuple"):
-            parser.add_argument(flag, dest=f.name, nargs="+", default=None, metavar="NS", help=help_text)
-        else:
-            parser.add_argument(flag, dest=f.name, type={"int": int, "float": float, "str": str}[kind],
-                                default=None, help=help_text)
-    return parser
+    return parameter_parser(
+        LearnerParameters, "learner_node",
+        "TRPO learner of goid_curriculum, owner of the outer training loop: calls "
+        "/curriculum/request_goals, <sim>/collect and /curriculum/checkpoint; publishes /learner/policy "
+        "and /learner/stats.")
 
 
-def parse_bool(text: str) -> bool:
-    """'true' / 'false' (any case, or 1 / 0) for boolean flags."""
-    lowered = text.lower()
-    if lowered in ("true", "1", "yes"):
-        return True
-    if lowered in ("false", "0", "no"):
-        return False
-    raise argparse.ArgumentTypeError(f"{text!r} is not true or false")
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Console script `learner_node`: parse flags, start ROS, train, shut down on SIGINT / SIGTERM."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    try:
-        _ros_args, own_args = parse_ros_args(argv)
-    except ros.RosArgumentError as error:
-        print(f"learner_node: error: {error}", file=sys.stderr)
-        return 2
-    args = build_parser().parse_args(own_args)
-    overrides = {name: value for name, value in vars(args).items() if value is not None}
-    ros.init(args=argv)
-    try:
-        node = LearnerNode(parameter_overrides=overrides)
-    except (ros.ParameterError, ValueError) as error:
-        print(f"learner_node: error: {error}", file=sys.stderr)
-        ros.shutdown()
-        return 2
+def train_until_done(node: LearnerNode) -> int:
+    """Spin the node on a thread and run the loop; 1 if it failed, 0 when done or stopped."""
     executor = ros.SingleThreadedExecutor()
     executor.add_node(node)
-    spinner = threading.Thread(target=executor.spin, name="learner-spin", daemon=True)
-    spinner.start()
-    code = 0
+    threading.Thread(target=executor.spin, name="learner-spin", daemon=True).start()
     try:
         done = node.run()
         node.get_logger().info(f"finished: {done} iterations complete")
@@ -666,15 +604,15 @@ def main(argv: list[str] | None = None) -> int:
         node.get_logger().info(f"stopped: {error}")
     except LearnerError as error:
         node.get_logger().error(str(error))
-        code = 1
-    except KeyboardInterrupt:
-        pass
-    finally:
-        node.destroy_node()
-        ros.shutdown()
-    return code
+        return 1
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console script `learner_node`: parse flags, start ROS, train, shut down on SIGINT / SIGTERM."""
+    return run_node_main("learner_node", build_parser(),
+                         lambda overrides: LearnerNode(parameter_overrides=overrides), argv, run=train_until_done)
 
 
 if __name__ == "__main__":
     sys.exit(main())
-

@@ -15,18 +15,17 @@ Bad requests get ok=false and a one-line reason; the node keeps serving and its 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from goid_curriculum import ros
 from goid_curriculum.pointcloud import KNOWN_ATTRIBUTES, cloud_to_goals, goals_to_cloud
-from goid_curriculum.ros.arguments import parse_ros_args
+from goid_curriculum.ros.shell import declare_all, parameter, parameter_parser, run_node_main
 from learner_node.policy import GaussianActor, PolicyFormatError, actor_from_bytes
 from sim_node.batched_env import BatchedEnv
 from sim_node.runner import Experience, Outcomes, collect, evaluate
@@ -41,49 +40,39 @@ FRAME_ID = "map"
 BOUNDS_TOLERANCE = 1e-5
 
 
-def _param(default: Any, description: str, validator: Any = None) -> Any:
-    """A dataclass field that is also a ROS parameter with a description and a validator."""
-    return field(default=default, metadata={"description": description, "validator": validator})
-
-
 @dataclass(frozen=True)
 class SimParameters:
     """The node's parameters, read once at start (`--ros-args -p name:=value` or `--name value`)."""
 
-    env: str = _param("point_mass_multipath", f"task to simulate: {', '.join(sorted(TASKS))}",
+    env: str = parameter("point_mass_multipath", f"task to simulate: {', '.join(sorted(TASKS))}",
                       lambda v: v in TASKS or f"unknown env; known: {', '.join(sorted(TASKS))}")
-    num_envs: int = _param(0, "environments stepped together; 0: samples_per_update / horizon of the env "
+    num_envs: int = parameter(0, "environments stepped together; 0: samples_per_update / horizon of the env "
                               "(50 point mass, 200 ant), so one collect spans a whole episode",
                            lambda v: 0 <= v <= 65536 or "must be in 0..65536")
-    nthread: int = _param(0, "threads of the MuJoCo rollout pool; 0: every core this process may use",
+    nthread: int = parameter(0, "threads of the MuJoCo rollout pool; 0: every core this process may use",
                           lambda v: 0 <= v <= 1024 or "must be in 0..1024")
-    seed: int = _param(0, "base seed; mixed with the node's full name (so /sim_0 and /sim_1 differ) and "
+    seed: int = parameter(0, "base seed; mixed with the node's full name (so /sim_0 and /sim_1 differ) and "
                           "with each request's seed",
                        lambda v: v >= 0 or "must be >= 0")
-    pose_rate: float = _param(10.0, "Hz of simulated time at which the watched env's pose and goal are "
+    pose_rate: float = parameter(10.0, "Hz of simulated time at which the watched env's pose and goal are "
                                     "published; 0 turns them off",
                               lambda v: 0 <= v <= 1000 or "must be in 0..1000")
-    horizon: int = _param(0, "episode length limit in control steps; 0: the env's (400 point mass, 500 ant)",
+    horizon: int = parameter(0, "episode length limit in control steps; 0: the env's (400 point mass, 500 ant)",
                           lambda v: v >= 0 or "must be >= 0")
-    continue_episodes: bool = _param(True, "let unfinished episodes run on into the next collect when it "
+    continue_episodes: bool = parameter(True, "let unfinished episodes run on into the next collect when it "
                                            "has the same goals and iteration (else every collect restarts)")
-    deterministic_evaluation: bool = _param(False, "evaluate with the policy's mean action instead of "
+    deterministic_evaluation: bool = parameter(False, "evaluate with the policy's mean action instead of "
                                                    "sampling")
-    max_samples: int = _param(1_000_000, "largest num_samples a collect accepts (the ant: 172 MB of "
+    max_samples: int = parameter(1_000_000, "largest num_samples a collect accepts (the ant: 172 MB of "
                                          "observations)",
                               lambda v: v > 0 or "must be > 0")
-    max_episodes: int = _param(200_000, "largest goals x rollouts_per_goal an evaluate accepts",
+    max_episodes: int = parameter(200_000, "largest goals x rollouts_per_goal an evaluate accepts",
                                lambda v: v > 0 or "must be > 0")
 
     @classmethod
     def declare(cls, node: ros.Node) -> SimParameters:
         """Declare every parameter on `node` (overrides applied) and read them into the dataclass."""
-        values = {}
-        for f in dataclasses.fields(cls):
-            parameter = node.declare_parameter(f.name, f.default, description=f.metadata["description"],
-                                               validator=f.metadata["validator"])
-            values[f.name] = parameter.value
-        return cls(**values)
+        return declare_all(cls, node)
 
 
 class RequestError(ValueError):
@@ -311,59 +300,16 @@ def fill_outcomes(msg: Any, outcomes: Outcomes) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """`sim_node --help`: every parameter as a flag, with its default and description."""
-    parser = argparse.ArgumentParser(
-        prog="sim_node",
-        description="MuJoCo simulation node of goid_curriculum: /sim/collect, /sim/evaluate, "
-                    "/sim/agent_pose, /sim/goal. Flags set parameters; ROS arguments (--ros-args "
-                    "-p name:=value -r __ns:=/sim_0 --params-file f.yaml --) work as in any ROS 2 node.",
-        epilog="A flag overrides the same parameter given with --ros-args.")
-    for f in dataclasses.fields(SimParameters):
-        flag = "--" + f.name.replace("_", "-")
-        help_text = f"{f.metadata['description']} (default: {f.default})"
-        if f.type in ("bool", bool):
-            parser.add_argument(flag, dest=f.name, type=parse_bool, default=None, metavar="true|false",
-                                help=help_text)
-        else:
-            kind = {"int": int, "float": float, "str": str}[str(f.type)]
-            parser.add_argument(flag, dest=f.name, type=kind, default=None, help=help_text)
-    return parser
-
-
-def parse_bool(text: str) -> bool:
-    """'true' / 'false' (any case, or 1 / 0) for boolean flags."""
-    lowered = text.lower()
-    if lowered in ("true", "1", "yes"):
-        return True
-    if lowered in ("false", "0", "no"):
-        return False
-    raise argparse.ArgumentTypeError(f"{text!r} is not true or false")
+    return parameter_parser(
+        SimParameters, "sim_node",
+        "MuJoCo simulation node of goid_curriculum: /sim/collect, /sim/evaluate, /sim/agent_pose, /sim/goal "
+        "(names relative to the namespace, /sim by default; -r __ns:=/sim_0 for several).")
 
 
 def main(argv: list[str] | None = None) -> int:
     """Console script `sim_node`: parse flags, start ROS, serve until SIGINT / SIGTERM."""
-    argv = list(sys.argv[1:] if argv is None else argv)
-    try:
-        _ros_args, own_args = parse_ros_args(argv)
-    except ros.RosArgumentError as error:
-        print(f"sim_node: error: {error}", file=sys.stderr)
-        return 2
-    args = build_parser().parse_args(own_args)
-    overrides = {name: value for name, value in vars(args).items() if value is not None}
-    ros.init(args=argv)
-    try:
-        node = SimNode(parameter_overrides=overrides)
-    except (ros.ParameterError, ValueError) as error:
-        print(f"sim_node: error: {error}", file=sys.stderr)
-        ros.shutdown()
-        return 2
-    try:
-        ros.spin(node)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        node.destroy_node()
-        ros.shutdown()
-    return 0
+    return run_node_main("sim_node", build_parser(),
+                         lambda overrides: SimNode(parameter_overrides=overrides), argv)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,121 @@
+"""What every node shell shares: parameters declared from a frozen dataclass, the flags that set
+them, and the console-script `main` (STYLE 10-11).
+
+A node's parameters are one dataclass whose fields come from `parameter(default, description,
+validator)`; `declare_all` declares each on the node (overrides from --ros-args, params files and
+flags applied) and reads them back into the dataclass; `parameter_parser` makes `--help` list them;
+`run_node_main` parses, starts ROS, builds the node, spins (or runs it) and shuts down cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from collections.abc import Callable
+from typing import Any
+
+from goid_curriculum.ros.arguments import RosArgumentError, parse_ros_args
+from goid_curriculum.ros.context import init, shutdown
+from goid_curriculum.ros.executors import spin
+from goid_curriculum.ros.parameters import ParameterError
+
+Validator = Callable[[Any], "bool | str"]
+
+
+def parameter(default: Any, description: str, validator: Validator | None = None) -> Any:
+    """A dataclass field that is also a ROS parameter with a description and a validator."""
+    return dataclasses.field(default=default, metadata={"description": description, "validator": validator})
+
+
+def positive(value: float) -> bool | str:
+    """Validator: > 0."""
+    return value > 0 or "must be > 0"
+
+
+def non_negative(value: float) -> bool | str:
+    """Validator: >= 0."""
+    return value >= 0 or "must be >= 0"
+
+
+def probability(value: float) -> bool | str:
+    """Validator: in [0, 1]."""
+    return 0.0 <= value <= 1.0 or "must be in [0, 1]"
+
+
+def declare_all(cls: type, node: Any) -> Any:
+    """Declare every field of `cls` on `node` and read the values into a `cls` (tuples travel as lists)."""
+    values = {}
+    for f in dataclasses.fields(cls):
+        default = list(f.default) if isinstance(f.default, tuple) else f.default
+        declared = node.declare_parameter(f.name, default, description=f.metadata["description"],
+                                          validator=f.metadata["validator"])
+        values[f.name] = tuple(declared.value) if isinstance(declared.value, list) else declared.value
+    return cls(**values)
+
+
+def parse_bool(text: str) -> bool:
+    """'true' / 'false' (any case, or 1 / 0, yes / no) for boolean flags."""
+    lowered = text.lower()
+    if lowered in ("true", "1", "yes"):
+        return True
+    if lowered in ("false", "0", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"{text!r} is not true or false")
+
+
+def parameter_parser(cls: type, prog: str, description: str) -> argparse.ArgumentParser:
+    """`prog --help`: every field of `cls` as a flag with its description and default."""
+    parser = argparse.ArgumentParser(
+        prog=prog,
+        description=f"{description} Flags set parameters; ROS arguments (--ros-args -p name:=value "
+                    "--params-file f.yaml -r __ns:=/x --) work as in any ROS 2 node.",
+        epilog="A flag overrides the same parameter given with --ros-args.")
+    for f in dataclasses.fields(cls):
+        flag = "--" + f.name.replace("_", "-")
+        help_text = f"{f.metadata['description']} (default: {f.default})"
+        kind = str(f.type)
+        if kind == "bool":
+            parser.add_argument(flag, dest=f.name, type=parse_bool, default=None, metavar="true|false",
+                                help=help_text)
+        elif kind.startswith("tuple"):
+            parser.add_argument(flag, dest=f.name, nargs="+", default=None, help=help_text)
+        else:
+            parser.add_argument(flag, dest=f.name, type={"int": int, "float": float, "str": str}[kind],
+                                default=None, help=help_text)
+    return parser
+
+
+def run_node_main(prog: str, parser: argparse.ArgumentParser, make_node: Callable[[dict[str, Any]], Any],
+                  argv: list[str] | None = None, run: Callable[[Any], int] | None = None,
+                  setup_errors: tuple[type[BaseException], ...] = ()) -> int:
+    """Parse flags (ROS arguments left to the runtime), start ROS, build the node, spin or `run` it.
+
+    Returns the exit status: 2 with one line on stderr for bad arguments or parameters, else what
+    `run(node)` returns (0 after a plain spin ends by SIGINT / SIGTERM).
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        _ros_args, own_args = parse_ros_args(argv)
+    except RosArgumentError as error:
+        print(f"{prog}: error: {error}", file=sys.stderr)
+        return 2
+    args = parser.parse_args(own_args)
+    overrides = {name: value for name, value in vars(args).items() if value is not None}
+    init(args=argv)
+    try:
+        node = make_node(overrides)
+    except (ParameterError, ValueError, *setup_errors) as error:
+        print(f"{prog}: error: {error}", file=sys.stderr)
+        shutdown()
+        return 2
+    try:
+        if run is not None:
+            return run(node)
+        spin(node)
+        return 0
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        node.destroy_node()
+        shutdown()
