@@ -298,7 +298,8 @@ class CurriculumNode(ros.Node):
             self.get_logger().warning(reason)
             response.ok, response.error = False, reason
             return response
-        if closing >= 1 and self.params.coverage_every and closing % self.params.coverage_every == 0:
+        # Closing 0 (at iteration 1's request) measures the initial policy: the curves start there.
+        if self.params.coverage_every and closing % self.params.coverage_every == 0:
             self.evaluate_coverage(closing)
         self.publish_state(iteration, goals, source)
         response.goals = self.goals_cloud(goals, source=source, iteration=np.full(len(goals), iteration))

@@ -19,6 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import LinearSegmentedColormap  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
+from matplotlib.ticker import EngFormatter  # noqa: E402
 
 from goid_curriculum.curriculum.labels import LABEL_EASY, LABEL_GOID, LABEL_HARD, LABEL_UNLABELED  # noqa: E402
 
@@ -161,9 +162,11 @@ def coverage_figure(runs: Mapping[str, Sequence[CoverageSeries]], path: str | Pa
             ax.fill_between(x, np.clip(mean - std, 0, 1), np.clip(mean + std, 0, 1), color=colour, alpha=0.2)
     by_iteration.set_xlabel("outer iteration")
     by_samples.set_xlabel("environment samples")
+    by_samples.xaxis.set_major_formatter(EngFormatter())
     for ax in (by_iteration, by_samples):
         ax.set_ylabel("coverage")
         ax.set_ylim(0, 1)
+        ax.set_xlim(left=0)
         ax.grid(alpha=0.3)
     by_iteration.legend(fontsize=8, loc="lower right")
     if title:

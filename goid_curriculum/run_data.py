@@ -110,7 +110,9 @@ def evolution_panels(run: RunData, iterations: Sequence[int] | None = None):
     """Panels for the goal-evolution figure: each with the coverage map logged nearest before it."""
     from goid_curriculum.plots import EvolutionPanel
 
-    chosen = list(iterations) if iterations else pick_iterations(list(run.labels))
+    # By default, prefer iterations whose coverage was measured: their top panel is a real map.
+    measured = [i for i in run.labels if i in run.coverage_maps]
+    chosen = list(iterations) if iterations else pick_iterations(measured or list(run.labels))
     panels = []
     for iteration in chosen:
         if iteration not in run.labels:

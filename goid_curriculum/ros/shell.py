@@ -1,7 +1,6 @@
-"""What every node shell shares: parameters declared from a frozen dataclass, the flags that set
-them, and the console-script `main` (STYLE 10-11).
+"""What every node shell shares: parameters from a dataclass, their flags, the console-script main.
 
-A node's parameters are one dataclass whose fields come from `parameter(default, description,
+STYLE 10-11: a node's parameters are one dataclass whose fields come from `parameter(default, description,
 validator)`; `declare_all` declares each on the node (overrides from --ros-args, params files and
 flags applied) and reads them back into the dataclass; `parameter_parser` makes `--help` list them;
 `run_node_main` parses, starts ROS, builds the node, spins (or runs it) and shuts down cleanly.
