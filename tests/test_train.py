@@ -1,0 +1,210 @@
+"""`goid train` end to end, as a user runs it: bag, checkpoint, figures, resume, bad options, SIGKILL.
+
+Each run is a `goid` subprocess on loopback DDS in its own domain (point mass, tiny budget).
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from e2e_helpers import (
+    DESIGN_TOPICS,
+    TINY_BUDGET,
+    assert_real_png,
+    learner_stats,
+    manifest_iteration,
+    mcap_decoded,
+    mcap_files,
+    mcap_topics,
+    policy_versions,
+    run_goid,
+    start_goid,
+    topic_counts,
+    wait_for,
+)
+
+from goid_curriculum.bag.reader import open_bag
+from goid_curriculum.cli.main import main as goid_main
+from goid_curriculum.pointcloud import cloud_to_goals
+
+UPDATES = 2  # K: TRPO updates per outer iteration in these runs
+# Free cells of the multi-path maze (DESIGN §5) times 4 goals per 1 m cell at 0.5 m spacing.
+COVERAGE_GRID_GOALS = 37 * 4
+
+
+def train_args(*extra: str) -> list[str]:
+    return ["train", *TINY_BUDGET, "--updates-per-iteration", str(UPDATES), *extra]
+
+
+@pytest.fixture(scope="module")
+def trained_run(ros_module_env, tmp_path_factory):
+    """One `goid train --iterations 2` run shared by the tests that only read it."""
+    run_dir = tmp_path_factory.mktemp("train") / "run"
+    start = time.monotonic()
+    result = run_goid(ros_module_env, *train_args("--iterations", "2", "--out", str(run_dir)))
+    return run_dir, result, time.monotonic() - start
+
+
+def test_two_iterations_leave_every_topic_a_checkpoint_and_figures(trained_run):
+    run_dir, result, _seconds = trained_run
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "Traceback" not in result.stderr
+    assert f"done after iteration 2: bag {run_dir / 'bag'}" in result.stdout
+    assert manifest_iteration(run_dir) == 2
+    assert (run_dir / "checkpoint" / "iteration_000002").is_dir()
+
+    # Our reader: every DESIGN §3 topic with its type, the bag closed properly.
+    bag_dir = run_dir / "bag"
+    with open_bag(bag_dir) as bag:
+        assert not bag.recovered
+        assert {name: info.type for name, info in bag.topics.items()} == DESIGN_TOPICS
+    counts = topic_counts(bag_dir)
+    assert set(counts) == set(DESIGN_TOPICS) and all(counts[t] > 0 for t in DESIGN_TOPICS)
+
+    # The independent mcap reader: same topics, types and counts.
+    assert mcap_topics(bag_dir) == {topic: (DESIGN_TOPICS[topic], counts[topic]) for topic in DESIGN_TOPICS}
+    decoded = mcap_decoded(bag_dir, ["/sim/agent_pose", "/curriculum/labels", "/learner/stats", "/rosout"])
+    poses = [m for t, m in decoded if t == "/sim/agent_pose"]
+    assert poses and all(p.header.frame_id == "map" for p in poses)
+    labels = [m for t, m in decoded if t == "/curriculum/labels"]
+    assert labels and [f.name for f in labels[-1].fields][:2] == ["x", "y"]
+    assert {"success", "label"} <= {f.name for f in labels[-1].fields}
+    stats = [{kv.key: kv.value for kv in m.status[0].values} for t, m in decoded if t == "/learner/stats"]
+    assert [(s["iteration"], s["updates"]) for s in stats] == [("1", "1"), ("1", "2"), ("2", "3"), ("2", "4")]
+    assert {m.name for t, m in decoded if t == "/rosout"} >= {"learner", "curriculum", "sim.sim_node", "recorder"}
+
+    # Our reader agrees on the stats; the policy went out at every update (version = update count).
+    assert [(s["iteration"], s["update"]) for s in learner_stats(bag_dir)] == [
+        ("1", "1"), ("1", "2"), ("2", "1"), ("2", "2")]
+    assert policy_versions(bag_dir) == [0, 1, 2, 3, 4]
+    # Labels of what the curriculum labelled: codes 0/1/2 only, goals inside the maze's [-4.5, 4.5]².
+    with open_bag(bag_dir) as bag:
+        for item in bag.messages(["/curriculum/labels"]):
+            goals, attributes = cloud_to_goals(item.message)
+            assert set(attributes["label"].tolist()) <= {0.0, 1.0, 2.0}
+            assert (abs(goals) <= 4.5).all()
+
+    # Figures: printed, real images.
+    figures = [run_dir / "figures" / name for name in ("goals_run.png", "coverage_point_mass_multipath.png")]
+    for figure in figures:
+        assert f"figure {figure}" in result.stdout
+        assert_real_png(figure)
+
+
+def test_resume_continues_at_iteration_3(trained_run, ros_env, tmp_path):
+    source, first, _seconds = trained_run
+    assert first.returncode == 0
+    run_dir = tmp_path / "run"
+    shutil.copytree(source, run_dir)
+    result = run_goid(ros_env, "train", "--resume", str(run_dir), "--iterations", "3")
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert f"done after iteration 3: bag {run_dir / 'bag_1'}" in result.stdout
+    assert manifest_iteration(run_dir) == 3
+    # The first session's bag is untouched; the new one holds iteration 3 only.
+    assert [s["iteration"] for s in learner_stats(run_dir / "bag")] == ["1", "1", "2", "2"]
+    resumed = learner_stats(run_dir / "bag_1")
+    assert [(s["iteration"], s["update"], s["updates"]) for s in resumed] == [("3", "1", "5"), ("3", "2", "6")]
+    # The policy version continues from the checkpoint's 4 updates (republished first) to 6.
+    assert policy_versions(run_dir / "bag_1") == [4, 5, 6]
+    assert '"iterations": 3' in (run_dir / "run.json").read_text()
+
+
+@pytest.mark.parametrize("args, named", [
+    (["--env", "nope"], "--env 'nope'"),
+    (["--iterations", "0"], "--iterations 0"),
+    (["--method", "sgd"], "--method 'sgd'"),
+])
+def test_bad_option_is_one_line_naming_the_value(ros_env, tmp_path, args, named):
+    out = tmp_path / "run"
+    result = run_goid(ros_env, "train", *args, "--out", str(out), timeout=60)
+    assert result.returncode == 2
+    assert result.stderr.strip().count("\n") == 0, result.stderr
+    assert result.stderr.startswith("goid train: error: ") and named in result.stderr
+    assert "Traceback" not in result.stderr
+    assert not out.exists()
+
+
+def test_out_that_holds_a_run_is_refused(ros_env, tmp_path):
+    out = tmp_path / "taken"
+    out.mkdir()
+    (out / "run.json").write_text("{}\n")
+    result = run_goid(ros_env, "train", "--out", str(out), timeout=60)
+    assert result.returncode == 2
+    assert result.stderr.strip().count("\n") == 0 and f"--out {out}" in result.stderr
+    assert "Traceback" not in result.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["run.json"]
+
+
+def mcap_stream_message_count(file) -> int:
+    """Messages the mcap stream reader yields before a cut-off file ends (independent of our reader)."""
+    from mcap.records import Message
+    from mcap.stream_reader import StreamReader
+
+    count = 0
+    with open(file, "rb") as stream:
+        try:
+            for record in StreamReader(stream).records:
+                count += isinstance(record, Message)
+        except Exception:  # noqa: BLE001 - the cut-off tail of a killed recorder's file
+            pass
+    return count
+
+
+@pytest.mark.slow
+def test_sigkill_mid_iteration_then_resume_completes(ros_env, tmp_path):
+    run_dir = tmp_path / "run"
+    process = start_goid(ros_env, *train_args("--iterations", "2", "--out", str(run_dir)),
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        wait_for(lambda: manifest_iteration(run_dir) == 1, 120, "the checkpoint of iteration 1", process)
+        process.send_signal(signal.SIGKILL)
+        process.wait(timeout=10)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+        process.stderr.close()
+    assert process.returncode == -signal.SIGKILL
+    assert manifest_iteration(run_dir) == 1  # killed during iteration 2
+
+    # The bag of the killed session reads up to its last complete chunk, as mcap's stream reader does.
+    with open_bag(run_dir / "bag") as bag:
+        assert bag.recovered
+        items = list(bag.messages())
+        assert len(items) == bag.message_count > 0
+        assert {item.topic for item in items} >= {"/learner/policy", "/rosout", "/curriculum/goals"}
+    assert len(items) == sum(mcap_stream_message_count(f) for f in mcap_files(run_dir / "bag"))
+
+    result = run_goid(ros_env, "train", "--resume", str(run_dir))
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "done after iteration 2" in result.stdout
+    assert manifest_iteration(run_dir) == 2
+    assert [(s["iteration"], s["updates"]) for s in learner_stats(run_dir / "bag_1")] == [("2", "3"), ("2", "4")]
+    assert policy_versions(run_dir / "bag_1")[-1] == 2 * UPDATES
+
+
+def test_plot_and_eval_on_a_run(trained_run, tmp_path, capsys):
+    # In this process through the CLI's own entry point (same parser and commands as the console script).
+    run_dir, first, _seconds = trained_run
+    assert first.returncode == 0
+    figures = tmp_path / "figures"
+    assert goid_main(["plot", str(run_dir), "--out", str(figures), "--iterations", "1", "2"]) == 0
+    paths = [Path(line) for line in capsys.readouterr().out.splitlines() if line.strip()]
+    assert sorted(paths) == sorted(figures.glob("*.png")) and len(paths) >= 2
+    for path in paths:
+        assert_real_png(path)
+
+    assert goid_main(["eval", str(run_dir), "--iteration", "1", "--rollouts", "1"]) == 0
+    output = capsys.readouterr().out.strip()
+    match = re.fullmatch(r"point_mass_multipath: policy version (\d+) \(iteration 1\) coverage ([0-9.]+) "
+                         r"over (\d+) goals x 1 rollouts in [0-9.]+ s", output)
+    assert match, output
+    assert int(match[1]) == UPDATES  # the policy after iteration 1's K updates
+    assert 0.0 <= float(match[2]) <= 1.0
+    assert int(match[3]) == COVERAGE_GRID_GOALS
