@@ -44,6 +44,7 @@ from learner_node.checkpoint import (
 )
 from learner_node.policy import GaussianActor, ValueFunction, actor_to_bytes
 from learner_node.trpo import TRPOConfig, make_critic_optimizer, trpo_update
+from sim_node.runner import torch_threads
 from sim_node.tasks import TASKS, make_task
 
 NODE_NAME = "learner"
@@ -297,8 +298,11 @@ class LearnerNode(ros.Node):
         t0 = time.monotonic()
         result = self.collect(iteration, update, goals_cloud, self.samples_per_update)
         t1 = time.monotonic()
-        stats = trpo_update(self.actor, self.critic, self.optimizer, result.batches, self.config,
-                            self.value_generator)
+        # One torch thread: on a loaded 2-core machine two made the update 5x slower for the point mass
+        # (its small value-fit Adam steps 8x) and 1.3x for the ant (bench/trpo_update.py --torch-threads).
+        with torch_threads(1):
+            stats = trpo_update(self.actor, self.critic, self.optimizer, result.batches, self.config,
+                                self.value_generator)
         t2 = time.monotonic()
         self.updates += 1
         self.total_samples += result.samples
