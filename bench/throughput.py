@@ -1,0 +1,259 @@
+"""Samples/s of `goid train` (recorder on) against raw batched MuJoCo stepping, same run (issue 7, "Measure").
+
+Per env, rounds interleave, all with the same model, num_envs and rollout threads:
+
+(a) raw: zero-action `mujoco.rollout` calls, one per control step, states carried between calls (the
+    physics floor of closed-loop stepping; as (a) of bench/sim_throughput.py), measured just before
+    and just after each `goid train` run;
+(b) in-process `sim_node.runner.collect` of one update's samples with a fresh policy (BatchedEnv +
+    policy, no DDS), to split the learner's collect time into simulation and service transfer;
+(c) a real `goid train` subprocess (curriculum, sim, learner and recorder on loopback DDS in its own
+    domain) for a few iterations; coverage evaluation is off (--coverage-every > iterations) because
+    it is evaluation, not training. From the bag: the training window runs from the curriculum's
+    stats for iteration 1 (bootstrap done) to its stats for iteration N + 1 (iteration N labelled);
+    samples are the learner's total_samples; /learner/stats gives each update's collect and TRPO
+    seconds, the rest of the window is curriculum (labelling, buffers, goal generation), request
+    round trips, checkpoints and policy/stat publishing. The end-to-end figure is env samples over
+    process start to exit (start-up, bootstrap and figures included).
+
+Ratios are medians over rounds of (c) / mean of the (a) runs next to it. Targets: >= 0.8 for the ant,
+>= 0.5 for the point mass. The machine may be shared: the load average is printed with each env.
+
+    .venv/bin/python bench/throughput.py [--envs point_mass_multipath free_ant] [--rounds 2]
+        [--iterations-point-mass 3] [--iterations-ant 1] [--updates-per-iteration 5]
+        [--num-envs 0] [--domain 200] [--keep DIR] [--json results/throughput.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from goid_curriculum.bag.reader import open_bag
+from goid_curriculum.ros import loopback_env
+from learner_node.policy import GaussianActor
+from sim_node.batched_env import BatchedEnv, default_nthread
+from sim_node.runner import collect
+from sim_node.tasks import make_task
+
+TARGETS = {"point_mass_multipath": 0.5, "free_ant": 0.8, "maze_ant": 0.8}
+
+
+def raw_rollout(env: BatchedEnv, steps: int) -> float:
+    """(a): env-steps/s of zero-action rollout calls, one per control step."""
+    state = np.tile(env.initial_state, (env.num_envs, 1))
+    control = np.zeros_like(env.control)
+    trajectory = np.zeros_like(env.trajectory)
+    start = time.perf_counter()
+    for _ in range(steps):
+        env.pool.rollout(env.batch_models, env.thread_data, state, control, skip_checks=True,
+                         nstep=env.task.frame_skip, state=trajectory, sensordata=env.sensordata)
+        state[:] = trajectory[:, -1]
+    return steps * env.num_envs / (time.perf_counter() - start)
+
+
+def raw_rate(env: BatchedEnv, seconds: float) -> float:
+    """(a) for about `seconds`: median of short runs of the horizon's length."""
+    rates, start = [], time.perf_counter()
+    while time.perf_counter() - start < seconds or len(rates) < 3:
+        rates.append(raw_rollout(env, env.task.horizon))
+    return statistics.median(rates)
+
+
+def direct_collect_rate(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, samples: int, seed: int) -> float:
+    """(b): samples/s of one in-process collect of `samples`."""
+    start = time.perf_counter()
+    experience, _ = collect(env, actor, goals, samples, seed)
+    return experience.num_steps * experience.num_envs / (time.perf_counter() - start)
+
+
+def diagnostic_values(message) -> dict[str, str]:
+    """key -> value of a DiagnosticArray's statuses (hardware_id included)."""
+    values = {}
+    for status in message.status:
+        values["hardware_id"] = status.hardware_id
+        for item in status.values:
+            values[item.key] = item.value
+    return values
+
+
+@dataclass
+class TrainRun:
+    """What one `goid train` run took, read from its bag and its process."""
+
+    iterations: int
+    samples: float
+    window_s: float  # curriculum stats of iteration 1 -> of iteration N + 1
+    collect_s: float  # sum over updates of the learner's collect_seconds
+    update_s: float  # sum of update_seconds (TRPO + value fit)
+    rest_s: float  # window - collect - update: curriculum, round trips, checkpoints, publishing
+    before_window_s: float  # process start -> iteration 1 (start-up + bootstrap)
+    end_to_end_s: float  # process start -> exit
+    update_count: int
+
+    @property
+    def samples_per_s(self) -> float:
+        """Training throughput over the training window."""
+        return self.samples / self.window_s
+
+    @property
+    def end_to_end_samples_per_s(self) -> float:
+        """Env samples over the whole process lifetime."""
+        return self.samples / self.end_to_end_s
+
+
+def read_train_run(bag_path: Path, iterations: int, started_ns: int, end_to_end_s: float) -> TrainRun:
+    """Training window, samples and the learner's collect/update seconds from a run's bag."""
+    stats_time: dict[int, int] = {}
+    collect_s = update_s = samples = 0.0
+    updates = 0
+    with open_bag(bag_path) as bag:
+        for item in bag.messages(["/curriculum/stats", "/learner/stats"]):
+            values = diagnostic_values(item.message)
+            if "iteration" not in values:
+                continue
+            iteration = int(float(values["iteration"]))
+            if item.topic == "/curriculum/stats":
+                stats_time.setdefault(iteration, item.log_time_ns)
+            elif "collect_seconds" in values and 1 <= iteration <= iterations:
+                collect_s += float(values["collect_seconds"])
+                update_s += float(values["update_seconds"])
+                samples = max(samples, float(values["total_samples"]))
+                updates += 1
+    if 1 not in stats_time or iterations + 1 not in stats_time:
+        raise RuntimeError(f"{bag_path}: no curriculum stats for iteration 1 and {iterations + 1} "
+                           f"(have {sorted(stats_time)}); did the run finish?")
+    window = (stats_time[iterations + 1] - stats_time[1]) / 1e9
+    return TrainRun(iterations=iterations, samples=samples, window_s=window, collect_s=collect_s,
+                    update_s=update_s, rest_s=window - collect_s - update_s,
+                    before_window_s=(stats_time[1] - started_ns) / 1e9, end_to_end_s=end_to_end_s,
+                    update_count=updates)
+
+
+def run_goid_train(env_name: str, iterations: int, updates: int, num_envs: int, domain: int,
+                   out: Path, log: Path) -> TrainRun:
+    """(c): one `goid train` subprocess on loopback DDS; its numbers from the bag."""
+    command = [sys.executable, "-m", "goid_curriculum.cli.main", "train", "--env", env_name,
+               "--iterations", str(iterations), "--updates-per-iteration", str(updates),
+               "--num-envs", str(num_envs), "--coverage-every", str(iterations + 1), "--out", str(out)]
+    env = {**os.environ, **loopback_env(domain)}
+    started_ns = time.time_ns()
+    start = time.perf_counter()
+    with open(log, "wb") as log_file:
+        result = subprocess.run(command, stdout=log_file, stderr=subprocess.STDOUT, env=env, timeout=3600)
+    end_to_end = time.perf_counter() - start
+    if result.returncode != 0:
+        raise RuntimeError(f"goid train exited {result.returncode}; see {log}")
+    return read_train_run(out / "bag", iterations, started_ns, end_to_end)
+
+
+def bench_env(name: str, args: argparse.Namespace, work: Path, domain: int) -> dict:
+    """Interleaved rounds of (a), (b), (c), (a) for one env; prints and returns medians and ratios."""
+    task = make_task(name)
+    num_envs = args.num_envs or max(1, task.samples_per_update // task.horizon)  # the sim node's default
+    nthread = default_nthread()  # the sim node's default: every core
+    iterations = args.iterations_point_mass if name.startswith("point_mass") else args.iterations_ant
+    env = BatchedEnv(task, num_envs, nthread=nthread, seed=0)
+    actor = GaussianActor(task.obs_dim, task.act_dim)
+    goals = task.sample_feasible(300, np.random.default_rng(0))
+    raw_rate(env, 0.5)  # warm-up: thread pool, caches
+    direct_collect_rate(env, actor, goals, num_envs * 5, seed=0)
+    rows = []
+    for r in range(args.rounds):
+        raw_before = raw_rate(env, args.raw_seconds)
+        direct = direct_collect_rate(env, actor, goals, task.samples_per_update, seed=r)
+        run = run_goid_train(name, iterations, args.updates_per_iteration, num_envs, domain + r,
+                             work / f"{name}_r{r}", work / f"{name}_r{r}.log")
+        raw_after = raw_rate(env, args.raw_seconds)
+        raw = (raw_before + raw_after) / 2
+        rows.append({"raw": raw, "direct_collect": direct, "train": run.samples_per_s,
+                     "end_to_end": run.end_to_end_samples_per_s, "ratio": run.samples_per_s / raw,
+                     "ratio_end_to_end": run.end_to_end_samples_per_s / raw, "run": asdict(run)})
+        print(f"  round {r}: raw {raw:,.0f} (before {raw_before:,.0f}, after {raw_after:,.0f}), in-process "
+              f"collect {direct:,.0f}, goid train {run.samples_per_s:,.0f} samples/s over {run.window_s:.1f} s "
+              f"({run.samples:,.0f} samples), end-to-end {run.end_to_end_samples_per_s:,.0f}", flush=True)
+    env.close()
+
+    def median(key: str) -> float:
+        return float(np.median([row[key] for row in rows]))
+
+    def median_run(key: str) -> float:
+        return float(np.median([row["run"][key] for row in rows]))
+
+    samples = median_run("samples")
+    window, collect_s, update_s, rest_s = (median_run(k) for k in ("window_s", "collect_s", "update_s", "rest_s"))
+    updates = median_run("update_count")
+    sim_s = samples / median("direct_collect")  # what the same samples cost in-process
+    physics_s = samples / median("raw")
+    target = TARGETS[name]
+    ratio = median("ratio")
+    load = os.getloadavg()
+    print(f"{name}: num_envs {num_envs}, nthread {nthread}, {iterations} iterations x "
+          f"{args.updates_per_iteration} updates x {task.samples_per_update:,} samples, rounds {args.rounds}, "
+          f"load {load[0]:.1f}/{load[1]:.1f} (1/5 min) on {os.cpu_count()} cores")
+    print(f"  (a) raw batched rollout       : {median('raw'):10,.0f} env-steps/s")
+    print(f"  (b) in-process collect        : {median('direct_collect'):10,.0f} samples/s")
+    print(f"  (c) goid train, training      : {median('train'):10,.0f} samples/s   (c)/(a) = {ratio:.3f} "
+          f"(target >= {target}) {'ok' if ratio >= target else 'MISSED'}")
+    print(f"      goid train, end-to-end    : {median('end_to_end'):10,.0f} samples/s   (c)/(a) = "
+          f"{median('ratio_end_to_end'):.3f}  (start-up + bootstrap {median_run('before_window_s'):.1f} s, "
+          f"process {median_run('end_to_end_s'):.1f} s)")
+    print(f"  where the training window goes (medians, {window:.1f} s, {updates:.0f} updates):")
+    for label, seconds in (("collect (learner's view)", collect_s),
+                           ("  of which simulation, in-process rate", min(sim_s, collect_s)),
+                           ("  of which physics alone, raw rate", physics_s),
+                           ("  service transfer + sim node overhead", max(collect_s - sim_s, 0.0)),
+                           ("TRPO update + value fit", update_s),
+                           ("curriculum, round trips, checkpoints", rest_s)):
+        print(f"    {label:40s} {seconds:7.2f} s  {100 * seconds / window:5.1f} %")
+    return {"env": name, "num_envs": num_envs, "nthread": nthread, "iterations": iterations,
+            "updates_per_iteration": args.updates_per_iteration, "samples_per_update": task.samples_per_update,
+            "rounds": rows, "load_average": load, "target": target,
+            "median": {"raw": median("raw"), "direct_collect": median("direct_collect"),
+                       "train": median("train"), "end_to_end": median("end_to_end"),
+                       "ratio": ratio, "ratio_end_to_end": median("ratio_end_to_end")},
+            "breakdown_s": {"window": window, "collect": collect_s, "simulation_in_process": sim_s,
+                            "physics_raw": physics_s, "update": update_s, "rest": rest_s}}
+
+
+def main() -> None:
+    """Run the benchmark for the chosen envs."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", default=["point_mass_multipath", "free_ant"])
+    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--iterations-point-mass", type=int, default=3)
+    parser.add_argument("--iterations-ant", type=int, default=1)
+    parser.add_argument("--updates-per-iteration", type=int, default=5)
+    parser.add_argument("--num-envs", type=int, default=0, help="0: the sim node's default, samples/horizon")
+    parser.add_argument("--raw-seconds", type=float, default=3.0, help="length of each raw stepping measurement")
+    parser.add_argument("--domain", type=int, default=200, help="DDS domain id of the first goid train run")
+    parser.add_argument("--keep", type=Path, help="keep the runs' directories here (default: a temp dir)")
+    parser.add_argument("--json", type=Path, help="also write the numbers here")
+    args = parser.parse_args()
+    work = Path(tempfile.mkdtemp(prefix="goid-throughput-")) if args.keep is None else args.keep
+    work.mkdir(parents=True, exist_ok=True)
+    results = []
+    try:
+        for index, name in enumerate(args.envs):
+            results.append(bench_env(name, args, work, args.domain + index * args.rounds))
+    finally:
+        if args.keep is None:
+            shutil.rmtree(work, ignore_errors=True)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=2) + "\n")
+
+
+if __name__ == "__main__":
+    main()
