@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -174,18 +175,37 @@ def run_grid(cells: list[Cell], args: argparse.Namespace) -> None:
             pending.append((cell, state))
     args.root.mkdir(parents=True, exist_ok=True)
     running: list[Session] = []
-    while pending or running:
-        while pending and len(running) < args.jobs:
-            cell, state = pending.pop(0)
-            command = train_command(cell, args, state)
-            print(f"start {cell.name} ({state}, domain {cell.domain_id}): {' '.join(command[3:])}", flush=True)
-            running.append(Session(cell, command, args.root / f"{cell.name}.log"))
-        time.sleep(2.0)
-        for session in [s for s in running if s.process.poll() is not None]:
-            running.remove(session)
-            record = session.finish()
-            print(f"end {session.cell.name}: rc {record['rc']}, iterations {record['from_iteration']}"
-                  f"->{record['to_iteration']}, {record['wall_s'] / 60:.1f} min", flush=True)
+
+    def reap(session: Session) -> None:
+        running.remove(session)
+        record = session.finish()
+        print(f"end {session.cell.name}: rc {record['rc']}, iterations {record['from_iteration']}"
+              f"->{record['to_iteration']}, {record['wall_s'] / 60:.1f} min", flush=True)
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+    try:
+        while pending or running:
+            while pending and len(running) < args.jobs:
+                cell, state = pending.pop(0)
+                command = train_command(cell, args, state)
+                print(f"start {cell.name} ({state}, domain {cell.domain_id}): {' '.join(command[3:])}",
+                      flush=True)
+                running.append(Session(cell, command, args.root / f"{cell.name}.log"))
+            time.sleep(2.0)
+            for session in [s for s in running if s.process.poll() is not None]:
+                reap(session)
+    except KeyboardInterrupt:
+        # Stop the runs as Ctrl-C would (bag finished, checkpoint kept) and record their sessions.
+        print("stopping: SIGINT to the running cells; continue later with --resume", flush=True)
+        for session in running:
+            session.process.send_signal(signal.SIGINT)
+        for session in list(running):
+            session.process.wait()
+            reap(session)
+        raise SystemExit(130) from None
 
 
 def final_coverage(run) -> tuple[float, int]:
