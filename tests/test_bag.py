@@ -12,6 +12,7 @@ import io
 import json
 import shutil
 import subprocess
+import time
 import sys
 from pathlib import Path
 
@@ -409,12 +410,14 @@ while True:
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     try:
         assert proc.stdout.readline().strip() == "ready"
+        # Writing goes on: timed flushes (every 50 ms) must have covered message 200 well before this.
+        time.sleep(0.5)
     finally:
         proc.kill()
         proc.wait()
     bag = open_bag(tmp_path / "k")
     values = [m.message.data for m in bag]
-    assert bag.recovered and len(values) >= 150
+    assert bag.recovered and len(values) > 200
     assert values == list(range(len(values)))  # every message up to the last chunk, in order
 
 
