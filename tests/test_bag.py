@@ -12,8 +12,8 @@ import io
 import json
 import shutil
 import subprocess
-import time
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
