@@ -257,6 +257,7 @@ class LearnerNode(ros.Node):
                     self.bootstrap()
                     report({"event": "bootstrap", "iteration": 0, "update": 0,
                             "updates": self.updates, "visited": len(self.visited)})
+        first_iteration, samples_at_start = self.iteration, self.total_samples
         while self.iteration < target and not stopped():
             iteration = self.iteration + 1
             goals_cloud = self.request_goals(iteration)
@@ -272,13 +273,25 @@ class LearnerNode(ros.Node):
             self.iteration = iteration
             self.checkpoint()
             successes = np.concatenate(iteration_successes) if iteration_successes else np.zeros(0)
+            success_rate = float(successes.mean()) if successes.size else float("nan")
+            self.log_progress(iteration, target, success_rate, start, first_iteration, samples_at_start)
             report({"event": "iteration", "iteration": iteration, "update": self.params.updates_per_iteration,
-                    "updates": self.updates,
-                    "success_rate": float(successes.mean()) if successes.size else float("nan"),
+                    "updates": self.updates, "success_rate": success_rate,
                     "samples_per_second": float("nan")})
         if self.iteration >= target and not stopped():
             self.close_last_iteration()
         return self.iteration
+
+    def log_progress(self, iteration: int, target: int, success_rate: float, start: float,
+                     first_iteration: int, samples_at_start: int) -> None:
+        """One INFO line per iteration: what `goid launch` and `ros2 run` users watch."""
+        elapsed = time.monotonic() - start
+        done = iteration - first_iteration
+        eta = elapsed / max(done, 1) * (target - iteration)
+        rate = (self.total_samples - samples_at_start) / max(elapsed, 1e-9)
+        self.get_logger().info(
+            f"iteration {iteration}/{target}: success {success_rate:.2f}, coverage {self.coverage:.2f}, "
+            f"{self.total_samples:,} samples, {rate:,.0f} samples/s, ETA {int(eta // 60)}:{int(eta % 60):02d}")
 
     def close_last_iteration(self) -> None:
         """Ask for iteration N + 1's goals so the curriculum labels iteration N and logs its coverage.
