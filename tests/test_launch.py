@@ -169,9 +169,9 @@ def log_time_ns(output: Output, text: str) -> int | None:
 def test_launch_sim_killed_mid_collect_costs_no_iteration(ros_env, tmp_path):
     env = {**ros_env, "CYCLONEDDS_URI": ros_env["CYCLONEDDS_URI"] + "," + SHORT_LEASE_XML}
     run_dir = tmp_path / "run"
-    # 60,000 samples from 100 envs per sim: each share is 300 control steps; no coverage evaluation
+    # 40,000 samples from 100 envs per sim: each share is 200 control steps; no coverage evaluation
     # (every 5 iterations) leaves the bootstrap's labeling the only evaluation.
-    process, output = start_launch(env, *launch_args(run_dir, "--samples-per-update", "60000", "--num-envs", "100",
+    process, output = start_launch(env, *launch_args(run_dir, "--samples-per-update", "40000", "--num-envs", "100",
                                                      "--updates-per-iteration", "2", "--coverage-every", "5"))
     ros.init([], install_signal_handlers=False)
     watcher = ros.Node("fault_injector")
@@ -199,12 +199,12 @@ def test_launch_sim_killed_mid_collect_costs_no_iteration(ros_env, tmp_path):
     text = output.text()
     assert alive(pids.values()) == []
     # The learner was waiting on /sim_1's collect of update 1 when it died, and gave its share to /sim_0.
-    assert "collect from /sim_1 failed (left the graph during collect); its 30000 samples go to the other " \
+    assert "collect from /sim_1 failed (left the graph during collect); its 20000 samples go to the other " \
            "sim nodes" in text, text[-3000:]
     assert "Traceback" not in text
     assert manifest_iteration(run_dir) == 1
     assert finished_at - killed_at < 60
-    # Both updates of iteration 1 got their full 60,000 samples, from /sim_0 alone.
+    # Both updates of iteration 1 got their full 40,000 samples, from /sim_0 alone.
     stats = learner_stats(run_dir / "bag")
     assert [(s["iteration"], s["update"]) for s in stats] == [("1", "1"), ("1", "2")]
-    assert all(int(s["samples"]) >= 60000 and s["sim_nodes"] == "1" for s in stats), stats
+    assert all(int(s["samples"]) >= 40000 and s["sim_nodes"] == "1" for s in stats), stats

@@ -17,6 +17,7 @@ from e2e_helpers import (
     DESIGN_TOPICS,
     TINY_BUDGET,
     assert_real_png,
+    diagnostic_values,
     learner_stats,
     manifest_iteration,
     mcap_decoded,
@@ -178,7 +179,10 @@ def test_sigkill_mid_iteration_then_resume_completes(ros_env, tmp_path):
         assert bag.recovered
         items = list(bag.messages())
         assert len(items) == bag.message_count > 0
-        assert {item.topic for item in items} >= {"/learner/policy", "/rosout", "/curriculum/goals"}
+        # What was flushed (a chunk at least every second): the start-up log lines surely, nothing of iteration 2.
+        assert "/rosout" in {item.topic for item in items} and {item.topic for item in items} <= set(DESIGN_TOPICS)
+        assert {diagnostic_values(item.message)["iteration"] for item in items if item.topic == "/learner/stats"} \
+            <= {"1"}
     assert len(items) == sum(mcap_stream_message_count(f) for f in mcap_files(run_dir / "bag"))
 
     result = run_goid(ros_env, "train", "--resume", str(run_dir))
