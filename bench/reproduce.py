@@ -70,10 +70,12 @@ def make_cells(args: argparse.Namespace) -> list[Cell]:
     for seed in args.seeds:
         for labeling in args.labeling:
             for method in args.methods:
-                index = len(cells)
+                # Fixed by the cell, not its place in this invocation: separate invocations never share one.
+                index = (seed * len(LABELINGS) + LABELINGS.index(labeling)) * len(METHODS) + METHODS.index(method)
                 domain_id = args.domain_base + index
                 if domain_id > 232:
-                    raise SystemExit(f"domain id {domain_id} > 232: lower --domain-base or the grid size")
+                    raise SystemExit(f"domain id {domain_id} of {method}/{labeling}/seed {seed} > 232: "
+                                     f"lower --domain-base (default 120)")
                 name = f"{args.env}_{method}_{labeling}_s{seed}"
                 cells.append(Cell(args.env, method, labeling, seed, domain_id, args.root / name))
     return cells
