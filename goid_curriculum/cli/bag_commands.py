@@ -26,8 +26,16 @@ def _open(path: str) -> Bag:
 
 
 def info_command(bag_path: str) -> int:
-    """Print a `ros2 bag info`-style description of a bag directory or .mcap file."""
-    print(describe_bag(_open(bag_path)))
+    """Print a `ros2 bag info`-style description of a bag directory, an .mcap file, or each bag of a run."""
+    from goid_curriculum.run_data import bag_paths
+
+    bags = bag_paths(bag_path)
+    if not bags:
+        raise CliError(f"{bag_path} is a run directory without bags yet; it has not recorded anything")
+    for index, path in enumerate(bags):
+        if len(bags) > 1 or str(path) != str(bag_path):
+            print(f"{'' if index == 0 else chr(10)}Bag: {path}")
+        print(describe_bag(_open(str(path))))
     return 0
 
 
