@@ -16,6 +16,12 @@ Per env, rounds interleave, all with the same model, num_envs and rollout thread
     round trips, checkpoints and policy/stat publishing. The end-to-end figure is env samples over
     process start to exit (start-up, bootstrap and figures included).
 
+"beyond in-process collect" is the learner's collect time minus what (b) needs for the same samples:
+the /sim/collect round trip, pose/report publishing, and the recorder's receive thread and the other
+nodes' threads contending for the GIL and the cores inside the goid train process (an in-process
+SimNode + client without a recorder takes what (b) takes; with a recorder about 0.2 s more per
+20,000-sample point-mass collect, measured while writing this), plus load noise between (b) and (c).
+
 Ratios are medians over rounds of (c) / mean of the (a) runs next to it. Targets: >= 0.8 for the ant,
 >= 0.5 for the point mass. The machine may be shared: the load average is printed with each env.
 
@@ -213,7 +219,7 @@ def bench_env(name: str, args: argparse.Namespace, work: Path, domain: int) -> d
     for label, seconds in (("collect (learner's view)", collect_s),
                            ("  of which simulation, in-process rate", min(sim_s, collect_s)),
                            ("  of which physics alone, raw rate", physics_s),
-                           ("  service transfer + sim node overhead", max(collect_s - sim_s, 0.0)),
+                           ("  beyond in-process collect (see doc)", max(collect_s - sim_s, 0.0)),
                            ("TRPO update + value fit", update_s),
                            ("curriculum, round trips, checkpoints", rest_s)):
         print(f"    {label:40s} {seconds:7.2f} s  {100 * seconds / window:5.1f} %")
