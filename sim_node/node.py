@@ -7,7 +7,7 @@ Names are relative to the node's namespace (default `/sim`; `-r __ns:=/sim_0` ru
 - service `evaluate` (goid_interfaces/srv/Evaluate): M rollouts per goal -> success per goal; empty
   policy bytes mean the latest `/learner/policy` (transient_local, depth 1), which the node follows;
 - topics `agent_pose` (geometry_msgs/PoseStamped) and `goal` (geometry_msgs/PointStamped): the watched
-  env (copy 0) at `pose_rate` Hz of simulated time, frame `map`.
+  env (copy 0) at `pose_rate` Hz of simulated time (at most `pose_max_wall_rate` Hz of wall time), frame `map`.
 
 Bad requests get ok=false and a one-line reason; the node keeps serving and its state is untouched.
 """
@@ -57,6 +57,10 @@ class SimParameters:
     pose_rate: float = parameter(10.0, "Hz of simulated time at which the watched env's pose and goal are "
                                     "published; 0 turns them off",
                               lambda v: 0 <= v <= 1000 or "must be in 0..1000")
+    pose_max_wall_rate: float = parameter(30.0, "at most this many poses per second of wall time: simulated time "
+                                                "runs far faster than real time, and a viewer or the bag needs "
+                                                "no more; 0: no limit",
+                                          lambda v: 0 <= v <= 10000 or "must be in 0..10000")
     horizon: int = parameter(0, "episode length limit in control steps; 0: the env's (400 point mass, 500 ant)",
                           lambda v: v >= 0 or "must be >= 0")
     continue_episodes: bool = parameter(True, "let unfinished episodes run on into the next collect when it "
@@ -106,6 +110,7 @@ class SimNode(ros.Node):
         self.latest_policy: GaussianActor | None = None
         self.latest_policy_version = -1
         self.sim_time_since_pose = float("inf")
+        self.last_pose_ns = 0
 
         self.pose_type = ros.get_type("geometry_msgs/msg/PoseStamped")
         self.point_type = ros.get_type("geometry_msgs/msg/PointStamped")
@@ -254,8 +259,12 @@ class SimNode(ros.Node):
         self.sim_time_since_pose += self.control_dt
         if self.sim_time_since_pose < 1.0 / self.params.pose_rate:
             return
-        self.sim_time_since_pose = 0.0
         now = time.time_ns()
+        wall_rate = self.params.pose_max_wall_rate
+        if wall_rate > 0 and now - self.last_pose_ns < 1e9 / wall_rate:
+            return
+        self.sim_time_since_pose = 0.0
+        self.last_pose_ns = now
         qpos = env.qpos[0]
         pose = self.pose_type()
         pose.header.frame_id = FRAME_ID
