@@ -239,7 +239,8 @@ def summarize(cells: list[Cell], args: argparse.Namespace) -> dict:
                      "iterations_done": done, "iterations_asked": args.iterations,
                      "coverage": coverage, "coverage_iteration": at_iteration, "samples": run_samples,
                      "wall_s": wall, "sessions": len(sessions),
-                     "s_per_iteration": wall / done if done and wall else float("nan")})
+                     "s_per_iteration": wall / done if done and wall else float("nan"),
+                     "notes": [s["note"] for s in sessions if s.get("note")]})
         if len(run.coverage_maps):
             key = f"{cell.method} (labeling {cell.labeling})"
             series_by_method.setdefault(key, []).append(run.coverage_series())
@@ -286,6 +287,9 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
         paper = PAPER_TABLE_1.get(args.env, {}).get((method, labeling))
         lines.append(f"| {method} | {labeling} | {mean_std(coverages)} | {len(rows)} | {per_seed} | "
                      f"{iterations} | {wall} | {rate} | {paper if paper is not None else '–'} |")
+    for row in summary["rows"]:
+        for note in row.get("notes", []):
+            lines.append(f"\n{row['name']}: {note}")
     lines += ["", "per seed: coverage@iteration it was measured. Wall-clock: `goid train` process start to "
               "exit, summed over resumed sessions (bootstrap, coverage evaluations and figures included)."]
     if summary["figure"]:
