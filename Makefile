@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint demo bench clean
+.PHONY: setup test lint demo bench reproduce clean
 
 $(STAMP): requirements.txt requirements-dev.txt setup.py
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -23,8 +23,14 @@ test: lint
 demo: $(STAMP)
 	$(VENV)/bin/goid train --env point_mass_multipath --iterations 20 --coverage-every 5
 
+# Every benchmark at its short default (minutes); reproduce.py at the paper's budget takes days here.
+QUICK_BENCHES := dds_throughput sim_throughput curriculum_step trpo_update record_throughput learning_curve throughput
+
 bench: $(STAMP)
-	for b in bench/*.py; do $(PY) $$b || exit 1; done
+	for b in $(QUICK_BENCHES); do $(PY) bench/$$b.py || exit 1; done
+
+reproduce: $(STAMP)
+	$(PY) bench/reproduce.py --iterations 60 --seeds 0 --resume
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -228,8 +228,6 @@ def summarize(cells: list[Cell], args: argparse.Namespace) -> dict:
         if not (cell.run_dir / "run.json").is_file():
             continue
         run = load_run(cell.run_dir)
-        # Iteration 0 (the initial policy's coverage) comes after no training samples; load_run has no entry.
-        run.samples_at.setdefault(0, 0.0)
         coverage, at_iteration = final_coverage(run)
         sessions = read_sessions(cell.run_dir)
         wall = sum(s["wall_s"] for s in sessions)

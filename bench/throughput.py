@@ -48,6 +48,7 @@ import numpy as np
 
 from goid_curriculum.bag.reader import open_bag
 from goid_curriculum.ros import loopback_env
+from goid_curriculum.run_data import diagnostic_values
 from learner_node.policy import GaussianActor
 from sim_node.batched_env import BatchedEnv, default_nthread
 from sim_node.runner import collect
@@ -82,16 +83,6 @@ def direct_collect_rate(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray
     start = time.perf_counter()
     experience, _ = collect(env, actor, goals, samples, seed)
     return experience.num_steps * experience.num_envs / (time.perf_counter() - start)
-
-
-def diagnostic_values(message) -> dict[str, str]:
-    """key -> value of a DiagnosticArray's statuses (hardware_id included)."""
-    values = {}
-    for status in message.status:
-        values["hardware_id"] = status.hardware_id
-        for item in status.values:
-            values[item.key] = item.value
-    return values
 
 
 @dataclass

@@ -59,7 +59,8 @@ def bag_paths(path: str | Path) -> list[Path]:
     return [path]
 
 
-def _diagnostic_values(message) -> dict[str, str]:
+def diagnostic_values(message) -> dict[str, str]:
+    """Key -> value of a DiagnosticArray's statuses (hardware_id included)."""
     values = {}
     for status in message.status:
         values["hardware_id"] = status.hardware_id
@@ -78,11 +79,11 @@ def load_run(path: str | Path) -> RunData:
             present = [t for t in topics if t in bag.topics]
             for item in bag.messages(present):
                 if item.topic == CURRICULUM_STATS_TOPIC:
-                    values = _diagnostic_values(item.message)
+                    values = diagnostic_values(item.message)
                     run.env = values.get("hardware_id", run.env) or run.env
                     run.method = values.get("generator", run.method) or run.method
                 elif item.topic == LEARNER_STATS_TOPIC:
-                    values = _diagnostic_values(item.message)
+                    values = diagnostic_values(item.message)
                     if "iteration" in values and "total_samples" in values:
                         run.samples_at[int(float(values["iteration"]))] = float(values["total_samples"])
                 else:
@@ -94,6 +95,8 @@ def load_run(path: str | Path) -> RunData:
                         run.labels[iteration] = (goals, attributes["success"], attributes["label"].astype(int))
                     else:
                         run.coverage_maps[iteration] = (goals, attributes["success"])
+    # Iteration 0 is the initial policy: no training samples yet.
+    run.samples_at.setdefault(0, 0.0)
     return run
 
 
