@@ -197,6 +197,8 @@ class Context:
                     )
                 )
             sample = entities_type(gid=gid_type(data=self.gid), node_entities_info_seq=nodes)
+            # Our own nodes are in the graph at once, not when our sample comes back through DDS.
+            self._discovery_samples[bytes(self.gid)] = sample
             if self._discovery_writer is not None:
                 write_raw(self._discovery_writer, cdr.serialize_to_buffer(sample))
 
