@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 import pytest
+from inbox import Inbox
 
 from goid_curriculum import ros
 from goid_curriculum.curriculum_node import CurriculumNode, CurriculumParameters, build_parser
@@ -74,27 +75,6 @@ def stand_in_sim(env_vars):
         except subprocess.TimeoutExpired:
             process.kill()
             process.communicate()
-
-
-class Inbox:
-    """Messages of one subscription, collected from the executor thread."""
-
-    def __init__(self):
-        self.messages, self.lock = [], threading.Lock()
-
-    def __call__(self, msg):
-        with self.lock:
-            self.messages.append(msg)
-
-    def wait_for(self, predicate, timeout=10.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            with self.lock:
-                for msg in reversed(self.messages):
-                    if predicate(msg):
-                        return msg
-            time.sleep(0.02)
-        raise AssertionError("no matching message arrived")
 
 
 def wait_until(condition, timeout=10.0):

@@ -15,6 +15,7 @@ import time
 import numpy as np
 import pytest
 import torch
+from inbox import Inbox
 from safetensors.torch import load_file
 
 from goid_curriculum import ros
@@ -173,24 +174,6 @@ def peer(env_vars, **spec):
         except subprocess.TimeoutExpired:
             process.kill()
             process.communicate()
-
-
-class Inbox:
-    """Messages a subscription received."""
-
-    def __init__(self):
-        self.messages, self.lock = [], threading.Lock()
-
-    def __call__(self, msg):
-        with self.lock:
-            self.messages.append(msg)
-
-    def wait(self, count, timeout=10.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and len(self.messages) < count:
-            time.sleep(0.02)
-        with self.lock:
-            return list(self.messages)
 
 
 @contextlib.contextmanager

@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 import torch
+from inbox import Inbox
 
 from goid_curriculum import ros
 from goid_curriculum.pointcloud import cloud_to_goals, goals_to_cloud
@@ -37,26 +38,6 @@ def sim_node_process(env_vars, *extra):
             _out, err = process.communicate()
         # SIGTERM is a clean shutdown: exit status 0.
         assert process.returncode == 0, err
-
-
-class Inbox:
-    """Messages a subscription received, collected from the executor thread."""
-
-    def __init__(self):
-        self.messages, self.lock = [], threading.Lock()
-
-    def __call__(self, msg):
-        with self.lock:
-            self.messages.append(msg)
-
-    def wait(self, count, timeout=10.0):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            with self.lock:
-                if len(self.messages) >= count:
-                    return list(self.messages)
-            time.sleep(0.02)
-        return list(self.messages)
 
 
 def point_mass_policy(version=0):
