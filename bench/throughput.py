@@ -45,6 +45,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from sim_throughput import raw_rollout  # the same baseline as bench/sim_throughput.py
 
 from goid_curriculum.bag.reader import open_bag
 from goid_curriculum.ros import loopback_env
@@ -55,19 +56,6 @@ from sim_node.runner import collect
 from sim_node.tasks import make_task
 
 TARGETS = {"point_mass_multipath": 0.5, "free_ant": 0.8, "maze_ant": 0.8}
-
-
-def raw_rollout(env: BatchedEnv, steps: int) -> float:
-    """(a): env-steps/s of zero-action rollout calls, one per control step."""
-    state = np.tile(env.initial_state, (env.num_envs, 1))
-    control = np.zeros_like(env.control)
-    trajectory = np.zeros_like(env.trajectory)
-    start = time.perf_counter()
-    for _ in range(steps):
-        env.pool.rollout(env.batch_models, env.thread_data, state, control, skip_checks=True,
-                         nstep=env.task.frame_skip, state=trajectory, sensordata=env.sensordata)
-        state[:] = trajectory[:, -1]
-    return steps * env.num_envs / (time.perf_counter() - start)
 
 
 def raw_rate(env: BatchedEnv, seconds: float) -> float:

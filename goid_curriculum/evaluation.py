@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from goid_curriculum.bag.reader import open_bag
-from goid_curriculum.run_data import CURRICULUM_STATS_TOPIC, POLICY_TOPIC, RunData, bag_paths
+from goid_curriculum.run_data import CURRICULUM_STATS_TOPIC, POLICY_TOPIC, bag_paths
 from learner_node.policy import actor_from_bytes, actor_metadata
 
 
@@ -87,5 +87,3 @@ def evaluate_logged_policy(path: str | Path, iteration: int | None = None, rollo
     return EvalResult(env=env, iteration=iteration, version=version, coverage=float(np.mean(success)),
                       grid_size=len(grid), figure=drawn)
 
-
-__all__ = ["EvalResult", "RunData", "evaluate_logged_policy", "logged_policies"]

@@ -7,10 +7,10 @@ exits the others get SIGINT and finish (the recorder closes the bag).
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -56,6 +56,16 @@ def node_commands(options: TrainOptions, params_file: Path) -> list[tuple[str, l
     return commands
 
 
+def tee(stream, path: Path) -> None:
+    """Copy a child's output to our stderr and to its log file, line by line."""
+    with open(path, "ab") as log:
+        for line in stream:
+            sys.stderr.buffer.write(line)
+            sys.stderr.buffer.flush()
+            log.write(line)
+            log.flush()
+
+
 def stop_processes(processes: list[tuple[str, subprocess.Popen]]) -> None:
     """SIGINT every live process, then SIGKILL whatever has not exited in time."""
     for _, process in processes:
@@ -85,10 +95,14 @@ def launch(options: TrainOptions, out: Path | None, resume: Path | None, given: 
     status = 1
     try:
         for label, argv in node_commands(options, params_file):
-            log = open(logs / f"{label}.log", "ab")  # noqa: SIM115 - the child owns it
-            # The learner's progress goes to the terminal; the others log to files.
-            output = None if label == "learner" else log
-            processes.append((label, subprocess.Popen(argv, stdout=output, stderr=output, env=os.environ.copy())))
+            # The learner's progress goes to the terminal and its log; the others log to files only.
+            if label == "learner":
+                process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+                threading.Thread(target=tee, args=(process.stdout, logs / f"{label}.log"), daemon=True).start()
+            else:
+                with open(logs / f"{label}.log", "ab") as log:  # the child keeps its own copy
+                    process = subprocess.Popen(argv, stdout=log, stderr=log)
+            processes.append((label, process))
             if label == "recorder":
                 time.sleep(1.0)  # let the recorder subscribe before the first latched topics appear
         learner = processes[-1][1]

@@ -17,7 +17,8 @@ import matplotlib
 matplotlib.use("Agg")  # figures are files; never needs a display
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.colors import LinearSegmentedColormap  # noqa: E402
+from matplotlib.cm import ScalarMappable  # noqa: E402
+from matplotlib.colors import LinearSegmentedColormap, Normalize  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 from matplotlib.ticker import EngFormatter  # noqa: E402
 
@@ -77,14 +78,11 @@ def _draw_arena(ax: plt.Axes, arena: Arena) -> None:
     ax.set_yticks([])
 
 
-def _draw_coverage(ax: plt.Axes, arena: Arena, grid: np.ndarray, success: np.ndarray):
+def _draw_coverage(ax: plt.Axes, arena: Arena, grid: np.ndarray, success: np.ndarray) -> None:
     half = arena.spacing / 2
-    image = None
     for (x, y), p in zip(grid, success):
         ax.add_patch(Rectangle((x - half, y - half), 2 * half, 2 * half,
                                color=COVERAGE_CMAP(float(p)), zorder=1, lw=0))
-    image = ax.scatter([], [], c=[], cmap=COVERAGE_CMAP, vmin=0.0, vmax=1.0)
-    return image
 
 
 def goal_evolution_figure(arena: Arena, panels: Sequence[EvolutionPanel], path: str | Path,
@@ -95,11 +93,12 @@ def goal_evolution_figure(arena: Arena, panels: Sequence[EvolutionPanel], path: 
     n = len(panels)
     fig, axes = plt.subplots(2, n, figsize=(2.6 * n + 0.8, 5.6), squeeze=False,
                              gridspec_kw={"wspace": 0.05, "hspace": 0.12})
-    image = None
+    any_coverage = False
     for column, panel in enumerate(panels):
         top, bottom = axes[0, column], axes[1, column]
         if panel.grid is not None and panel.grid_success is not None:
-            image = _draw_coverage(top, arena, panel.grid, panel.grid_success)
+            _draw_coverage(top, arena, panel.grid, panel.grid_success)
+            any_coverage = True
             top.set_title(f"iteration {panel.iteration}: coverage {np.mean(panel.grid_success):.2f}",
                           fontsize=9)
         else:
@@ -118,8 +117,9 @@ def goal_evolution_figure(arena: Arena, panels: Sequence[EvolutionPanel], path: 
     handles = [plt.Line2D([], [], ls="", marker="o", color=LABEL_COLOURS[c], label=LABEL_NAMES[c])
                for c in (LABEL_EASY, LABEL_GOID, LABEL_HARD, LABEL_UNLABELED)]
     fig.legend(handles=handles, loc="lower center", ncol=4, frameon=False, fontsize=9)
-    if image is not None:
-        bar = fig.colorbar(image, ax=axes.ravel().tolist(), fraction=0.02, pad=0.01, shrink=0.5, anchor=(0, 1))
+    if any_coverage:
+        scale = ScalarMappable(norm=Normalize(0.0, 1.0), cmap=COVERAGE_CMAP)
+        bar = fig.colorbar(scale, ax=axes.ravel().tolist(), fraction=0.02, pad=0.01, shrink=0.5, anchor=(0, 1))
         bar.set_label("success probability", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=11)

@@ -167,7 +167,6 @@ def train(options: TrainOptions, run_dir: Path, bag_path: Path, resume: bool,
     nodes = []
     recorder = None
     executor = ros.MultiThreadedExecutor(num_threads=4 + options.sim_nodes)
-    spinner = None
     interrupted = False
     completed = 0
     try:
@@ -182,8 +181,7 @@ def train(options: TrainOptions, run_dir: Path, bag_path: Path, resume: bool,
         nodes.append(learner)
         for node in nodes:
             executor.add_node(node)
-        spinner = threading.Thread(target=executor.spin, name="goid-executor", daemon=True)
-        spinner.start()
+        threading.Thread(target=executor.spin, name="goid-executor", daemon=True).start()
         # Let the recorder discover the graph's topics before the first message flows.
         time.sleep(1.0)
         completed = learner.run(progress=progress, stop=stop)
@@ -195,7 +193,7 @@ def train(options: TrainOptions, run_dir: Path, bag_path: Path, resume: bool,
             # Give latched topics and the last stats a moment to reach the recorder.
             time.sleep(0.5)
             recorder.stop()
-        executor.shutdown() if hasattr(executor, "shutdown") else None
+        executor.shutdown()
         for node in reversed(nodes):
             node.destroy_node()
         ros.shutdown()
