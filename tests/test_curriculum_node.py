@@ -202,7 +202,10 @@ def test_request_report_request_cycle_over_dds(ros_env, tmp_path):
             assert {"goid_buffer/size", "easy_buffer/size", "labels/goid", "coverage"} <= keys
             assert 0.0 <= curriculum.last_coverage <= 1.0
 
-            # Bad requests: ok=false with a reason, state untouched.
+            # Bad requests: ok=false with a reason, state untouched. The stand-in's reports on
+            # iteration 2's goals must be in first, or their arrival would change the state.
+            reports.wait_for(lambda m: m.width == 60 and cloud_to_goals(m)[1]["iteration"][0] == 2)
+            wait_until(lambda: curriculum.curriculum.stats()["reports/episodes"] == 60)
             before = state_of(curriculum)
             bad = {
                 "backwards": lambda: request(2),
@@ -235,8 +238,6 @@ def test_request_report_request_cycle_over_dds(ros_env, tmp_path):
                 Checkpoint.Request(path=path, restore=False, iteration=2), timeout_sec=10
             )
             assert saved.ok, saved.error
-            reports.wait_for(lambda m: m.width == 60 and cloud_to_goals(m)[1]["iteration"][0] == 2)
-            wait_until(lambda: curriculum.curriculum.stats()["reports/episodes"] == 60)
             assert request(3).ok
             restored = checkpoints.call(Checkpoint.Request(path=path, restore=True), timeout_sec=10)
             assert restored.ok and restored.iteration == 2 and curriculum.curriculum.iteration == 2
