@@ -35,9 +35,9 @@ import numpy as np
 import torch
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
-from learner_node.policy import GaussianActor
+from learner_node.policy import GaussianActor, torch_threads
 from sim_node.batched_env import FULL_STATE, BatchedEnv, default_nthread
-from sim_node.runner import collect, torch_threads
+from sim_node.runner import collect
 from sim_node.tasks import Task, make_task, reward
 
 TARGETS = {"point_mass_multipath": (0.5, 4.0), "free_ant": (0.8, 2.0), "maze_ant": (0.8, 2.0)}

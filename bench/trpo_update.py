@@ -3,7 +3,8 @@
 For each env: collect one batch of the env's samples per update (20k point mass, 100k ant) with a
 fresh policy on the sim's default batch (samples_per_update / horizon copies), then time
 `trpo_update` on it (median of --repeats, each on a fresh copy of the networks), also without the
-value fit and with every 5th sample in the Fisher-vector products, to show where the time goes.
+value fit, and with the settings before they were tuned for speed (Fisher-vector products on every
+sample, value fit in 256-sample minibatches at lr 1e-3), to show where the time goes.
 
     .venv/bin/python bench/trpo_update.py [--envs point_mass_multipath free_ant] [--repeats 3]
 """
@@ -64,7 +65,8 @@ def main() -> None:
         samples = batch.num_steps * batch.num_envs
         full, stats = time_updates(actor, critic, batch, TRPOConfig(), args.repeats)
         no_value, _ = time_updates(actor, critic, batch, TRPOConfig(value_epochs=0), args.repeats)
-        subsampled, _ = time_updates(actor, critic, batch, TRPOConfig(fisher_subsample=5), args.repeats)
+        untuned = TRPOConfig(fisher_subsample=1, value_minibatch=256, value_lr=1e-3)
+        untuned_seconds, _ = time_updates(actor, critic, batch, untuned, args.repeats)
         print(f"{name}: {samples} samples ({num_envs} envs x {batch.num_steps} steps)")
         print(f"  simulate          {sim_seconds:7.2f} s  ({samples / sim_seconds:,.0f} samples/s, "
               f"{env.nthread} MuJoCo threads)")
@@ -74,7 +76,9 @@ def main() -> None:
         print(f"    policy step only (no value fit)   {no_value:7.2f} s")
         print(f"    value fit ({TRPOConfig().value_epochs} epochs x {TRPOConfig().value_minibatch})  "
               f"{full - no_value:7.2f} s")
-        print(f"    with fisher_subsample=5          {subsampled:7.2f} s")
+        config = TRPOConfig()
+        print(f"    (Fisher on every {config.fisher_subsample}th sample; untuned: every sample, value "
+              f"minibatch 256 -> {untuned_seconds:.2f} s, {untuned_seconds / full:.1f}x)")
 
 
 if __name__ == "__main__":

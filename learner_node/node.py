@@ -42,9 +42,8 @@ from learner_node.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from learner_node.policy import GaussianActor, ValueFunction, actor_to_bytes
+from learner_node.policy import GaussianActor, ValueFunction, actor_to_bytes, torch_threads
 from learner_node.trpo import TRPOConfig, make_critic_optimizer, trpo_update
-from sim_node.runner import torch_threads
 from sim_node.tasks import TASKS, make_task
 
 NODE_NAME = "learner"
@@ -96,13 +95,13 @@ class LearnerParameters:
     max_kl: float = parameter(0.01, "TRPO trust region: mean KL per update (paper: 0.01)", positive)
     cg_iters: int = parameter(10, "conjugate gradient iterations (paper: 10)", positive)
     cg_damping: float = parameter(0.1, "damping added to the Fisher-vector products", non_negative)
-    fisher_subsample: int = parameter(1, "Fisher-vector products on every k-th sample (1: all)", positive)
+    fisher_subsample: int = parameter(5, "Fisher-vector products on every k-th sample (1: all)", positive)
     line_search_backtracks: int = parameter(10, "line search step shrinkages before restoring", positive)
     line_search_ratio: float = parameter(0.8, "line search shrink factor per backtrack",
                                       lambda v: 0 < v < 1 or "must be in (0, 1)")
-    value_lr: float = parameter(1e-3, "value function Adam learning rate", positive)
+    value_lr: float = parameter(3e-3, "value function Adam learning rate", positive)
     value_epochs: int = parameter(5, "value function epochs per update", non_negative)
-    value_minibatch: int = parameter(256, "value function minibatch size", positive)
+    value_minibatch: int = parameter(1024, "value function minibatch size", positive)
     init_log_std: float = parameter(0.0, "initial log standard deviation of the policy")
     collect_timeout: float = parameter(600.0, "seconds to wait for one sim node's collect before its share "
                                            "goes to the others", positive)

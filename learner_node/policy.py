@@ -8,8 +8,13 @@ and version in the safetensors metadata, so a reader needs nothing else to rebui
 
 from __future__ import annotations
 
+import contextlib
 import json
+import math
+import threading
+from collections.abc import Iterator
 
+import numpy as np
 import torch
 from safetensors.torch import load as load_safetensors
 from safetensors.torch import save as save_safetensors
@@ -17,6 +22,31 @@ from torch import nn
 
 HIDDEN_SIZES = (32, 32)
 FORMAT = "goid_curriculum.actor.v1"
+
+
+# torch's thread count is per process: blocks running at once in one process (`goid train`) share
+# one saved value, restored when the last of them finishes.
+_torch_threads_lock = threading.Lock()
+_torch_threads_users = 0
+_torch_threads_saved = 0
+
+
+@contextlib.contextmanager
+def torch_threads(count: int) -> Iterator[None]:
+    """Run the block with `count` torch threads (a second thread only slows small batches down)."""
+    global _torch_threads_users, _torch_threads_saved
+    with _torch_threads_lock:
+        if _torch_threads_users == 0:
+            _torch_threads_saved = torch.get_num_threads()
+            torch.set_num_threads(count)
+        _torch_threads_users += 1
+    try:
+        yield
+    finally:
+        with _torch_threads_lock:
+            _torch_threads_users -= 1
+            if _torch_threads_users == 0:
+                torch.set_num_threads(_torch_threads_saved)
 
 
 class PolicyFormatError(ValueError):
@@ -69,6 +99,42 @@ class GaussianActor(nn.Module):
             actions = mean + std * torch.randn(mean.shape, generator=generator, dtype=mean.dtype)
         log_prob = torch.distributions.Normal(mean, std).log_prob(actions).sum(-1)
         return actions, log_prob
+
+
+class NumpyActor:
+    """A frozen numpy copy of a GaussianActor for acting on a batch of copies every control step.
+
+    The same distribution as `GaussianActor.act`, in float32, at a few microseconds per call where
+    torch's per-op overhead costs about 100 (a collect acts 400 times per point-mass update).
+    """
+
+    def __init__(self, actor: GaussianActor):
+        linears = [layer for layer in actor.mean if isinstance(layer, nn.Linear)]
+        self.weights = [layer.weight.detach().numpy().T.astype(np.float32) for layer in linears]
+        self.biases = [layer.bias.detach().numpy().astype(np.float32) for layer in linears]
+        self.log_std = actor.log_std.detach().numpy().astype(np.float32)
+        self.std = np.exp(self.log_std)
+        self.act_dim = actor.act_dim
+        # log N(a; mean, std) = -|noise|^2 / 2 - this, with noise = (a - mean) / std.
+        log_normaliser = self.log_std.sum(dtype=np.float64) + 0.5 * self.act_dim * math.log(2 * math.pi)
+        self.log_normaliser = np.float32(log_normaliser)
+
+    def mean(self, obs: np.ndarray) -> np.ndarray:
+        """Mean actions (B, act_dim) float32 for observations (B, obs_dim)."""
+        hidden = np.asarray(obs, dtype=np.float32)
+        for weight, bias in zip(self.weights[:-1], self.biases[:-1]):
+            hidden = np.tanh(hidden @ weight + bias)
+        return hidden @ self.weights[-1] + self.biases[-1]
+
+    def act(self, obs: np.ndarray, rng: np.random.Generator, deterministic: bool = False
+            ) -> tuple[np.ndarray, np.ndarray]:
+        """Sampled (or, deterministic, mean) actions (B, act_dim) and their log-probabilities (B,)."""
+        mean = self.mean(obs)
+        if deterministic:
+            return mean, np.full(len(mean), -self.log_normaliser, dtype=np.float32)
+        noise = rng.standard_normal(mean.shape, dtype=np.float32)
+        log_prob = -0.5 * np.einsum("ij,ij->i", noise, noise) - self.log_normaliser
+        return mean + self.std * noise, log_prob.astype(np.float32)
 
 
 class ValueFunction(nn.Module):

@@ -210,13 +210,13 @@ class TRPOConfig:
     cg_iters: int = 10  # conjugate gradient iterations (paper)
     cg_damping: float = 0.1  # added to the Fisher's diagonal for a well-conditioned solve
     cg_residual_tol: float = 1e-10  # CG stops early below this squared residual
-    fisher_subsample: int = 1  # Fisher-vector products on every k-th sample (1 = all), saves time
+    fisher_subsample: int = 5  # Fisher-vector products on every k-th sample (OpenAI baselines' 5)
     line_search_backtracks: int = 10  # step shrinkages tried before giving up (and restoring)
     line_search_ratio: float = 0.8  # each backtrack multiplies the step by this
     normalize_advantages: bool = True  # zero mean, unit std advantages per update
-    value_lr: float = 1e-3  # Adam learning rate of the value function
+    value_lr: float = 3e-3  # Adam learning rate of the value function
     value_epochs: int = 5  # passes over the batch fitting V to the lambda-returns each update
-    value_minibatch: int = 256  # samples per Adam step of the value fit
+    value_minibatch: int = 1024  # samples per Adam step of the value fit
 
     def __post_init__(self) -> None:
         checks = {

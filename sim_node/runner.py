@@ -8,16 +8,13 @@ uniformly from the goal set given; finished copies restart at once with a new go
 
 from __future__ import annotations
 
-import contextlib
 import math
-import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
-import torch
 
-from learner_node.policy import GaussianActor
+from learner_node.policy import GaussianActor, NumpyActor
 from sim_node.batched_env import BatchedEnv
 
 
@@ -54,31 +51,6 @@ class Outcomes(NamedTuple):
     lengths: np.ndarray  # (episodes,) uint32
 
 
-# torch's thread count is per process: sim nodes collecting at once in one process (`goid train`
-# with several namespaces) share one saved value, restored when the last of them finishes.
-_torch_threads_lock = threading.Lock()
-_torch_threads_users = 0
-_torch_threads_saved = 0
-
-
-@contextlib.contextmanager
-def torch_threads(count: int) -> Iterator[None]:
-    """Run the block with `count` torch threads (a second thread only slows small batches down)."""
-    global _torch_threads_users, _torch_threads_saved
-    with _torch_threads_lock:
-        if _torch_threads_users == 0:
-            _torch_threads_saved = torch.get_num_threads()
-            torch.set_num_threads(count)
-        _torch_threads_users += 1
-    try:
-        yield
-    finally:
-        with _torch_threads_lock:
-            _torch_threads_users -= 1
-            if _torch_threads_users == 0:
-                torch.set_num_threads(_torch_threads_saved)
-
-
 def check_goals(env: BatchedEnv, goals: np.ndarray) -> np.ndarray:
     """Goals as a (G, goal_dim) float64 array; raises ValueError for an empty or misshapen set."""
     goals = np.asarray(goals, dtype=np.float64)
@@ -104,7 +76,8 @@ def collect(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, num_sample
     num_steps = math.ceil(num_samples / num_envs)
     rows = num_steps * num_envs
     rng = np.random.default_rng(seed)
-    generator = torch.Generator().manual_seed(int(seed))
+    action_rng = np.random.default_rng([int(seed), 1])  # the policy's noise, apart from the goal draws
+    policy = NumpyActor(actor)
 
     observations = np.empty((rows, task.obs_dim), dtype=np.float32)
     actions = np.empty((rows, task.act_dim), dtype=np.float32)
@@ -123,34 +96,31 @@ def collect(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, num_sample
         obs = env.reset(goals[rng.integers(len(goals), size=num_envs)])
     else:
         obs = env.last_obs
-    with torch_threads(1):
-        for t in range(num_steps):
-            rows_t = slice(t * num_envs, (t + 1) * num_envs)
-            observations[rows_t] = obs
-            action, log_prob = actor.act(torch.from_numpy(obs), generator=generator)
-            actions[rows_t] = action.numpy()
-            log_probs[rows_t] = log_prob.numpy()
-            next_obs, reward, term, trunc, achieved = env.step(actions[rows_t])
-            rewards[rows_t] = reward
-            terminated[rows_t] = term
-            truncated[rows_t] = trunc
-            achieved_goals[rows_t] = achieved
-            if on_step is not None:
-                on_step(env)
+    for t in range(num_steps):
+        rows_t = slice(t * num_envs, (t + 1) * num_envs)
+        observations[rows_t] = obs
+        actions[rows_t], log_probs[rows_t] = policy.act(obs, action_rng)
+        next_obs, reward, term, trunc, achieved = env.step(actions[rows_t])
+        rewards[rows_t] = reward
+        terminated[rows_t] = term
+        truncated[rows_t] = trunc
+        achieved_goals[rows_t] = achieved
+        if on_step is not None:
+            on_step(env)
 
-            # The successor of a truncated step, or of any unfinished one at the batch's end.
-            bootstrap = ~term if t == num_steps - 1 else trunc
-            if bootstrap.any():
-                bootstrap_rows.append(t * num_envs + np.flatnonzero(bootstrap))
-                bootstrap_observations.append(next_obs[bootstrap])
-            done = term | trunc
-            if done.any():
-                outcome_goals.append(env.goals[done].astype(np.float32))
-                outcome_success.append((reward[done] > 0).astype(np.uint8))
-                outcome_lengths.append(env.steps[done].astype(np.uint32))
-                obs = env.reset(goals[rng.integers(len(goals), size=int(done.sum()))], mask=done)
-            else:
-                obs = next_obs
+        # The successor of a truncated step, or of any unfinished one at the batch's end.
+        bootstrap = ~term if t == num_steps - 1 else trunc
+        if bootstrap.any():
+            bootstrap_rows.append(t * num_envs + np.flatnonzero(bootstrap))
+            bootstrap_observations.append(next_obs[bootstrap])
+        done = term | trunc
+        if done.any():
+            outcome_goals.append(env.goals[done].astype(np.float32))
+            outcome_success.append((reward[done] > 0).astype(np.uint8))
+            outcome_lengths.append(env.steps[done].astype(np.uint32))
+            obs = env.reset(goals[rng.integers(len(goals), size=int(done.sum()))], mask=done)
+        else:
+            obs = next_obs
 
     experience = Experience(
         num_steps=num_steps, num_envs=num_envs, obs_dim=task.obs_dim, act_dim=task.act_dim,
@@ -185,7 +155,8 @@ def evaluate(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, rollouts_
     # Episode e is conditioned on goal episode_goal[e]; shuffled so no goal waits for the tail.
     rng = np.random.default_rng(seed)
     episode_goal = rng.permutation(np.repeat(np.arange(len(goals)), rollouts_per_goal))
-    generator = torch.Generator().manual_seed(int(seed))
+    action_rng = np.random.default_rng([int(seed), 1])  # the policy's noise, apart from the queue
+    policy = NumpyActor(actor)
     successes = np.zeros(len(goals), dtype=np.int64)
 
     # episode_of_env[b]: the episode copy b runs, -1 when idle (idle copies chase goal 0).
@@ -194,26 +165,25 @@ def evaluate(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, rollouts_
     episode_of_env[:first] = np.arange(first)
     next_episode = first
     obs = env.reset(goals[np.where(episode_of_env >= 0, episode_goal[episode_of_env], 0)])
-    with torch_threads(1):
-        while np.any(episode_of_env >= 0):
-            action, _ = actor.act(torch.from_numpy(obs), generator=generator, deterministic=deterministic)
-            next_obs, reward, term, trunc, _ = env.step(action.numpy())
-            if on_step is not None:
-                on_step(env)
-            done = term | trunc
-            if not done.any():
-                obs = next_obs
-                continue
-            finished = done & (episode_of_env >= 0)
-            reached = (reward[finished] > 0).astype(np.int64)
-            np.add.at(successes, episode_goal[episode_of_env[finished]], reached)
-            # Hand the next queued episodes to the copies that finished, in order.
-            done_envs = np.flatnonzero(done)
-            new_episodes = np.arange(next_episode, next_episode + len(done_envs))
-            new_episodes[new_episodes >= len(episode_goal)] = -1
-            next_episode = min(next_episode + len(done_envs), len(episode_goal))
-            episode_of_env[done_envs] = new_episodes
-            obs = env.reset(goals[np.where(new_episodes >= 0, episode_goal[new_episodes], 0)], mask=done)
+    while np.any(episode_of_env >= 0):
+        action, _ = policy.act(obs, action_rng, deterministic=deterministic)
+        next_obs, reward, term, trunc, _ = env.step(action)
+        if on_step is not None:
+            on_step(env)
+        done = term | trunc
+        if not done.any():
+            obs = next_obs
+            continue
+        finished = done & (episode_of_env >= 0)
+        reached = (reward[finished] > 0).astype(np.int64)
+        np.add.at(successes, episode_goal[episode_of_env[finished]], reached)
+        # Hand the next queued episodes to the copies that finished, in order.
+        done_envs = np.flatnonzero(done)
+        new_episodes = np.arange(next_episode, next_episode + len(done_envs))
+        new_episodes[new_episodes >= len(episode_goal)] = -1
+        next_episode = min(next_episode + len(done_envs), len(episode_goal))
+        episode_of_env[done_envs] = new_episodes
+        obs = env.reset(goals[np.where(new_episodes >= 0, episode_goal[new_episodes], 0)], mask=done)
     return (successes / rollouts_per_goal).astype(np.float32)
 
 

@@ -6,7 +6,7 @@ import torch
 from torch.func import functional_call
 
 from learner_node.batch import ExperienceBatch, as_experience_batch, stack_envs
-from learner_node.policy import GaussianActor, ValueFunction
+from learner_node.policy import GaussianActor, NumpyActor, ValueFunction
 from learner_node.trpo import (
     TRPOConfig,
     compute_samples,
@@ -266,3 +266,26 @@ def test_flat_params_round_trip_and_flat_grad_zeros_for_unused():
     assert torch.equal(flat_params([a, b]), flat)
     grad = flat_grad((a * 3).sum(), [a, b])
     assert torch.equal(grad, torch.tensor([3.0, 3, 3, 3, 0, 0, 0]))
+
+
+def test_numpy_actor_acts_with_the_torch_actors_distribution():
+    torch.manual_seed(3)
+    actor = GaussianActor(obs_dim=5, act_dim=3, init_log_std=-0.4)
+    with torch.no_grad():
+        actor.mean[-1].weight.normal_()  # a mean that depends on the observation
+    policy = NumpyActor(actor)
+    obs = np.random.default_rng(0).normal(size=(20_000, 5)).astype(np.float32)
+    actions, log_probs = policy.act(obs, np.random.default_rng(1))
+    assert actions.dtype == np.float32 and log_probs.dtype == np.float32 and actions.shape == (20_000, 3)
+    with torch.no_grad():
+        mean = actor.mean(torch.from_numpy(obs)).numpy()
+        torch_log_probs = actor.log_prob(torch.from_numpy(obs), torch.from_numpy(actions)).numpy()
+    np.testing.assert_allclose(log_probs, torch_log_probs, atol=1e-4)  # what the learner recomputes
+    np.testing.assert_allclose(policy.mean(obs), mean, atol=1e-5)
+    noise = (actions - mean) / np.exp(-0.4)
+    assert np.all(np.abs(noise.mean(axis=0)) < 0.03) and np.all(np.abs(noise.std(axis=0) - 1) < 0.03)
+    deterministic, deterministic_log_probs = policy.act(obs, np.random.default_rng(1), deterministic=True)
+    np.testing.assert_allclose(deterministic, mean, atol=1e-5)
+    with torch.no_grad():
+        expected = actor.log_prob(torch.from_numpy(obs[:5]), torch.from_numpy(deterministic[:5])).numpy()
+    np.testing.assert_allclose(deterministic_log_probs[:5], expected, atol=1e-4)
