@@ -7,10 +7,11 @@ import os
 
 import pytest
 
-from goid_curriculum.ros.config import MAX_DOMAIN_ID, loopback_env
+from goid_curriculum.ros.config import loopback_env
 
-# Domain ids 1..232; 0 (ROS's default) is left to real ROS graphs on the machine.
-_DOMAIN_COUNT = MAX_DOMAIN_ID
+# Domain ids 1..99: 0 (ROS's default) is left to real ROS graphs on the machine, 100 and up to the
+# benchmarks (bench/reproduce.py from 120, bench/throughput.py from 200), which may run beside the tests.
+_DOMAIN_COUNT = 99
 _test_counter = itertools.count()
 
 
