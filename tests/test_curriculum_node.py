@@ -77,13 +77,13 @@ def stand_in_sim(env_vars):
             process.communicate()
 
 
-def wait_until(condition, timeout=10.0):
+def wait_until(condition, timeout=10.0, describe=lambda: ""):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if condition():
             return
         time.sleep(0.02)
-    raise AssertionError("condition not met in time")
+    raise AssertionError(f"condition not met in time {describe()}")
 
 
 def state_of(node):
@@ -91,8 +91,15 @@ def state_of(node):
     return {k: v.copy() for k, v in tensors.items()}, metadata
 
 
-def same_state(a, b):
-    return a[1] == b[1] and a[0].keys() == b[0].keys() and all(np.array_equal(a[0][k], b[0][k]) for k in a[0])
+def stats_of(node):
+    return lambda: f"(stats {node.curriculum.stats()}, rejected reports {node.rejected_reports})"
+
+
+def state_difference(a, b):
+    """Names of the tensors and metadata entries that differ between two `state_of` results."""
+    missing = object()
+    tensors = {k for k in a[0].keys() | b[0].keys() if not np.array_equal(a[0].get(k, missing), b[0].get(k, missing))}
+    return sorted(tensors | {k for k in a[1].keys() | b[1].keys() if a[1].get(k) != b[1].get(k)})
 
 
 def test_parameters_have_paper_defaults_and_help():
@@ -167,7 +174,7 @@ def test_request_report_request_cycle_over_dds(ros_env, tmp_path):
 
             # The stand-in reports 2 episodes per served goal; the node must have them all.
             reports.wait_for(lambda m: m.width == 60)
-            wait_until(lambda: curriculum.curriculum.stats()["reports/episodes"] == 60)
+            wait_until(lambda: curriculum.curriculum.stats()["reports/episodes"] == 60, describe=stats_of(curriculum))
 
             response = request(2)
             assert response.ok, response.error
@@ -185,10 +192,11 @@ def test_request_report_request_cycle_over_dds(ros_env, tmp_path):
             assert served.width == 30 and served.header.frame_id == "map"
             label_msg = inboxes["labels"].wait_for(lambda m: m.width == 30)
             np.testing.assert_array_equal(cloud_to_goals(label_msg)[1]["label"], labels)
-            goid_msg = inboxes["goid_buffer"].wait_for(lambda m: True)
-            assert goid_msg.width == len(curriculum.curriculum.goid_goals)
-            easy_msg = inboxes["easy_buffer"].wait_for(lambda m: True)
-            assert easy_msg.width == len(curriculum.curriculum.easy_goals)
+            # The newest buffer clouds may still be iteration 1's for a moment: wait for this state's.
+            for name, buffer in (("goid_buffer", curriculum.curriculum.goid_goals),
+                                 ("easy_buffer", curriculum.curriculum.easy_goals)):
+                inboxes[name].wait_for(lambda m, b=buffer: m.width == len(b)
+                                       and np.allclose(cloud_to_goals(m)[0], b, atol=1e-6))
             coverage_msg = inboxes["coverage_map"].wait_for(lambda m: True)
             assert coverage_msg.width == len(curriculum.coverage_grid)
             marker_msg = markers.wait_for(lambda m: sum(len(k.points) for k in m.markers) == 30)
@@ -205,7 +213,7 @@ def test_request_report_request_cycle_over_dds(ros_env, tmp_path):
             # Bad requests: ok=false with a reason, state untouched. The stand-in's reports on
             # iteration 2's goals must be in first, or their arrival would change the state.
             reports.wait_for(lambda m: m.width == 60 and cloud_to_goals(m)[1]["iteration"][0] == 2)
-            wait_until(lambda: curriculum.curriculum.stats()["reports/episodes"] == 60)
+            wait_until(lambda: curriculum.curriculum.stats()["reports/episodes"] == 60, describe=stats_of(curriculum))
             before = state_of(curriculum)
             bad = {
                 "backwards": lambda: request(2),
@@ -218,7 +226,7 @@ def test_request_report_request_cycle_over_dds(ros_env, tmp_path):
             for name, call in bad.items():
                 response = call()
                 assert not response.ok and response.error and "\n" not in response.error, name
-            assert same_state(before, state_of(curriculum))
+            assert not state_difference(before, state_of(curriculum)), state_difference(before, state_of(curriculum))
 
             # Bad reports: a warning, nothing recorded.
             rejected = curriculum.rejected_reports
@@ -230,7 +238,7 @@ def test_request_report_request_cycle_over_dds(ros_env, tmp_path):
             ):
                 report_pub.publish(cloud)
             wait_until(lambda: curriculum.rejected_reports >= rejected + 3)
-            assert same_state(before, state_of(curriculum))
+            assert not state_difference(before, state_of(curriculum)), state_difference(before, state_of(curriculum))
 
             # Checkpoint: save, change, restore.
             path = str(tmp_path / "curriculum.safetensors")
