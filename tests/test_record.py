@@ -63,6 +63,10 @@ Bar_ = make_idl_struct("Bar_", "foo_msgs.msg.dds_.Bar_", {"value": int32})
 unknown = DataWriter(node.context.participant, Topic(node.context.participant, "rt/foo", Bar_))
 print("ready", flush=True)
 sys.stdin.readline()
+# The recorder has created its readers; wait until our writers have matched them too, or the first
+# volatile samples can go out before the match (as with any DDS subscriber that just appeared).
+for publisher in (chatter, pose, stats):
+    assert publisher.wait_for_subscribers(1, timeout_sec=20.0), publisher
 for i, text in enumerate(recipe["chatter"]):
     chatter.publish(T("std_msgs/msg/String")(data=text))
     if i < len(recipe["poses"]):
