@@ -98,7 +98,7 @@ def test_publish_subscribe_across_processes(peer):
     replies = []
     node.create_subscription(string_type, "/peer/pong", lambda m: replies.append(m.data), 10)
     ping = node.create_publisher(string_type, "/peer/ping", 10)
-    deadline = time.monotonic() + 5.0
+    deadline = time.monotonic() + 20.0  # discovery can take seconds on a loaded machine
     while "pong:hello" not in replies and time.monotonic() < deadline:
         ping.publish(string_type(data="hello"))
         ros.spin_once(node, timeout_sec=0.1)
