@@ -9,6 +9,7 @@ import re
 import shutil
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -131,11 +132,16 @@ def test_bad_option_is_one_line_naming_the_value(ros_env, tmp_path, args, named)
     assert not out.exists()
 
 
-def test_out_that_holds_a_run_is_refused(ros_env, tmp_path):
+@pytest.mark.parametrize("as_module", [False, True], ids=["goid", "python -m"])
+def test_out_that_holds_a_run_is_refused(ros_env, tmp_path, as_module):
     out = tmp_path / "taken"
     out.mkdir()
     (out / "run.json").write_text("{}\n")
-    result = run_goid(ros_env, "train", "--out", str(out), timeout=60)
+    if as_module:  # how bench/reproduce.py starts its runs
+        argv = [sys.executable, "-m", "goid_curriculum.cli.main", "train", "--out", str(out)]
+        result = subprocess.run(argv, env=ros_env, capture_output=True, text=True, timeout=60)
+    else:
+        result = run_goid(ros_env, "train", "--out", str(out), timeout=60)
     assert result.returncode == 2
     assert result.stderr.strip().count("\n") == 0 and f"--out {out}" in result.stderr
     assert "Traceback" not in result.stderr

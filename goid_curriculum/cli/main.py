@@ -61,4 +61,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # Run as `python -m`, this file is `__main__`; the commands raise goid_curriculum.cli.main's
+    # CliError, a different class than this module's, so hand over to the imported module.
+    from goid_curriculum.cli import main as cli_main
+
+    sys.exit(cli_main.main())
