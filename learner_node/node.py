@@ -72,6 +72,10 @@ def _namespaces(v: list[str]) -> bool | str:
     return not bad or f"{bad[0]!r} is not an absolute namespace (start it with /)"
 
 
+# The TRPO parameters take TRPOConfig's defaults, so the two cannot drift apart.
+TRPO_DEFAULTS = TRPOConfig()
+
+
 @dataclass(frozen=True)
 class LearnerParameters:
     """The node's parameters (the paper's appendix A defaults), read once at start."""
@@ -90,18 +94,21 @@ class LearnerParameters:
                                        "bootstrap's at iteration 1, the last iteration's later", positive)
     seed: int = parameter(0, "seed of the networks' initialisation, the value fit and the collect seeds",
                        non_negative)
-    gamma: float = parameter(0.998, "discount factor (paper: 0.998)", lambda v: 0 < v <= 1 or "must be in (0, 1]")
-    lam: float = parameter(0.995, "GAE lambda (paper: 0.995)", lambda v: 0 <= v <= 1 or "must be in [0, 1]")
-    max_kl: float = parameter(0.01, "TRPO trust region: mean KL per update (paper: 0.01)", positive)
-    cg_iters: int = parameter(10, "conjugate gradient iterations (paper: 10)", positive)
-    cg_damping: float = parameter(0.1, "damping added to the Fisher-vector products", non_negative)
-    fisher_subsample: int = parameter(5, "Fisher-vector products on every k-th sample (1: all)", positive)
-    line_search_backtracks: int = parameter(10, "line search step shrinkages before restoring", positive)
-    line_search_ratio: float = parameter(0.8, "line search shrink factor per backtrack",
+    gamma: float = parameter(TRPO_DEFAULTS.gamma, "discount factor (paper: 0.998)",
+                             lambda v: 0 < v <= 1 or "must be in (0, 1]")
+    lam: float = parameter(TRPO_DEFAULTS.lam, "GAE lambda (paper: 0.995)", lambda v: 0 <= v <= 1 or "must be in [0, 1]")
+    max_kl: float = parameter(TRPO_DEFAULTS.max_kl, "TRPO trust region: mean KL per update (paper: 0.01)", positive)
+    cg_iters: int = parameter(TRPO_DEFAULTS.cg_iters, "conjugate gradient iterations (paper: 10)", positive)
+    cg_damping: float = parameter(TRPO_DEFAULTS.cg_damping, "damping added to the Fisher-vector products", non_negative)
+    fisher_subsample: int = parameter(TRPO_DEFAULTS.fisher_subsample,
+                                      "Fisher-vector products on every k-th sample (1: all)", positive)
+    line_search_backtracks: int = parameter(TRPO_DEFAULTS.line_search_backtracks,
+                                            "line search step shrinkages before restoring", positive)
+    line_search_ratio: float = parameter(TRPO_DEFAULTS.line_search_ratio, "line search shrink factor per backtrack",
                                       lambda v: 0 < v < 1 or "must be in (0, 1)")
-    value_lr: float = parameter(3e-3, "value function Adam learning rate", positive)
-    value_epochs: int = parameter(5, "value function epochs per update", non_negative)
-    value_minibatch: int = parameter(1024, "value function minibatch size", positive)
+    value_lr: float = parameter(TRPO_DEFAULTS.value_lr, "value function Adam learning rate", positive)
+    value_epochs: int = parameter(TRPO_DEFAULTS.value_epochs, "value function epochs per update", non_negative)
+    value_minibatch: int = parameter(TRPO_DEFAULTS.value_minibatch, "value function minibatch size", positive)
     init_log_std: float = parameter(0.0, "initial log standard deviation of the policy")
     collect_timeout: float = parameter(600.0, "seconds to wait for one sim node's collect before its share "
                                            "goes to the others", positive)
