@@ -8,7 +8,8 @@ One run (DESIGN §3, §4, §6):
    i = 1 with the bootstrap's visited states, later with the last iteration's), then K updates, each
    collecting samples_per_update samples from every sim node in parallel (split evenly, a timeout per
    call, a failed node's share re-collected from the others), one TRPO update, the new policy on
-   `/learner/policy` (version = update count) and one `/learner/stats` DiagnosticArray.
+   `/learner/policy` (version = update count) and one `/learner/stats` DiagnosticArray. The value
+   fit of each update runs while the sims collect the next one's samples (exact: see `update`).
 3. After iteration i: checkpoint atomically into `checkpoint_dir` (learner state + the curriculum's
    via `/curriculum/checkpoint`, manifest last); `resume: true` continues from the last one.
 
@@ -43,7 +44,7 @@ from learner_node.checkpoint import (
     save_checkpoint,
 )
 from learner_node.policy import GaussianActor, ValueFunction, actor_to_bytes, torch_threads
-from learner_node.trpo import TRPOConfig, make_critic_optimizer, trpo_update
+from learner_node.trpo import RolloutSamples, TRPOConfig, compute_samples, fit_value, make_critic_optimizer, policy_step
 from sim_node.tasks import TASKS, make_task
 
 NODE_NAME = "learner"
@@ -157,6 +158,15 @@ class CollectResult:
     failures: list[str]  # "ns: reason" for every failed call
 
 
+@dataclass
+class PendingValueFit:
+    """An update whose value fit has not run yet: its samples, loop numbers and policy stats."""
+
+    samples: RolloutSamples
+    info: dict[str, Any]
+    stats: dict[str, float]
+
+
 class LearnerNode(ros.Node):
     """The learner node: owns the actor, the critic and the outer loop of training."""
 
@@ -191,6 +201,7 @@ class LearnerNode(ros.Node):
         self.coverage = float("nan")
         self.curriculum_stats: dict[str, str] = {}
         self.dead_sims: dict[str, bool] = {}  # namespace -> seen gone since it failed
+        self.pending_fit: PendingValueFit | None = None  # the last update's value fit, run during the next collect
 
         self.policy_type = ros.get_type("std_msgs/msg/UInt8MultiArray")
         self.dimension_type = ros.get_type("std_msgs/msg/MultiArrayDimension")
@@ -271,9 +282,11 @@ class LearnerNode(ros.Node):
             iteration_successes: list[np.ndarray] = []
             for update in range(1, self.params.updates_per_iteration + 1):
                 if stopped():
+                    self.finish_value_fit()
                     return self.iteration
                 info = self.update(iteration, update, goals_cloud, visited_parts, iteration_successes)
                 report({"event": "update", **info})
+            self.finish_value_fit()  # the checkpoint holds the critic fitted on the iteration's last batch
             self.visited = (np.concatenate(visited_parts) if visited_parts
                             else np.zeros((0, self.task.goal_dim), np.float32))
             self.iteration = iteration
@@ -313,15 +326,23 @@ class LearnerNode(ros.Node):
 
     def update(self, iteration: int, update: int, goals_cloud: Any, visited_parts: list[np.ndarray],
                iteration_successes: list[np.ndarray]) -> dict[str, Any]:
-        """One update of an iteration: collect from every sim node, TRPO, publish policy and stats."""
+        """One update of an iteration: collect from every sim node, the TRPO policy step, publish the policy.
+
+        The value fit on this update's samples waits in `pending_fit` and runs while the sim nodes
+        collect the next update's samples (the next collect needs only the new policy; the next
+        advantages need the fitted critic, so the fit always finishes first): the same computation as
+        fitting at once, in the shadow of the simulation. Its stats go out on /learner/stats when it is done.
+        """
         t0 = time.monotonic()
-        result = self.collect(iteration, update, goals_cloud, self.samples_per_update)
+        result = self.collect(iteration, update, goals_cloud, self.samples_per_update,
+                              while_waiting=self.finish_value_fit)
+        self.finish_value_fit()  # in case the collect did not wait (a pending fit must precede the advantages)
         t1 = time.monotonic()
         # One torch thread: on a loaded 2-core machine two made the update 5x slower for the point mass
         # (its small value-fit Adam steps 8x) and 1.3x for the ant (bench/trpo_update.py --torch-threads).
         with torch_threads(1):
-            stats = trpo_update(self.actor, self.critic, self.optimizer, result.batches, self.config,
-                                self.value_generator)
+            samples = compute_samples(result.batches, self.critic, self.config.gamma, self.config.lam)
+            stats = policy_step(self.actor, samples, self.config)
         t2 = time.monotonic()
         self.updates += 1
         self.total_samples += result.samples
@@ -340,13 +361,27 @@ class LearnerNode(ros.Node):
             "episode_length": float(result.lengths.mean()) if result.lengths.size else float("nan"),
             "samples": result.samples, "total_samples": self.total_samples,
             "samples_per_second": result.samples / max(t2 - t0, 1e-9),
-            "collect_seconds": t1 - t0, "update_seconds": t2 - t1, "sim_nodes": len(set(result.contributors)),
+            "collect_seconds": t1 - t0, "policy_seconds": t2 - t1, "sim_nodes": len(set(result.contributors)),
             "kl": stats["train/kl"], "entropy": stats["train/entropy"],
             "line_search_success": stats["train/line_search_success"],
             "explained_variance": stats["train/explained_variance"],
         }
-        self.publish_stats(info, stats)
+        self.pending_fit = PendingValueFit(samples, info, stats)
         return info
+
+    def finish_value_fit(self) -> None:
+        """Run the pending value fit, if any, and publish that update's /learner/stats."""
+        pending, self.pending_fit = self.pending_fit, None
+        if pending is None:
+            return
+        start = time.monotonic()
+        with torch_threads(1):
+            fit_stats = fit_value(self.critic, self.optimizer, pending.samples, self.config, self.value_generator)
+        seconds = time.monotonic() - start
+        # update_seconds: the TRPO work of the update (policy step + value fit), wherever it ran.
+        info = {**pending.info, "value_fit_seconds": seconds,
+                "update_seconds": pending.info["policy_seconds"] + seconds}
+        self.publish_stats(info, {**pending.stats, **fit_stats})
 
     def bootstrap(self) -> None:
         """Initial-policy rollouts (no update); their achieved goals are iteration 1's visited states."""
@@ -430,8 +465,12 @@ class LearnerNode(ros.Node):
         self.get_logger().info(f"iteration {iteration}: {len(goals)} goals")
         return response.goals
 
-    def collect(self, iteration: int, update: int, goals_cloud: Any, num_samples: int) -> CollectResult:
+    def collect(self, iteration: int, update: int, goals_cloud: Any, num_samples: int,
+                while_waiting: Callable[[], None] | None = None) -> CollectResult:
         """`num_samples` samples from the sim nodes in parallel; a failed node's share goes to the rest.
+
+        `while_waiting()` runs once, right after the first requests are out (the learner's own work
+        done while the sims simulate).
 
         A node fails when its call times out (collect_timeout), answers ok=false, or its service
         disappears from the graph while it is collecting. Failed nodes are skipped until they are seen
@@ -458,6 +497,9 @@ class LearnerNode(ros.Node):
                     seed=collect_seed(self.params.seed, iteration, update, attempt, index))
                 pending[ns] = (self.collect_clients[ns].call_async(request), share)
             deadline = time.monotonic() + self.params.collect_timeout
+            if while_waiting is not None:
+                while_waiting()
+                while_waiting = None
             while any(not future.done() for future, _ in pending.values()):
                 if not ros.ok():
                     for future, _share in pending.values():

@@ -138,17 +138,50 @@ def make_fisher_vector_product(actor: GaussianActor, obs: torch.Tensor, damping:
     """The map v -> (F + damping I) v at the actor's current parameters (Schulman et al. 2015, app. C.1).
 
     F is the Hessian of the mean KL(pi_old || pi_theta) at theta = theta_old, which equals the Fisher
-    information of the policy. The KL gradient graph is built once; each product is one more backward
-    pass through it (Pearlmutter's trick), so F is never formed. Includes the log-std parameters.
+    information of the policy. For a Gaussian with mean mu(s) and a state-independent log-std it is
+    block diagonal: (1/N) sum_n J_n^T diag(1/sigma^2) J_n for the mean network's parameters (J_n the
+    Jacobian of mu(s_n)) and 2 I for the log-std. Each product is one forward-mode pass through the
+    tanh MLP (J v) and one backward pass (J^T w) written out by hand, with the layer activations kept
+    from one forward pass: the same matrix as differentiating the KL twice (Pearlmutter's trick, which
+    tests/test_trpo.py checks it against), at a third of the cost for the ant (no autograd graph).
+    The vector's layout is `flat_params(actor.parameters())`: log-std first, then each Linear's
+    weight and bias.
     """
-    params = list(actor.parameters())
+    linears = [layer for layer in actor.mean if isinstance(layer, nn.Linear)]
+    tanh_mlp = all(isinstance(layer, (nn.Linear, nn.Tanh)) for layer in actor.mean)
+    if not tanh_mlp or len(actor.mean) != 2 * len(linears) - 1:
+        raise TypeError("make_fisher_vector_product expects the actor's mean to be a tanh MLP (policy.mlp)")
     with torch.no_grad():
-        old = actor.distribution(obs)
-    old = torch.distributions.Normal(old.loc.detach(), old.scale.detach())
-    kl_grad = flat_grad(mean_kl(actor, obs, old), params, create_graph=True)
+        inputs, slopes, hidden = [], [], obs
+        for layer in linears[:-1]:
+            inputs.append(hidden)
+            hidden = torch.tanh(torch.addmm(layer.bias, hidden, layer.weight.t()))
+            slopes.append(1.0 - hidden * hidden)  # tanh' at this layer's pre-activation
+        inputs.append(hidden)
+        inverse_variance = torch.exp(-2.0 * actor.log_std) / obs.shape[0]
+    layout = [actor.log_std] + [p for layer in linears for p in (layer.weight, layer.bias)]
+    if [id(p) for p in actor.parameters()] != [id(p) for p in layout]:
+        raise TypeError("make_fisher_vector_product: actor.parameters() is not log-std then each Linear's weight, bias")
+    sizes = [p.numel() for p in layout]
 
+    @torch.no_grad()
     def fisher_vector_product(v: torch.Tensor) -> torch.Tensor:
-        return flat_grad(kl_grad @ v, params, retain_graph=True) + damping * v
+        parts = torch.split(v, sizes)
+        # J v: the mean's directional derivative along the weight and bias tangents, layer by layer.
+        tangent = None
+        for index, layer in enumerate(linears):
+            d_out = torch.addmm(parts[2 + 2 * index], inputs[index], parts[1 + 2 * index].view_as(layer.weight).t())
+            if tangent is not None:
+                d_out.addmm_(tangent, layer.weight.t())
+            tangent = d_out * slopes[index] if index < len(slopes) else d_out
+        # J^T diag(1/sigma^2) (J v) / N: backpropagate the weighted tangent.
+        grad_out = tangent * inverse_variance
+        grads: list[torch.Tensor] = []
+        for index in reversed(range(len(linears))):
+            grads[:0] = [(grad_out.t() @ inputs[index]).reshape(-1), grad_out.sum(0)]
+            if index > 0:
+                grad_out = (grad_out @ linears[index].weight) * slopes[index - 1]
+        return torch.cat([2.0 * parts[0], *grads]) + damping * v
 
     return fisher_vector_product
 
@@ -284,6 +317,8 @@ def trpo_update(actor: GaussianActor, critic: ValueFunction, critic_optimizer: t
     Trust Region Policy Optimization, Schulman et al. 2015 (https://arxiv.org/abs/1502.05477), with
     Generalized Advantage Estimation, Schulman et al. 2016 (https://arxiv.org/abs/1506.02438); the
     structure follows sb3-contrib's TRPO (https://sb3-contrib.readthedocs.io/en/master/modules/trpo.html).
+    The three stages are also callable one by one (`compute_samples`, `policy_step`, `fit_value`):
+    the learner node fits the value function while the sim nodes collect the next batch.
 
     :param actor: Gaussian policy; all its parameters, the log-std included, move inside the trust region.
     :param critic: value function V(s, g), fitted to the GAE lambda-returns after the policy step.
@@ -297,16 +332,26 @@ def trpo_update(actor: GaussianActor, critic: ValueFunction, critic_optimizer: t
     :return: stats with stable names: train/kl, train/surrogate, train/entropy,
         train/line_search_success, train/explained_variance, train/value_loss, and more.
     """
-    params = list(actor.parameters())
-
-    # Stage 1: advantages. GAE over each batch's time-major grid with the critic before its fit.
+    # Advantages by GAE over each batch's time-major grid, with the critic before its fit.
     samples = compute_samples(batch, critic, config.gamma, config.lam)
+    stats = policy_step(actor, samples, config)
+    stats.update(fit_value(critic, critic_optimizer, samples, config, generator))
+    return stats
+
+
+def policy_step(actor: GaussianActor, samples: RolloutSamples, config: TRPOConfig = TRPOConfig()) -> dict[str, float]:
+    """The TRPO step of the actor on one update's samples (surrogate, natural gradient, line search).
+
+    Does not touch the critic: `samples` carry the advantages computed before its fit. Returns the
+    policy's stats (train/kl, train/surrogate, train/entropy, train/line_search_success, ...).
+    """
     obs, actions = samples.observations, samples.actions
     advantages = samples.advantages
     if config.normalize_advantages and advantages.numel() > 1:
         advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+    params = list(actor.parameters())
 
-    # Stage 2: surrogate objective L(theta) = E[pi_theta(a|s) / pi_old(a|s) * A] and its gradient.
+    # Surrogate objective L(theta) = E[pi_theta(a|s) / pi_old(a|s) * A] and its gradient.
     with torch.no_grad():
         old_dist = actor.distribution(obs)
         old_log_prob = old_dist.log_prob(actions).sum(-1)
@@ -322,41 +367,24 @@ def trpo_update(actor: GaussianActor, critic: ValueFunction, critic_optimizer: t
     policy_gradient = flat_grad(objective, params)
     old_objective = float(objective.detach())
 
-    # Stage 3: natural gradient direction s = F^-1 g by conjugate gradient on Fisher-vector products.
-    fisher_obs = obs[:: config.fisher_subsample]
-    fvp = make_fisher_vector_product(actor, fisher_obs, config.cg_damping)
+    # Natural gradient direction s = F^-1 g by conjugate gradient on Fisher-vector products.
+    fvp = make_fisher_vector_product(actor, obs[:: config.fisher_subsample], config.cg_damping)
     search_direction = conjugate_gradient(fvp, policy_gradient, config.cg_iters, config.cg_residual_tol)
     # Largest step along s with the quadratic KL model 1/2 s^T F s at the bound max_kl.
     s_f_s = float(search_direction @ fvp(search_direction))
     step_size = float(np.sqrt(2.0 * config.max_kl / s_f_s)) if s_f_s > 0 else 0.0
     full_step = step_size * search_direction
     expected_improvement = float(policy_gradient @ full_step)
-    del fvp  # frees the KL graph before the line search
+    del fvp  # frees the stored activations before the line search
 
-    # Stage 4: backtracking line search; restores the old parameters when no step is accepted.
+    # Backtracking line search; restores the old parameters when no step is accepted.
     def evaluate() -> tuple[float, float]:
         return float(surrogate()), float(mean_kl(actor, obs, old_dist))
 
     result = line_search(params, full_step, evaluate, old_objective, config.max_kl,
                          config.line_search_backtracks, config.line_search_ratio)
-
-    # Stage 5: value function regression on the lambda-returns, minibatch Adam.
-    returns = samples.returns
-    explained = explained_variance(samples.values, returns)
-    value_loss_before = float(((samples.values - returns) ** 2).mean())
-    for _ in range(config.value_epochs):
-        order = torch.randperm(len(returns), generator=generator)
-        for start in range(0, len(returns), config.value_minibatch):
-            index = order[start : start + config.value_minibatch]
-            loss = ((critic(obs[index]) - returns[index]) ** 2).mean()
-            critic_optimizer.zero_grad()
-            loss.backward()
-            critic_optimizer.step()
     with torch.no_grad():
-        value_loss = float(((critic(obs) - returns) ** 2).mean())
         entropy = float(actor.distribution(obs).entropy().sum(-1).mean())
-
-    # Stage 6: stats with stable names.
     return {
         "train/kl": result.kl,
         "train/surrogate": result.objective,
@@ -366,16 +394,38 @@ def trpo_update(actor: GaussianActor, critic: ValueFunction, critic_optimizer: t
         "train/line_search_success": float(result.accepted),
         "train/line_search_backtracks": float(result.backtracks),
         "train/step_fraction": result.step_fraction,
-        "train/explained_variance": explained,
-        "train/value_loss": value_loss,
-        "train/value_loss_before": value_loss_before,
+        "train/explained_variance": explained_variance(samples.values, samples.returns),
         "train/policy_gradient_norm": float(policy_gradient.norm()),
         "train/std": float(actor.log_std.detach().exp().mean()),
         "train/advantage_mean": float(samples.advantages.mean()),
         "train/reward_mean": float(samples.rewards.mean()),
         "train/log_prob_gap": log_prob_gap,
-        "train/samples": float(len(returns)),
+        "train/samples": float(len(samples.returns)),
     }
+
+
+def fit_value(critic: ValueFunction, critic_optimizer: torch.optim.Optimizer, samples: RolloutSamples,
+              config: TRPOConfig = TRPOConfig(), generator: torch.Generator | None = None) -> dict[str, float]:
+    """Value-function regression on the samples' lambda-returns: value_epochs passes of minibatch Adam.
+
+    Each epoch shuffles once and takes contiguous minibatches of the shuffled copy (the same
+    minibatches as indexing with the permutation step by step, one gather per epoch instead of two
+    per step). Returns train/value_loss (after) and train/value_loss_before.
+    """
+    obs, returns = samples.observations, samples.returns
+    value_loss_before = float(((samples.values - returns) ** 2).mean())
+    for _ in range(config.value_epochs):
+        order = torch.randperm(len(returns), generator=generator)
+        shuffled_obs, shuffled_returns = obs[order], returns[order]
+        for start in range(0, len(returns), config.value_minibatch):
+            stop = start + config.value_minibatch
+            loss = ((critic(shuffled_obs[start:stop]) - shuffled_returns[start:stop]) ** 2).mean()
+            critic_optimizer.zero_grad()
+            loss.backward()
+            critic_optimizer.step()
+    with torch.no_grad():
+        value_loss = float(((critic(obs) - returns) ** 2).mean())
+    return {"train/value_loss": value_loss, "train/value_loss_before": value_loss_before}
 
 
 def make_critic_optimizer(critic: nn.Module, config: TRPOConfig) -> torch.optim.Adam:

@@ -5,6 +5,7 @@ learner runs in the test process so its counters and weights can be checked dire
 """
 
 import contextlib
+import copy
 import json
 import signal
 import subprocess
@@ -27,8 +28,8 @@ from learner_node.checkpoint import (
     save_checkpoint,
 )
 from learner_node.node import LearnerNode, LearnerParameters, build_parser, collect_seed, split_samples
-from learner_node.policy import GaussianActor, ValueFunction, actor_from_bytes
-from learner_node.trpo import TRPOConfig, make_critic_optimizer
+from learner_node.policy import GaussianActor, ValueFunction, actor_from_bytes, torch_threads
+from learner_node.trpo import TRPOConfig, make_critic_optimizer, trpo_update
 
 # --- pure parts ---------------------------------------------------------------------------------
 
@@ -215,6 +216,17 @@ def test_two_iterations_over_dds_then_kill_and_resume(ros_env, tmp_path):
 
         # 1. Two outer iterations: bootstrap, request_goals, collect, TRPO, policy, stats, checkpoint.
         learner = LearnerNode(parameter_overrides=learner_parameters(checkpoints))
+        start_actor, start_critic = copy.deepcopy(learner.actor), copy.deepcopy(learner.critic)
+        start_generator = learner.value_generator.get_state()
+        collected, real_collect = [], learner.collect
+
+        def recording_collect(iteration, update, *args, **kwargs):
+            result = real_collect(iteration, update, *args, **kwargs)
+            if update > 0:  # not the bootstrap's
+                collected.append(result)
+            return result
+
+        learner.collect = recording_collect
         events = []
         with spinning(probe, learner):
             assert learner.run(progress=events.append) == 2
@@ -240,6 +252,18 @@ def test_two_iterations_over_dds_then_kill_and_resume(ros_env, tmp_path):
             assert torch.equal(a, b)
         assert manifest_iteration(checkpoints) == 2
         assert (latest_checkpoint(checkpoints) / "curriculum.safetensors").is_file()
+        # Each value fit ran during the next collect: the same weights as trpo_update's fit-at-once.
+        optimizer = make_critic_optimizer(start_critic, learner.config)
+        generator = torch.Generator()
+        generator.set_state(start_generator)
+        with torch_threads(1):
+            for result in collected:
+                trpo_update(start_actor, start_critic, optimizer, result.batches, learner.config, generator)
+        assert len(collected) == 2 * UPDATES
+        for mine, theirs in ((start_actor, learner.actor), (start_critic, learner.critic)):
+            for (name, a), b in zip(mine.state_dict().items(), theirs.state_dict().values()):
+                assert torch.equal(a, b), name
+        assert {"value_fit_seconds", "policy_seconds", "update_seconds"} <= values.keys()
         learner.destroy_node()
 
         # 2. The learner as its own process resumes at 3, and is killed (SIGKILL) mid-run.

@@ -194,6 +194,43 @@ def test_fisher_vector_product_equals_explicit_fisher_times_vector():
         torch.testing.assert_close(got, fisher @ v.double() + 0.1 * v.double(), atol=1e-5, rtol=1e-4)
 
 
+def kl_hessian(actor, obs):
+    """The Hessian of the mean KL(pi_old || pi_theta) at theta = theta_old, by autograd twice (TRPO's definition)."""
+    names = [name for name, _ in actor.named_parameters()]
+    shapes = [p.shape for p in actor.parameters()]
+    sizes = [p.numel() for p in actor.parameters()]
+    theta = flat_params(list(actor.parameters())).double()
+    actor.double()
+    with torch.no_grad():
+        old = actor.distribution(obs.double())
+
+    def kl_at(flat):
+        params = dict(zip(names, (chunk.reshape(shape) for chunk, shape in zip(flat.split(sizes), shapes))))
+        mean = functional_call(actor.mean, {k[len("mean."):]: v for k, v in params.items() if k.startswith("mean.")},
+                               (obs.double(),))
+        new = torch.distributions.Normal(mean, params["log_std"].exp().expand_as(mean))
+        return torch.distributions.kl_divergence(old, new).sum(-1).mean()
+
+    hessian = torch.autograd.functional.hessian(kl_at, theta)
+    actor.float()
+    return hessian
+
+
+def test_fisher_vector_product_equals_the_kl_hessian_for_deeper_nets():
+    """Two hidden layers and several action dimensions, as the paper's policy (and the ant's 8 actions)."""
+    torch.manual_seed(1)
+    actor = GaussianActor(obs_dim=4, act_dim=3, hidden_sizes=(5, 4))
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.add_(0.5 * torch.randn_like(p))
+    obs = torch.randn(11, 4)
+    hessian = kl_hessian(actor, obs)
+    for seed in range(3):
+        v = torch.randn(hessian.shape[0], generator=torch.Generator().manual_seed(seed))
+        got = fisher_vector_product(actor, obs, v, damping=0.05).double()
+        torch.testing.assert_close(got, hessian @ v.double() + 0.05 * v.double(), atol=1e-5, rtol=1e-4)
+
+
 # --- line search and the update ---------------------------------------------------------------
 
 
