@@ -11,16 +11,18 @@ Per env, rounds interleave, all with the same model, num_envs and rollout thread
     domain) for a few iterations; coverage evaluation is off (--coverage-every > iterations) because
     it is evaluation, not training. From the bag: the training window runs from the curriculum's
     stats for iteration 1 (bootstrap done) to its stats for iteration N + 1 (iteration N labelled);
-    samples are the learner's total_samples; /learner/stats gives each update's collect and TRPO
-    seconds, the rest of the window is curriculum (labelling, buffers, goal generation), request
-    round trips, checkpoints and policy/stat publishing. The end-to-end figure is env samples over
-    process start to exit (start-up, bootstrap and figures included).
+    samples are the learner's total_samples; /learner/stats gives each update's collect, policy-step
+    and value-fit seconds; the rest of the window is curriculum (labelling, buffers, goal generation),
+    each iteration's last value fit, request round trips, checkpoints and policy/stat publishing.
+    The end-to-end figure is env samples over process start to exit (start-up, bootstrap and
+    figures included).
 
 "beyond in-process collect" is the learner's collect time minus what (b) needs for the same samples:
-the /sim/collect round trip, pose/report publishing, and the recorder's receive thread and the other
-nodes' threads contending for the GIL and the cores inside the goid train process (an in-process
-SimNode + client without a recorder takes what (b) takes; with a recorder about 0.2 s more per
-20,000-sample point-mass collect, measured while writing this), plus load noise between (b) and (c).
+the previous update's value fit, which the learner runs while the sims collect (on 2 cores it
+takes CPU from the MuJoCo threads: +40 ms per point-mass collect), a trained policy's wall contacts
+(collects slow down as the policy learns), the /sim/collect round trip, pose/report publishing, and
+the recorder's and the other nodes' threads inside the goid train process, plus load noise between
+(b) and (c).
 
 Ratios are medians over rounds of (c) / mean of the (a) runs next to it. Targets: >= 0.8 for the ant,
 >= 0.5 for the point mass. The machine may be shared: the load average is printed with each env.
@@ -80,9 +82,10 @@ class TrainRun:
     iterations: int
     samples: float
     window_s: float  # curriculum stats of iteration 1 -> of iteration N + 1
-    collect_s: float  # sum over updates of the learner's collect_seconds
-    update_s: float  # sum of update_seconds (TRPO + value fit)
-    rest_s: float  # window - collect - update: curriculum, round trips, checkpoints, publishing
+    collect_s: float  # sum over updates of the learner's collect_seconds (the last value fit runs inside)
+    policy_s: float  # sum of policy_seconds (advantages + TRPO policy step, between collects)
+    value_fit_s: float  # sum of value_fit_seconds (during the next collect, or before the checkpoint)
+    rest_s: float  # window - collect - policy: curriculum, last fits, round trips, checkpoints, publishing
     before_window_s: float  # process start -> iteration 1 (start-up + bootstrap)
     end_to_end_s: float  # process start -> exit
     update_count: int
@@ -101,7 +104,7 @@ class TrainRun:
 def read_train_run(bag_path: Path, iterations: int, started_ns: int, end_to_end_s: float) -> TrainRun:
     """Training window, samples and the learner's collect/update seconds from a run's bag."""
     stats_time: dict[int, int] = {}
-    collect_s = update_s = samples = 0.0
+    collect_s = policy_s = value_fit_s = samples = 0.0
     updates = 0
     with open_bag(bag_path) as bag:
         for item in bag.messages(["/curriculum/stats", "/learner/stats"]):
@@ -113,7 +116,8 @@ def read_train_run(bag_path: Path, iterations: int, started_ns: int, end_to_end_
                 stats_time.setdefault(iteration, item.log_time_ns)
             elif "collect_seconds" in values and 1 <= iteration <= iterations:
                 collect_s += float(values["collect_seconds"])
-                update_s += float(values["update_seconds"])
+                policy_s += float(values["policy_seconds"])
+                value_fit_s += float(values["value_fit_seconds"])
                 samples = max(samples, float(values["total_samples"]))
                 updates += 1
     if 1 not in stats_time or iterations + 1 not in stats_time:
@@ -121,7 +125,7 @@ def read_train_run(bag_path: Path, iterations: int, started_ns: int, end_to_end_
                            f"(have {sorted(stats_time)}); did the run finish?")
     window = (stats_time[iterations + 1] - stats_time[1]) / 1e9
     return TrainRun(iterations=iterations, samples=samples, window_s=window, collect_s=collect_s,
-                    update_s=update_s, rest_s=window - collect_s - update_s,
+                    policy_s=policy_s, value_fit_s=value_fit_s, rest_s=window - collect_s - policy_s,
                     before_window_s=(stats_time[1] - started_ns) / 1e9, end_to_end_s=end_to_end_s,
                     update_count=updates)
 
@@ -177,7 +181,8 @@ def bench_env(name: str, args: argparse.Namespace, work: Path, domain: int) -> d
         return float(np.median([row["run"][key] for row in rows]))
 
     samples = median_run("samples")
-    window, collect_s, update_s, rest_s = (median_run(k) for k in ("window_s", "collect_s", "update_s", "rest_s"))
+    window, collect_s, policy_s, value_fit_s, rest_s = (
+        median_run(k) for k in ("window_s", "collect_s", "policy_s", "value_fit_s", "rest_s"))
     updates = median_run("update_count")
     sim_s = samples / median("direct_collect")  # what the same samples cost in-process
     physics_s = samples / median("raw")
@@ -199,8 +204,9 @@ def bench_env(name: str, args: argparse.Namespace, work: Path, domain: int) -> d
                            ("  of which simulation, in-process rate", min(sim_s, collect_s)),
                            ("  of which physics alone, raw rate", physics_s),
                            ("  beyond in-process collect (see doc)", max(collect_s - sim_s, 0.0)),
-                           ("TRPO update + value fit", update_s),
-                           ("curriculum, round trips, checkpoints", rest_s)):
+                           ("value fits (4 of 5 inside the collects)", value_fit_s),
+                           ("TRPO policy step + advantages", policy_s),
+                           ("curriculum, last fit, round trips, ckpts", rest_s)):
         print(f"    {label:40s} {seconds:7.2f} s  {100 * seconds / window:5.1f} %")
     return {"env": name, "num_envs": num_envs, "nthread": nthread, "iterations": iterations,
             "updates_per_iteration": args.updates_per_iteration, "samples_per_update": task.samples_per_update,
@@ -209,7 +215,8 @@ def bench_env(name: str, args: argparse.Namespace, work: Path, domain: int) -> d
                        "train": median("train"), "end_to_end": median("end_to_end"),
                        "ratio": ratio, "ratio_end_to_end": median("ratio_end_to_end")},
             "breakdown_s": {"window": window, "collect": collect_s, "simulation_in_process": sim_s,
-                            "physics_raw": physics_s, "update": update_s, "rest": rest_s}}
+                            "physics_raw": physics_s, "policy_step": policy_s, "value_fit": value_fit_s,
+                            "rest": rest_s}}
 
 
 def main() -> None:

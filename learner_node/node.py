@@ -433,7 +433,7 @@ class LearnerNode(ros.Node):
             if time.monotonic() > deadline:
                 future.cancel()
                 raise LearnerError(f"{what}: {client.srv_name} did not reply within {timeout:g} s")
-            time.sleep(POLL_SECONDS)
+            future.wait(POLL_SECONDS)
         try:
             response = future.result(timeout=0)
         except Exception as error:  # noqa: BLE001 - cancelled or undecodable: one clear message
@@ -511,7 +511,10 @@ class LearnerNode(ros.Node):
                     # A node that left the graph mid-collect will never answer.
                     if not future.done() and not self.collect_clients[ns].service_is_ready():
                         future.cancel()
-                time.sleep(POLL_SECONDS)
+                # Wake as soon as a reply lands (a sleep would add half a poll period per update).
+                waiting = [future for future, _share in pending.values() if not future.done()]
+                if waiting:
+                    waiting[0].wait(POLL_SECONDS)
             for ns, (future, share) in pending.items():
                 reason = None
                 if future.cancelled():

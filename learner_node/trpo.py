@@ -128,9 +128,16 @@ def conjugate_gradient(Avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Ten
     return x
 
 
-def mean_kl(actor: GaussianActor, obs: torch.Tensor, old: torch.distributions.Normal) -> torch.Tensor:
-    """Mean over the batch of KL(old || actor) for whole action vectors (the TRPO constraint)."""
-    return torch.distributions.kl_divergence(old, actor.distribution(obs)).sum(-1).mean()
+def tanh_mlp_linears(net: nn.Sequential, what: str) -> list[nn.Linear]:
+    """The Linear layers of a `policy.mlp` (Linear, Tanh, ..., Linear); TypeError for any other network.
+
+    The Fisher-vector product and the value fit below differentiate this shape by hand.
+    """
+    linears = [layer for layer in net if isinstance(layer, nn.Linear)]
+    expected = [nn.Linear if i % 2 == 0 else nn.Tanh for i in range(2 * len(linears) - 1)]
+    if [type(layer) for layer in net] != expected:
+        raise TypeError(f"{what} must be a tanh MLP (learner_node.policy.mlp), got {net}")
+    return linears
 
 
 def make_fisher_vector_product(actor: GaussianActor, obs: torch.Tensor, damping: float
@@ -147,10 +154,7 @@ def make_fisher_vector_product(actor: GaussianActor, obs: torch.Tensor, damping:
     The vector's layout is `flat_params(actor.parameters())`: log-std first, then each Linear's
     weight and bias.
     """
-    linears = [layer for layer in actor.mean if isinstance(layer, nn.Linear)]
-    tanh_mlp = all(isinstance(layer, (nn.Linear, nn.Tanh)) for layer in actor.mean)
-    if not tanh_mlp or len(actor.mean) != 2 * len(linears) - 1:
-        raise TypeError("make_fisher_vector_product expects the actor's mean to be a tanh MLP (policy.mlp)")
+    linears = tanh_mlp_linears(actor.mean, "the actor's mean")
     with torch.no_grad():
         inputs, slopes, hidden = [], [], obs
         for layer in linears[:-1]:
@@ -379,12 +383,15 @@ def policy_step(actor: GaussianActor, samples: RolloutSamples, config: TRPOConfi
 
     # Backtracking line search; restores the old parameters when no step is accepted.
     def evaluate() -> tuple[float, float]:
-        return float(surrogate()), float(mean_kl(actor, obs, old_dist))
+        new_dist = actor.distribution(obs)  # one forward pass for both the surrogate and the KL
+        ratio = torch.exp(new_dist.log_prob(actions).sum(-1) - old_log_prob)
+        kl = torch.distributions.kl_divergence(old_dist, new_dist).sum(-1).mean()
+        return float((ratio * advantages).mean()), float(kl)
 
     result = line_search(params, full_step, evaluate, old_objective, config.max_kl,
                          config.line_search_backtracks, config.line_search_ratio)
-    with torch.no_grad():
-        entropy = float(actor.distribution(obs).entropy().sum(-1).mean())
+    with torch.no_grad():  # the std does not depend on the state, so neither does the entropy
+        entropy = float(torch.distributions.Normal(0.0, actor.log_std.exp()).entropy().sum())
     return {
         "train/kl": result.kl,
         "train/surrogate": result.objective,
@@ -404,6 +411,26 @@ def policy_step(actor: GaussianActor, samples: RolloutSamples, config: TRPOConfi
     }
 
 
+@torch.no_grad()
+def squared_error_gradients(linears: Sequence[nn.Linear], obs: torch.Tensor, targets: torch.Tensor) -> None:
+    """Set each layer's .grad to the gradient of mean((V(obs) - targets)^2) for the tanh MLP `linears`.
+
+    Backpropagation written out for the critic's shape: a quarter less time than autograd for the
+    ant's 100,000-sample fits, the same gradients (tests/test_trpo.py compares them).
+    """
+    activations = [obs]
+    for layer in linears[:-1]:
+        activations.append(torch.tanh(torch.addmm(layer.bias, activations[-1], layer.weight.t())))
+    values = torch.addmm(linears[-1].bias, activations[-1], linears[-1].weight.t())
+    grad_out = (values - targets[:, None]) * (2.0 / len(targets))
+    for index in reversed(range(len(linears))):
+        layer = linears[index]
+        torch.mm(grad_out.t(), activations[index], out=layer.weight.grad)
+        torch.sum(grad_out, 0, out=layer.bias.grad)
+        if index > 0:
+            grad_out = (grad_out @ layer.weight) * (1.0 - activations[index] * activations[index])
+
+
 def fit_value(critic: ValueFunction, critic_optimizer: torch.optim.Optimizer, samples: RolloutSamples,
               config: TRPOConfig = TRPOConfig(), generator: torch.Generator | None = None) -> dict[str, float]:
     """Value-function regression on the samples' lambda-returns: value_epochs passes of minibatch Adam.
@@ -412,6 +439,10 @@ def fit_value(critic: ValueFunction, critic_optimizer: torch.optim.Optimizer, sa
     minibatches as indexing with the permutation step by step, one gather per epoch instead of two
     per step). Returns train/value_loss (after) and train/value_loss_before.
     """
+    linears = tanh_mlp_linears(critic.net, "the critic")
+    for param in critic.parameters():
+        if param.grad is None or param.grad.shape != param.shape:
+            param.grad = torch.zeros_like(param)
     obs, returns = samples.observations, samples.returns
     value_loss_before = float(((samples.values - returns) ** 2).mean())
     for _ in range(config.value_epochs):
@@ -419,9 +450,7 @@ def fit_value(critic: ValueFunction, critic_optimizer: torch.optim.Optimizer, sa
         shuffled_obs, shuffled_returns = obs[order], returns[order]
         for start in range(0, len(returns), config.value_minibatch):
             stop = start + config.value_minibatch
-            loss = ((critic(shuffled_obs[start:stop]) - shuffled_returns[start:stop]) ** 2).mean()
-            critic_optimizer.zero_grad()
-            loss.backward()
+            squared_error_gradients(linears, shuffled_obs[start:stop], shuffled_returns[start:stop])
             critic_optimizer.step()
     with torch.no_grad():
         value_loss = float(((critic(obs) - returns) ** 2).mean())

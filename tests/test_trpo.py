@@ -18,6 +18,8 @@ from learner_node.trpo import (
     line_search,
     make_critic_optimizer,
     set_flat_params,
+    squared_error_gradients,
+    tanh_mlp_linears,
     trpo_update,
 )
 
@@ -229,6 +231,25 @@ def test_fisher_vector_product_equals_the_kl_hessian_for_deeper_nets():
         v = torch.randn(hessian.shape[0], generator=torch.Generator().manual_seed(seed))
         got = fisher_vector_product(actor, obs, v, damping=0.05).double()
         torch.testing.assert_close(got, hessian @ v.double() + 0.05 * v.double(), atol=1e-5, rtol=1e-4)
+
+
+def test_value_gradients_by_hand_equal_autograd():
+    torch.manual_seed(2)
+    critic = ValueFunction(obs_dim=5, hidden_sizes=(7, 6))
+    obs, targets = torch.randn(33, 5), torch.randn(33)
+    loss = ((critic(obs) - targets) ** 2).mean()
+    expected = torch.autograd.grad(loss, list(critic.parameters()))
+    for param in critic.parameters():
+        param.grad = torch.full_like(param, 99.0)  # stale values must be overwritten, not added to
+    squared_error_gradients(tanh_mlp_linears(critic.net, "critic"), obs, targets)
+    for param, grad in zip(critic.parameters(), expected):
+        torch.testing.assert_close(param.grad, grad, atol=1e-6, rtol=1e-5)
+
+
+def test_hand_differentiated_parts_refuse_other_networks():
+    net = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.ReLU(), torch.nn.Linear(4, 1))
+    with pytest.raises(TypeError, match="tanh MLP"):
+        tanh_mlp_linears(net, "the critic")
 
 
 # --- line search and the update ---------------------------------------------------------------

@@ -27,6 +27,10 @@ class Future:
         """True once a result, an exception or a cancellation is set."""
         return self._event.is_set()
 
+    def wait(self, timeout: float | None = None) -> bool:
+        """Block until done or `timeout` seconds pass; True if done (not in rclpy: waits without polling)."""
+        return self._event.wait(timeout)
+
     def cancelled(self) -> bool:
         """True if cancelled before completing."""
         return self._cancelled
