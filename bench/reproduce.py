@@ -210,6 +210,13 @@ def run_grid(cells: list[Cell], args: argparse.Namespace) -> None:
         raise SystemExit(130) from None
 
 
+def first_reaching(run, level: float = 0.93) -> int | None:
+    """The first iteration whose logged coverage is >= level (the paper's perturbation figure), or None."""
+    series = run.coverage_series()
+    reached = np.flatnonzero(np.asarray(series.coverage) >= level)
+    return int(series.iterations[reached[0]]) if reached.size else None
+
+
 def final_coverage(run) -> tuple[float, int]:
     """(coverage, iteration) of the last logged coverage of a loaded run; (nan, 0) if none."""
     series = run.coverage_series()
@@ -236,6 +243,7 @@ def summarize(cells: list[Cell], args: argparse.Namespace) -> dict:
         rows.append({"name": cell.name, "method": cell.method, "labeling": cell.labeling, "seed": cell.seed,
                      "iterations_done": done, "iterations_asked": args.iterations,
                      "coverage": coverage, "coverage_iteration": at_iteration, "samples": run_samples,
+                     "first_093": first_reaching(run),
                      "wall_s": wall, "sessions": len(sessions),
                      "s_per_iteration": wall / done if done and wall else float("nan"),
                      "notes": [s["note"] for s in sessions if s.get("note")]})
@@ -268,28 +276,36 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
              f"samples per run (the paper: 500 x 5 x {samples:,}); coverage every {args.coverage_every} "
              f"iterations, {args.coverage_rollouts} rollouts per grid goal. `bench/reproduce.py` on "
              f"{os.cpu_count()} cores, --jobs {args.jobs}.", "",
-             "| method | labeling | final coverage (mean ± std over seeds) | seeds | per seed | iterations "
-             "| wall-clock per run (min) | s / iteration | paper |",
+             "| method | labeling | final coverage (mean ± std over complete seeds) | seeds | per seed "
+             "| first ≥ 0.93 at iteration | wall-clock per complete run (min) | s / iteration | paper |",
              "|---|---|---|---|---|---|---|---|---|"]
     groups: dict[tuple[str, str], list[dict]] = {}
     for row in summary["rows"]:
         groups.setdefault((row["method"], row["labeling"]), []).append(row)
     for (method, labeling), rows in sorted(groups.items()):
-        coverages = [r["coverage"] for r in rows]
-        per_seed = ", ".join(f"s{r['seed']}: {r['coverage']:.3f}@{r['coverage_iteration']}" for r in rows)
-        iterations = ", ".join(sorted({f"{r['iterations_done']}/{r['iterations_asked']}" for r in rows}))
-        walls = [r["wall_s"] / 60 for r in rows if r["wall_s"]]
+        rows = sorted(rows, key=lambda r: r["seed"])
+        # A run stopped early is listed with its last coverage but kept out of the mean and the wall-clock.
+        complete = [r for r in rows if r["iterations_done"] >= r["iterations_asked"]]
+        per_seed = ", ".join(
+            f"s{r['seed']}: {r['coverage']:.3f}@{r['coverage_iteration']}"
+            + ("" if r in complete else f" (stopped at {r['iterations_done']}/{r['iterations_asked']})")
+            for r in rows)
+        first = ", ".join(f"s{r['seed']}: {r['first_093'] if r['first_093'] is not None else '–'}" for r in rows)
+        stopped = len(rows) - len(complete)
+        seeds = f"{len(complete)}" + (f" (+{stopped} stopped early)" if stopped else "")
+        walls = [r["wall_s"] / 60 for r in complete if r["wall_s"]]
         wall = f"{np.mean(walls):.1f}" if walls else "–"
         rates = [r["s_per_iteration"] for r in rows if r["s_per_iteration"] == r["s_per_iteration"]]
         rate = f"{np.median(rates):.1f}" if rates else "–"
         paper = PAPER_TABLE_1.get(args.env, {}).get((method, labeling))
-        lines.append(f"| {method} | {labeling} | {mean_std(coverages)} | {len(rows)} | {per_seed} | "
-                     f"{iterations} | {wall} | {rate} | {paper if paper is not None else '–'} |")
+        lines.append(f"| {method} | {labeling} | {mean_std([r['coverage'] for r in complete])} | {seeds} | "
+                     f"{per_seed} | {first} | {wall} | {rate} | {paper if paper is not None else '–'} |")
     for row in summary["rows"]:
         for note in row.get("notes", []):
             lines.append(f"\n{row['name']}: {note}")
     lines += ["", "per seed: coverage@iteration it was measured. Wall-clock: `goid train` process start to "
-              "exit, summed over resumed sessions (bootstrap, coverage evaluations and figures included)."]
+              "exit, summed over resumed sessions (bootstrap, coverage evaluations and figures included); "
+              "s / iteration: the median over the runs, stopped ones included."]
     if summary["figure"]:
         lines += ["", f"![coverage]({Path(summary['figure']).name})"]
     return "\n".join(lines) + "\n"
