@@ -140,6 +140,27 @@ def tanh_mlp_linears(net: nn.Sequential, what: str) -> list[nn.Linear]:
     return linears
 
 
+@torch.no_grad()
+def tanh_mlp_inputs(linears: Sequence[nn.Linear], x: torch.Tensor) -> list[torch.Tensor]:
+    """The input of each Linear of a tanh MLP: x, then each hidden layer's tanh output."""
+    inputs = [x]
+    for layer in linears[:-1]:
+        inputs.append(torch.tanh(torch.addmm(layer.bias, inputs[-1], layer.weight.t())))
+    return inputs
+
+
+@torch.no_grad()
+def tanh_mlp_backward(linears: Sequence[nn.Linear], inputs: Sequence[torch.Tensor], grad_out: torch.Tensor
+                      ) -> list[torch.Tensor]:
+    """Gradients of sum(grad_out * MLP(x)) for each layer's weight and bias, in parameter order."""
+    grads: list[torch.Tensor] = []
+    for index in reversed(range(len(linears))):
+        grads[:0] = [grad_out.t() @ inputs[index], grad_out.sum(0)]
+        if index > 0:  # through the tanh whose output is this layer's input
+            grad_out = (grad_out @ linears[index].weight) * (1.0 - inputs[index] * inputs[index])
+    return grads
+
+
 def make_fisher_vector_product(actor: GaussianActor, obs: torch.Tensor, damping: float
                                ) -> Callable[[torch.Tensor], torch.Tensor]:
     """The map v -> (F + damping I) v at the actor's current parameters (Schulman et al. 2015, app. C.1).
@@ -155,14 +176,9 @@ def make_fisher_vector_product(actor: GaussianActor, obs: torch.Tensor, damping:
     weight and bias.
     """
     linears = tanh_mlp_linears(actor.mean, "the actor's mean")
-    with torch.no_grad():
-        inputs, slopes, hidden = [], [], obs
-        for layer in linears[:-1]:
-            inputs.append(hidden)
-            hidden = torch.tanh(torch.addmm(layer.bias, hidden, layer.weight.t()))
-            slopes.append(1.0 - hidden * hidden)  # tanh' at this layer's pre-activation
-        inputs.append(hidden)
-        inverse_variance = torch.exp(-2.0 * actor.log_std) / obs.shape[0]
+    inputs = tanh_mlp_inputs(linears, obs)
+    slopes = [1.0 - hidden * hidden for hidden in inputs[1:]]  # tanh' of each hidden layer, kept for every product
+    inverse_variance = torch.exp(-2.0 * actor.log_std.detach()) / obs.shape[0]
     layout = [actor.log_std] + [p for layer in linears for p in (layer.weight, layer.bias)]
     if [id(p) for p in actor.parameters()] != [id(p) for p in layout]:
         raise TypeError("make_fisher_vector_product: actor.parameters() is not log-std then each Linear's weight, bias")
@@ -179,13 +195,8 @@ def make_fisher_vector_product(actor: GaussianActor, obs: torch.Tensor, damping:
                 d_out.addmm_(tangent, layer.weight.t())
             tangent = d_out * slopes[index] if index < len(slopes) else d_out
         # J^T diag(1/sigma^2) (J v) / N: backpropagate the weighted tangent.
-        grad_out = tangent * inverse_variance
-        grads: list[torch.Tensor] = []
-        for index in reversed(range(len(linears))):
-            grads[:0] = [(grad_out.t() @ inputs[index]).reshape(-1), grad_out.sum(0)]
-            if index > 0:
-                grad_out = (grad_out @ linears[index].weight) * slopes[index - 1]
-        return torch.cat([2.0 * parts[0], *grads]) + damping * v
+        grads = tanh_mlp_backward(linears, inputs, tangent * inverse_variance)
+        return torch.cat([2.0 * parts[0], *(g.reshape(-1) for g in grads)]) + damping * v
 
     return fisher_vector_product
 
@@ -418,17 +429,11 @@ def squared_error_gradients(linears: Sequence[nn.Linear], obs: torch.Tensor, tar
     Backpropagation written out for the critic's shape: a quarter less time than autograd for the
     ant's 100,000-sample fits, the same gradients (tests/test_trpo.py compares them).
     """
-    activations = [obs]
-    for layer in linears[:-1]:
-        activations.append(torch.tanh(torch.addmm(layer.bias, activations[-1], layer.weight.t())))
-    values = torch.addmm(linears[-1].bias, activations[-1], linears[-1].weight.t())
-    grad_out = (values - targets[:, None]) * (2.0 / len(targets))
-    for index in reversed(range(len(linears))):
-        layer = linears[index]
-        torch.mm(grad_out.t(), activations[index], out=layer.weight.grad)
-        torch.sum(grad_out, 0, out=layer.bias.grad)
-        if index > 0:
-            grad_out = (grad_out @ layer.weight) * (1.0 - activations[index] * activations[index])
+    inputs = tanh_mlp_inputs(linears, obs)
+    values = torch.addmm(linears[-1].bias, inputs[-1], linears[-1].weight.t())
+    grads = tanh_mlp_backward(linears, inputs, (values - targets[:, None]) * (2.0 / len(targets)))
+    for param, grad in zip((p for layer in linears for p in (layer.weight, layer.bias)), grads):
+        param.grad = grad
 
 
 def fit_value(critic: ValueFunction, critic_optimizer: torch.optim.Optimizer, samples: RolloutSamples,
@@ -440,9 +445,6 @@ def fit_value(critic: ValueFunction, critic_optimizer: torch.optim.Optimizer, sa
     per step). Returns train/value_loss (after) and train/value_loss_before.
     """
     linears = tanh_mlp_linears(critic.net, "the critic")
-    for param in critic.parameters():
-        if param.grad is None or param.grad.shape != param.shape:
-            param.grad = torch.zeros_like(param)
     obs, returns = samples.observations, samples.returns
     value_loss_before = float(((samples.values - returns) ** 2).mean())
     for _ in range(config.value_epochs):
