@@ -5,9 +5,13 @@ Layout of a checkpoint directory:
     checkpoint_dir/
       manifest.json                 written last (tmp file + os.replace): the last complete iteration
       iteration_000003/             one directory per kept iteration, renamed into place when complete
-        learner.safetensors         actor.*, critic.*, optimizer.<param>.<slot>, rng.value_generator, visited
-        learner.json                iteration, update count, optimiser param groups, numpy RNG, extras
+        learner.safetensors         actor.*, critic.*, optimizer.<param>.<slot>, rng.value_generator, visited,
+                                    pending.* (the last update's samples whose value fit had not run yet)
+        learner.json                iteration, update count, optimiser param groups, numpy RNG, extras,
+                                    the pending fit's loop numbers and policy-step stats
         curriculum.safetensors      the curriculum node's state (written by it via /curriculum/checkpoint)
+        value_fit_published         (empty) written once the pending fit ran and its stats went out, so
+                                    a resume runs that fit again without publishing its stats twice
 
 A run killed at any moment leaves either the old manifest (pointing at a complete directory) or the
 new one; `load_checkpoint` follows the manifest only, so it resumes at the last complete iteration.
@@ -27,11 +31,13 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from learner_node.policy import GaussianActor, ValueFunction
+from learner_node.trpo import RolloutSamples
 
 FORMAT = "goid_curriculum.learner.v1"
 MANIFEST = "manifest.json"
 LEARNER_TENSORS = "learner.safetensors"
 LEARNER_JSON = "learner.json"
+PENDING_PUBLISHED = "value_fit_published"
 KEEP = 2  # complete iteration directories kept (the manifest's and the one before)
 
 
@@ -52,6 +58,11 @@ class LearnerState:
     numpy_rng: np.random.Generator
     visited: np.ndarray  # (N, goal_dim) achieved goals of the last iteration, for the next request
     extra: dict[str, Any] = field(default_factory=dict)  # JSON-able: samples so far, elapsed, parameters
+    # The last update's samples whose value fit runs during the next collect (the critic, its optimiser
+    # and value_generator are from before that fit), with its JSON-able loop numbers and stats.
+    pending_samples: RolloutSamples | None = None
+    pending_record: dict[str, Any] | None = None
+    pending_published: bool = False  # that fit's stats went out before the run stopped
 
 
 def iteration_dir_name(iteration: int) -> str:
@@ -101,6 +112,9 @@ def save_checkpoint(checkpoint_dir: str | Path, state: LearnerState,
     tensors.update(optim)
     tensors["rng.value_generator"] = state.value_generator.get_state()
     tensors["visited"] = torch.as_tensor(np.asarray(state.visited, dtype=np.float32))
+    if state.pending_samples is not None:
+        tensors.update({f"pending.{name}": value.contiguous()
+                        for name, value in state.pending_samples._asdict().items()})
     save_file(tensors, str(tmp / LEARNER_TENSORS), metadata={"format": FORMAT})
     meta = {
         "format": FORMAT,
@@ -113,6 +127,7 @@ def save_checkpoint(checkpoint_dir: str | Path, state: LearnerState,
         "optimizer_param_groups": param_groups,
         "numpy_rng": state.numpy_rng.bit_generator.state,
         "extra": state.extra,
+        "pending": state.pending_record if state.pending_samples is not None else None,
     }
     write_json_atomic(tmp / LEARNER_JSON, meta)
     if before_commit is not None:
@@ -127,6 +142,14 @@ def save_checkpoint(checkpoint_dir: str | Path, state: LearnerState,
     for old in complete[:-KEEP]:
         shutil.rmtree(old, ignore_errors=True)
     return final
+
+
+def mark_pending_fit_published(directory: str | Path) -> None:
+    """Note in an iteration's checkpoint that its pending value fit ran and published its stats."""
+    try:
+        (Path(directory) / PENDING_PUBLISHED).touch()
+    except OSError:
+        pass  # the directory was rotated away: nothing will resume from it
 
 
 def write_json_atomic(path: Path, content: Any) -> None:
@@ -194,6 +217,14 @@ def load_checkpoint(directory: str | Path, optimizer_factory: Any) -> LearnerSta
     value_generator.set_state(tensors["rng.value_generator"])
     numpy_rng = np.random.default_rng()
     numpy_rng.bit_generator.state = meta["numpy_rng"]
+    pending_samples = None
+    if meta.get("pending") is not None:
+        missing = [f"pending.{name}" for name in RolloutSamples._fields if f"pending.{name}" not in tensors]
+        if missing:
+            raise CheckpointError(f"{directory / LEARNER_TENSORS}: a pending value fit without {missing[0]}")
+        pending_samples = RolloutSamples(*(tensors[f"pending.{name}"] for name in RolloutSamples._fields))
     return LearnerState(iteration=int(meta["iteration"]), updates=int(meta["updates"]), actor=actor,
                         critic=critic, optimizer=optimizer, value_generator=value_generator,
-                        numpy_rng=numpy_rng, visited=tensors["visited"].numpy(), extra=meta["extra"])
+                        numpy_rng=numpy_rng, visited=tensors["visited"].numpy(), extra=meta["extra"],
+                        pending_samples=pending_samples, pending_record=meta.get("pending"),
+                        pending_published=(directory / PENDING_PUBLISHED).is_file())

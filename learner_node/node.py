@@ -9,9 +9,11 @@ One run (DESIGN §3, §4, §6):
    collecting samples_per_update samples from every sim node in parallel (split evenly, a timeout per
    call, a failed node's share re-collected from the others), one TRPO update, the new policy on
    `/learner/policy` (version = update count) and one `/learner/stats` DiagnosticArray. The value
-   fit of each update runs while the sims collect the next one's samples (exact: see `update`).
-3. After iteration i: checkpoint atomically into `checkpoint_dir` (learner state + the curriculum's
-   via `/curriculum/checkpoint`, manifest last); `resume: true` continues from the last one.
+   fit of each update runs while the sims collect the next one's samples, the next iteration's
+   first collect for an iteration's last update (exact: see `update`).
+3. After iteration i: checkpoint atomically into `checkpoint_dir` (learner state with the last
+   update's samples still to be fitted, + the curriculum's via `/curriculum/checkpoint`, manifest
+   last); `resume: true` continues from the last one, that value fit first.
 
 `LearnerNode.run()` drives the loop from the calling thread; callbacks (the `/curriculum/stats`
 subscription) need the node spun by an executor in another thread, as `main` and `goid train` do.
@@ -41,6 +43,7 @@ from learner_node.checkpoint import (
     LearnerState,
     latest_checkpoint,
     load_checkpoint,
+    mark_pending_fit_published,
     save_checkpoint,
 )
 from learner_node.policy import GaussianActor, ValueFunction, actor_to_bytes, torch_threads
@@ -165,6 +168,8 @@ class PendingValueFit:
     samples: RolloutSamples
     info: dict[str, Any]
     stats: dict[str, float]
+    checkpoint: Path | None = None  # the checkpoint that holds this fit (it is marked once published)
+    publish: bool = True  # False: restored from a checkpoint whose run already published these stats
 
 
 class LearnerNode(ros.Node):
@@ -286,7 +291,8 @@ class LearnerNode(ros.Node):
                     return self.iteration
                 info = self.update(iteration, update, goals_cloud, visited_parts, iteration_successes)
                 report({"event": "update", **info})
-            self.finish_value_fit()  # the checkpoint holds the critic fitted on the iteration's last batch
+            # The iteration's last value fit runs during the next iteration's first collect; the
+            # checkpoint holds its samples (resume runs it first), so no core waits for it here.
             self.visited = (np.concatenate(visited_parts) if visited_parts
                             else np.zeros((0, self.task.goal_dim), np.float32))
             self.iteration = iteration
@@ -297,6 +303,7 @@ class LearnerNode(ros.Node):
             report({"event": "iteration", "iteration": iteration, "update": self.params.updates_per_iteration,
                     "updates": self.updates, "success_rate": success_rate,
                     "samples_per_second": float("nan")})
+        self.finish_value_fit()  # the critic in memory is fitted on every batch when run returns
         if self.iteration >= target and not stopped():
             self.close_last_iteration()
         return self.iteration
@@ -378,10 +385,14 @@ class LearnerNode(ros.Node):
         with torch_threads(1):
             fit_stats = fit_value(self.critic, self.optimizer, pending.samples, self.config, self.value_generator)
         seconds = time.monotonic() - start
+        if not pending.publish:
+            return
         # update_seconds: the TRPO work of the update (policy step + value fit), wherever it ran.
         info = {**pending.info, "value_fit_seconds": seconds,
                 "update_seconds": pending.info["policy_seconds"] + seconds}
         self.publish_stats(info, {**pending.stats, **fit_stats})
+        if pending.checkpoint is not None:
+            mark_pending_fit_published(pending.checkpoint)
 
     def bootstrap(self) -> None:
         """Initial-policy rollouts (no update); their achieved goals are iteration 1's visited states."""
@@ -597,7 +608,10 @@ class LearnerNode(ros.Node):
             iteration=self.iteration, updates=self.updates, actor=self.actor, critic=self.critic,
             optimizer=self.optimizer, value_generator=self.value_generator, numpy_rng=self.numpy_rng,
             visited=self.visited, extra={"total_samples": self.total_samples, "env": self.task.name,
-                                         "seed": self.params.seed})
+                                         "seed": self.params.seed},
+            pending_samples=self.pending_fit.samples if self.pending_fit else None,
+            pending_record={"info": self.pending_fit.info, "stats": self.pending_fit.stats} if self.pending_fit
+            else None)
 
     def checkpoint(self) -> Path | None:
         """Checkpoint the completed iteration (learner + curriculum); a failure is logged, not fatal."""
@@ -615,6 +629,8 @@ class LearnerNode(ros.Node):
         except (LearnerError, OSError) as error:
             self.get_logger().error(f"checkpoint of iteration {self.iteration} not written: {error}")
             return None
+        if self.pending_fit is not None:
+            self.pending_fit.checkpoint = path
         self.get_logger().info(f"checkpoint: iteration {self.iteration} in {path}")
         return path
 
@@ -646,6 +662,11 @@ class LearnerNode(ros.Node):
         self.value_generator, self.numpy_rng = state.value_generator, state.numpy_rng
         self.iteration, self.updates, self.visited = state.iteration, state.updates, state.visited
         self.total_samples = int(state.extra.get("total_samples", 0))
+        self.pending_fit = None
+        if state.pending_samples is not None:  # runs during the first collect, as it would have
+            self.pending_fit = PendingValueFit(state.pending_samples, state.pending_record["info"],
+                                               state.pending_record["stats"], checkpoint=directory,
+                                               publish=not state.pending_published)
         self.resumed_from = directory
         self.get_logger().info(f"resumed from {directory}: iteration {self.iteration}, {self.updates} updates")
         return True

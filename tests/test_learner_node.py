@@ -25,11 +25,12 @@ from learner_node.checkpoint import (
     LearnerState,
     latest_checkpoint,
     load_checkpoint,
+    mark_pending_fit_published,
     save_checkpoint,
 )
 from learner_node.node import LearnerNode, LearnerParameters, build_parser, collect_seed, split_samples
 from learner_node.policy import GaussianActor, ValueFunction, actor_from_bytes, torch_threads
-from learner_node.trpo import TRPOConfig, make_critic_optimizer, trpo_update
+from learner_node.trpo import RolloutSamples, TRPOConfig, fit_value, make_critic_optimizer, trpo_update
 
 # --- pure parts ---------------------------------------------------------------------------------
 
@@ -81,8 +82,34 @@ def test_checkpoint_round_trip(tmp_path):
                        torch.randperm(10, generator=loaded.value_generator))
     assert state.numpy_rng.integers(1 << 30) == loaded.numpy_rng.integers(1 << 30)
     np.testing.assert_array_equal(loaded.visited, state.visited)
+    assert loaded.pending_samples is None and loaded.pending_record is None
     # Only safetensors and JSON on disk: no pickle anywhere.
     assert sorted(p.name for p in directory.iterdir()) == ["curriculum.x", "learner.json", "learner.safetensors"]
+
+
+def test_checkpoint_keeps_the_pending_value_fit(tmp_path):
+    state = make_state(2)
+    generator = torch.Generator().manual_seed(3)
+    samples = RolloutSamples(*(torch.randn(40, *shape, generator=generator)
+                               for shape in ((6,), (2,), (), (), (), (), ())))
+    record = {"info": {"iteration": 2, "update": 5, "policy_seconds": 0.25, "return": float("nan")},
+              "stats": {"train/kl": 0.009}}
+    state.pending_samples, state.pending_record = samples, record
+    directory = save_checkpoint(tmp_path, state)
+    loaded = load_checkpoint(directory, lambda critic: make_critic_optimizer(critic, TRPOConfig()))
+    assert not loaded.pending_published
+    # Once the fit ran and its stats went out, a resume knows not to publish them again.
+    mark_pending_fit_published(directory)
+    assert load_checkpoint(directory, lambda critic: make_critic_optimizer(critic, TRPOConfig())).pending_published
+    for name, value in samples._asdict().items():
+        assert torch.equal(getattr(loaded.pending_samples, name), value), name
+    assert loaded.pending_record["stats"] == record["stats"]
+    assert loaded.pending_record["info"]["update"] == 5 and np.isnan(loaded.pending_record["info"]["return"])
+    # Fitting after the load gives the weights fitting before the save would have given.
+    fit_value(state.critic, state.optimizer, samples, TRPOConfig(), state.value_generator)
+    fit_value(loaded.critic, loaded.optimizer, loaded.pending_samples, TRPOConfig(), loaded.value_generator)
+    for a, b in zip(state.critic.state_dict().values(), loaded.critic.state_dict().values()):
+        assert torch.equal(a, b)
 
 
 def test_crash_before_the_manifest_leaves_the_previous_checkpoint(tmp_path):
@@ -264,6 +291,14 @@ def test_two_iterations_over_dds_then_kill_and_resume(ros_env, tmp_path):
             for (name, a), b in zip(mine.state_dict().items(), theirs.state_dict().values()):
                 assert torch.equal(a, b), name
         assert {"value_fit_seconds", "policy_seconds", "update_seconds"} <= values.keys()
+        # The checkpoint was written before iteration 2's last value fit ran: it holds that fit's
+        # samples, and running it on the loaded critic gives the learner's critic exactly.
+        saved = load_checkpoint(latest_checkpoint(checkpoints), lambda c: make_critic_optimizer(c, learner.config))
+        assert saved.pending_record["info"]["iteration"] == 2 and saved.pending_record["info"]["update"] == UPDATES
+        with torch_threads(1):
+            fit_value(saved.critic, saved.optimizer, saved.pending_samples, learner.config, saved.value_generator)
+        for a, b in zip(saved.critic.state_dict().values(), learner.critic.state_dict().values()):
+            assert torch.equal(a, b)
         learner.destroy_node()
 
         # 2. The learner as its own process resumes at 3, and is killed (SIGKILL) mid-run.

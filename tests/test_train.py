@@ -191,11 +191,15 @@ def test_sigkill_mid_iteration_then_resume_completes(ros_env, tmp_path):
             <= {"1"}
     assert len(items) == sum(mcap_stream_message_count(f) for f in mcap_files(run_dir / "bag"))
 
+    # Iteration 1's last value fit runs during iteration 2's first collect; if the kill came before it
+    # published its stats, the resumed session runs it from the checkpoint and publishes them.
+    published = (run_dir / "checkpoint" / "iteration_000001" / "value_fit_published").exists()
     result = run_goid(ros_env, "train", "--resume", str(run_dir))
     assert result.returncode == 0, result.stderr[-3000:]
     assert "done after iteration 2" in result.stdout
     assert manifest_iteration(run_dir) == 2
-    assert [(s["iteration"], s["updates"]) for s in learner_stats(run_dir / "bag_1")] == [("2", "3"), ("2", "4")]
+    expected = ([] if published else [("1", "2")]) + [("2", "3"), ("2", "4")]
+    assert [(s["iteration"], s["updates"]) for s in learner_stats(run_dir / "bag_1")] == expected
     assert policy_versions(run_dir / "bag_1")[-1] == 2 * UPDATES
 
 
