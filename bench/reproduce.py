@@ -35,6 +35,7 @@ import numpy as np
 
 from goid_curriculum.ros import loopback_env
 from goid_curriculum.train import ENVS, LABELINGS, METHODS
+from learner_node.policy import available_cores
 
 CELL_FILE = "reproduce.json"  # sessions of this cell, written by this script next to run.json
 PAPER_TABLE_1 = {  # paper Table 1: (GoalGAN rollout, GoalGAN, Perturbation rollout, Perturbation)
@@ -116,9 +117,11 @@ def cell_state(cell: Cell, iterations: int) -> str:
 def train_command(cell: Cell, args: argparse.Namespace, state: str) -> list[str]:
     """The `goid train` command line for a cell: a new run, or a resume of a partial one."""
     command = [sys.executable, "-m", "goid_curriculum.cli.main", "train"]
+    # Cells side by side share the cores: each gets its share for the sims and the policy step.
+    threads = ["--threads", str(max(1, available_cores() // args.jobs))] if args.jobs > 1 else []
     if state == "partial":
-        return command + ["--resume", str(cell.run_dir), "--iterations", str(args.iterations)]
-    command += ["--env", cell.env, "--method", cell.method, "--labeling", cell.labeling,
+        return command + ["--resume", str(cell.run_dir), "--iterations", str(args.iterations), *threads]
+    command += threads + ["--env", cell.env, "--method", cell.method, "--labeling", cell.labeling,
                 "--seed", str(cell.seed), "--iterations", str(args.iterations),
                 "--updates-per-iteration", str(args.updates_per_iteration),
                 "--coverage-every", str(args.coverage_every),

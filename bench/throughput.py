@@ -13,7 +13,8 @@ Per env, rounds interleave, all with the same model, num_envs and rollout thread
     stats for iteration 1 (bootstrap done) to its stats for iteration N + 1 (iteration N labelled);
     samples are the learner's total_samples; /learner/stats gives each update's collect, policy-step
     and value-fit seconds; the rest of the window is curriculum (labelling, buffers, goal generation),
-    each iteration's last value fit, request round trips, checkpoints and policy/stat publishing.
+    the run's last value fit (the others run inside the next collect), request round trips,
+    checkpoints and policy/stat publishing.
     The end-to-end figure is env samples over process start to exit (start-up, bootstrap and
     figures included).
 
@@ -28,7 +29,7 @@ Ratios are medians over rounds of (c) / mean of the (a) runs next to it. Targets
 >= 0.5 for the point mass. The machine may be shared: the load average is printed with each env.
 
     .venv/bin/python bench/throughput.py [--envs point_mass_multipath free_ant] [--rounds 2]
-        [--iterations-point-mass 3] [--iterations-ant 1] [--updates-per-iteration 5]
+        [--iterations-point-mass 3] [--iterations-ant 2] [--updates-per-iteration 5]
         [--num-envs 0] [--domain 200] [--keep DIR] [--json results/throughput.json]
 """
 
@@ -85,7 +86,7 @@ class TrainRun:
     collect_s: float  # sum over updates of the learner's collect_seconds (the last value fit runs inside)
     policy_s: float  # sum of policy_seconds (advantages + TRPO policy step, between collects)
     value_fit_s: float  # sum of value_fit_seconds (during the next collect, or before the checkpoint)
-    rest_s: float  # window - collect - policy: curriculum, last fits, round trips, checkpoints, publishing
+    rest_s: float  # window - collect - policy: curriculum, the last fit, round trips, checkpoints, publishing
     before_window_s: float  # process start -> iteration 1 (start-up + bootstrap)
     end_to_end_s: float  # process start -> exit
     update_count: int
@@ -204,7 +205,7 @@ def bench_env(name: str, args: argparse.Namespace, work: Path, domain: int) -> d
                            ("  of which simulation, in-process rate", min(sim_s, collect_s)),
                            ("  of which physics alone, raw rate", physics_s),
                            ("  beyond in-process collect (see doc)", max(collect_s - sim_s, 0.0)),
-                           ("value fits (4 of 5 inside the collects)", value_fit_s),
+                           ("value fits (all but the last inside collects)", value_fit_s),
                            ("TRPO policy step + advantages", policy_s),
                            ("curriculum, last fit, round trips, ckpts", rest_s)):
         print(f"    {label:40s} {seconds:7.2f} s  {100 * seconds / window:5.1f} %")
@@ -225,7 +226,7 @@ def main() -> None:
     parser.add_argument("--envs", nargs="+", default=["point_mass_multipath", "free_ant"])
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--iterations-point-mass", type=int, default=3)
-    parser.add_argument("--iterations-ant", type=int, default=1)
+    parser.add_argument("--iterations-ant", type=int, default=2)
     parser.add_argument("--updates-per-iteration", type=int, default=5)
     parser.add_argument("--num-envs", type=int, default=0, help="0: the sim node's default, samples/horizon")
     parser.add_argument("--raw-seconds", type=float, default=3.0, help="length of each raw stepping measurement")

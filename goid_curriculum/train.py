@@ -47,6 +47,7 @@ class TrainOptions:
     coverage_every: int = 5
     coverage_rollouts: int = 3
     sim_nodes: int = 1
+    threads: int = 0  # CPU threads of each sim's MuJoCo pool and of the learner's policy step; 0: every core
 
     def check(self) -> TrainOptions:
         """Raise TrainError naming the first bad value."""
@@ -57,12 +58,15 @@ class TrainOptions:
         for name in ("iterations", "updates_per_iteration", "coverage_every", "coverage_rollouts", "sim_nodes"):
             if getattr(self, name) < 1:
                 raise TrainError(f"--{name.replace('_', '-')} {getattr(self, name)} must be at least 1")
-        for name in ("samples_per_update", "num_envs", "num_goid", "num_easy", "seed"):
+        for name in ("samples_per_update", "num_envs", "num_goid", "num_easy", "seed", "threads"):
             if getattr(self, name) < 0:
                 raise TrainError(f"--{name.replace('_', '-')} {getattr(self, name)} must not be negative")
         if self.num_goid + self.num_easy < 1:
             raise TrainError("--num-goid and --num-easy are both 0; ask for at least one goal")
         return self
+
+
+RESUME_OPTIONS = ("iterations", "threads")  # what `--resume` may change
 
 
 def sim_namespaces(count: int) -> list[str]:
@@ -81,6 +85,8 @@ def node_parameters(options: TrainOptions, run_dir: Path, resume: bool) -> dict[
     sim = {"env": options.env, "seed": options.seed}
     if options.num_envs:
         sim["num_envs"] = options.num_envs
+    if options.threads:
+        sim["nthread"] = options.threads
     learner = {
         "env": options.env, "iterations": options.iterations, "seed": options.seed,
         "updates_per_iteration": options.updates_per_iteration,
@@ -88,6 +94,8 @@ def node_parameters(options: TrainOptions, run_dir: Path, resume: bool) -> dict[
         "num_easy": options.num_easy, "sim_namespaces": namespaces,
         "checkpoint_dir": str(run_dir / "checkpoint"), "resume": resume,
     }
+    if options.threads:
+        learner["policy_threads"] = options.threads
     return {"curriculum": curriculum, "sim": sim, "learner": learner}
 
 
@@ -102,8 +110,8 @@ def prepare_run_dir(out: Path | None, resume: Path | None, options: TrainOptions
         stored = json.loads(run_file.read_text())
         known = {f.name for f in fields(TrainOptions)}
         options = TrainOptions(**{k: v for k, v in stored.items() if k in known})
-        # Only the budget may change on resume; the rest defines the run.
-        options = replace(options, **{k: v for k, v in overrides.items() if k == "iterations"}).check()
+        # Only the budget and the machine's threads may change on resume; the rest defines the run.
+        options = replace(options, **{k: v for k, v in overrides.items() if k in RESUME_OPTIONS}).check()
         if not (run_dir / "checkpoint").is_dir():
             raise TrainError(f"--resume {run_dir}: no checkpoint/ yet (the run ended before iteration 1)")
     else:

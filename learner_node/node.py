@@ -46,7 +46,7 @@ from learner_node.checkpoint import (
     mark_pending_fit_published,
     save_checkpoint,
 )
-from learner_node.policy import GaussianActor, ValueFunction, actor_to_bytes, torch_threads
+from learner_node.policy import GaussianActor, ValueFunction, actor_to_bytes, available_cores, torch_threads
 from learner_node.trpo import RolloutSamples, TRPOConfig, compute_samples, fit_value, make_critic_optimizer, policy_step
 from sim_node.tasks import TASKS, make_task
 
@@ -113,6 +113,9 @@ class LearnerParameters:
     value_lr: float = parameter(TRPO_DEFAULTS.value_lr, "value function Adam learning rate", positive)
     value_epochs: int = parameter(TRPO_DEFAULTS.value_epochs, "value function epochs per update", non_negative)
     value_minibatch: int = parameter(TRPO_DEFAULTS.value_minibatch, "value function minibatch size", positive)
+    policy_threads: int = parameter(0, "torch threads of the advantages and the TRPO policy step, which run "
+                                    "while the sim nodes wait; 0: every core this process may use (the value "
+                                    "fit runs beside the next collect on one)", non_negative)
     init_log_std: float = parameter(0.0, "initial log standard deviation of the policy")
     collect_timeout: float = parameter(600.0, "seconds to wait for one sim node's collect before its share "
                                            "goes to the others", positive)
@@ -186,6 +189,7 @@ class LearnerNode(ros.Node):
             raise
         self.task = make_task(self.params.env)
         self.samples_per_update = self.params.samples_per_update or self.task.samples_per_update
+        self.policy_threads = self.params.policy_threads or available_cores()
         # Seeded initialisation without touching the process's global torch RNG (other nodes share it).
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self.params.seed)
@@ -227,7 +231,8 @@ class LearnerNode(ros.Node):
                                 for ns in self.params.sim_namespaces}
         self.get_logger().info(
             f"{self.task.name}: {self.params.iterations} iterations x {self.params.updates_per_iteration} "
-            f"updates x {self.samples_per_update} samples from {', '.join(self.params.sim_namespaces)}; "
+            f"updates x {self.samples_per_update} samples from {', '.join(self.params.sim_namespaces)}, "
+            f"policy step on {self.policy_threads} threads; "
             f"checkpoints {'in ' + self.params.checkpoint_dir if self.params.checkpoint_dir else 'off'}")
 
     # -- callbacks ---------------------------------------------------------------------------------
@@ -345,9 +350,9 @@ class LearnerNode(ros.Node):
                               while_waiting=self.finish_value_fit)
         self.finish_value_fit()  # in case the collect did not wait (a pending fit must precede the advantages)
         t1 = time.monotonic()
-        # One torch thread: on a loaded 2-core machine two made the update 5x slower for the point mass
-        # (its small value-fit Adam steps 8x) and 1.3x for the ant (bench/trpo_update.py --torch-threads).
-        with torch_threads(1):
+        # Every core by default: the sims are idle now (ant policy step 0.20 -> 0.11 s on 2 cores). On a
+        # machine shared with other runs, set policy_threads 1: there two threads were 1.4-2x slower.
+        with torch_threads(self.policy_threads):
             samples = compute_samples(result.batches, self.critic, self.config.gamma, self.config.lam)
             stats = policy_step(self.actor, samples, self.config)
         t2 = time.monotonic()
@@ -382,6 +387,7 @@ class LearnerNode(ros.Node):
         if pending is None:
             return
         start = time.monotonic()
+        # One thread beside the sims' MuJoCo threads: two made the point mass's small Adam steps 8x slower.
         with torch_threads(1):
             fit_stats = fit_value(self.critic, self.optimizer, pending.samples, self.config, self.value_generator)
         seconds = time.monotonic() - start

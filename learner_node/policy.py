@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 import threading
 from collections.abc import Iterator
 
@@ -29,6 +30,14 @@ FORMAT = "goid_curriculum.actor.v1"
 _torch_threads_lock = threading.Lock()
 _torch_threads_users = 0
 _torch_threads_saved = 0
+
+
+def available_cores() -> int:
+    """Every core this process may use (its CPU affinity where the OS has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 @contextlib.contextmanager

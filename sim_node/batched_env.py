@@ -12,12 +12,11 @@ loop up to the solver tolerance, not bit for bit (tests/test_envs.py checks both
 
 from __future__ import annotations
 
-import os
-
 import mujoco
 import mujoco.rollout
 import numpy as np
 
+from learner_node.policy import available_cores
 from sim_node.tasks import Task, reward
 
 FULL_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
@@ -25,10 +24,7 @@ FULL_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
 
 def default_nthread() -> int:
     """Threads for the rollout pool: every core the process may use."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
+    return available_cores()
 
 
 class BatchedEnv:

@@ -29,8 +29,15 @@ from learner_node.checkpoint import (
     save_checkpoint,
 )
 from learner_node.node import LearnerNode, LearnerParameters, build_parser, collect_seed, split_samples
-from learner_node.policy import GaussianActor, ValueFunction, actor_from_bytes, torch_threads
-from learner_node.trpo import RolloutSamples, TRPOConfig, fit_value, make_critic_optimizer, trpo_update
+from learner_node.policy import GaussianActor, ValueFunction, actor_from_bytes, available_cores, torch_threads
+from learner_node.trpo import (
+    RolloutSamples,
+    TRPOConfig,
+    compute_samples,
+    fit_value,
+    make_critic_optimizer,
+    policy_step,
+)
 
 # --- pure parts ---------------------------------------------------------------------------------
 
@@ -279,13 +286,18 @@ def test_two_iterations_over_dds_then_kill_and_resume(ros_env, tmp_path):
             assert torch.equal(a, b)
         assert manifest_iteration(checkpoints) == 2
         assert (latest_checkpoint(checkpoints) / "curriculum.safetensors").is_file()
-        # Each value fit ran during the next collect: the same weights as trpo_update's fit-at-once.
+        # Each value fit ran during the next collect: the same weights as one update after the other
+        # (trpo_update's stages, with the learner's threads: every core for the policy step, one for the fit).
+        assert learner.policy_threads == available_cores()
         optimizer = make_critic_optimizer(start_critic, learner.config)
         generator = torch.Generator()
         generator.set_state(start_generator)
-        with torch_threads(1):
-            for result in collected:
-                trpo_update(start_actor, start_critic, optimizer, result.batches, learner.config, generator)
+        for result in collected:
+            with torch_threads(learner.policy_threads):
+                samples = compute_samples(result.batches, start_critic, learner.config.gamma, learner.config.lam)
+                policy_step(start_actor, samples, learner.config)
+            with torch_threads(1):
+                fit_value(start_critic, optimizer, samples, learner.config, generator)
         assert len(collected) == 2 * UPDATES
         for mine, theirs in ((start_actor, learner.actor), (start_critic, learner.critic)):
             for (name, a), b in zip(mine.state_dict().items(), theirs.state_dict().values()):

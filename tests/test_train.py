@@ -34,6 +34,7 @@ from e2e_helpers import (
 from goid_curriculum.bag.reader import open_bag
 from goid_curriculum.cli.main import main as goid_main
 from goid_curriculum.pointcloud import cloud_to_goals
+from goid_curriculum.train import TrainOptions, node_parameters
 
 UPDATES = 2  # K: TRPO updates per outer iteration in these runs
 # Free cells of the multi-path maze (DESIGN §5) times 4 goals per 1 m cell at 0.5 m spacing.
@@ -104,7 +105,8 @@ def test_resume_continues_at_iteration_3(trained_run, ros_env, tmp_path):
     assert first.returncode == 0
     run_dir = tmp_path / "run"
     shutil.copytree(source, run_dir)
-    result = run_goid(ros_env, "train", "--resume", str(run_dir), "--iterations", "3")
+    # The budget and the machine's threads may change on resume.
+    result = run_goid(ros_env, "train", "--resume", str(run_dir), "--iterations", "3", "--threads", "1")
     assert result.returncode == 0, result.stderr[-3000:]
     assert f"done after iteration 3: bag {run_dir / 'bag_1'}" in result.stdout
     assert manifest_iteration(run_dir) == 3
@@ -115,12 +117,23 @@ def test_resume_continues_at_iteration_3(trained_run, ros_env, tmp_path):
     # The policy version continues from the checkpoint's 4 updates (republished first) to 6.
     assert policy_versions(run_dir / "bag_1") == [4, 5, 6]
     assert '"iterations": 3' in (run_dir / "run.json").read_text()
+    assert '"threads": 1' in (run_dir / "run.json").read_text()
+
+
+def test_threads_go_to_every_sim_and_the_policy_step(tmp_path):
+    options = TrainOptions(sim_nodes=2, threads=3).check()
+    params = node_parameters(options, tmp_path, resume=False)
+    assert params["sim"]["nthread"] == 3 and params["learner"]["policy_threads"] == 3
+    # 0 (the default) leaves both nodes at their own default: every core.
+    params = node_parameters(TrainOptions().check(), tmp_path, resume=False)
+    assert "nthread" not in params["sim"] and "policy_threads" not in params["learner"]
 
 
 @pytest.mark.parametrize("args, named", [
     (["--env", "nope"], "--env 'nope'"),
     (["--iterations", "0"], "--iterations 0"),
     (["--method", "sgd"], "--method 'sgd'"),
+    (["--threads", "-2"], "--threads -2"),
 ])
 def test_bad_option_is_one_line_naming_the_value(ros_env, tmp_path, args, named):
     out = tmp_path / "run"
