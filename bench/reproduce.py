@@ -306,6 +306,11 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
     for row in summary["rows"]:
         for note in row.get("notes", []):
             lines.append(f"\n{row['name']}: {note}")
+    sources = sorted({row["included_from"] for row in summary["rows"] if row.get("included_from")})
+    if sources:
+        included = sorted(row["name"] for row in summary["rows"] if row.get("included_from"))
+        lines += ["", f"Rows of {', '.join(included)} are from {', '.join(sources)} (their bags are not "
+                  "here; Fig. 3 below shows the runs that are)."]
     lines += ["", "per seed: coverage@iteration it was measured. Wall-clock: `goid train` process start to "
               "exit, summed over resumed sessions (bootstrap, coverage evaluations and figures included); "
               "s / iteration: the median over the runs, stopped ones included."]
@@ -314,13 +319,27 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
     return "\n".join(lines) + "\n"
 
 
+def included_rows(paths: list[Path], present: list[dict]) -> list[dict]:
+    """Rows of earlier results files (their runs' bags may be gone), minus cells present here."""
+    names = {row["name"] for row in present}
+    rows = []
+    for path in paths:
+        for row in json.loads(path.read_text())["rows"]:
+            if row["name"] not in names:
+                names.add(row["name"])
+                rows.append({**row, "included_from": path.name})
+    return rows
+
+
 def write_results(cells: list[Cell], args: argparse.Namespace) -> None:
-    """Write RESULTS/<name>.md, .json and .png from the runs there are."""
+    """Write RESULTS/<name>.md, .json and .png from the runs there are (and the --include rows)."""
     args.results.mkdir(parents=True, exist_ok=True)
     summary = summarize(cells, args)
+    summary["rows"] += included_rows(args.include, summary["rows"])
     markdown = table_markdown(summary, args)
     (args.results / f"{args.name}.md").write_text(markdown)
-    budget = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    budget = {k: ([str(p) for p in v] if k == "include" else str(v) if isinstance(v, Path) else v)
+              for k, v in vars(args).items()}
     (args.results / f"{args.name}.json").write_text(json.dumps({"budget": budget, **summary}, indent=2) + "\n")
     print(markdown)
 
@@ -345,6 +364,9 @@ def main() -> None:
     parser.add_argument("--name", default="", help="results file name (default reproduce_<env>)")
     parser.add_argument("--resume", action="store_true", help="continue cells that stopped early")
     parser.add_argument("--table-only", action="store_true", help="only write the results of existing runs")
+    parser.add_argument("--include", nargs="+", type=Path, default=[], metavar="JSON",
+                        help="also tabulate the rows of earlier results files (cells whose bags are gone; "
+                             "the figure shows only the runs present)")
     args = parser.parse_args()
     if args.iterations % args.coverage_every:
         parser.error(f"--iterations {args.iterations} is not a multiple of --coverage-every "
