@@ -85,7 +85,7 @@ class TrainRun:
     window_s: float  # curriculum stats of iteration 1 -> of iteration N + 1
     collect_s: float  # sum over updates of the learner's collect_seconds (the last value fit runs inside)
     policy_s: float  # sum of policy_seconds (advantages + TRPO policy step, between collects)
-    value_fit_s: float  # sum of value_fit_seconds (during the next collect, or before the checkpoint)
+    value_fit_s: float  # sum of value_fit_seconds (during the next collect; the run's last one at its end)
     rest_s: float  # window - collect - policy: curriculum, the last fit, round trips, checkpoints, publishing
     before_window_s: float  # process start -> iteration 1 (start-up + bootstrap)
     end_to_end_s: float  # process start -> exit
