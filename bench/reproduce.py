@@ -338,8 +338,8 @@ def write_results(cells: list[Cell], args: argparse.Namespace) -> None:
     summary["rows"] += included_rows(args.include, summary["rows"])
     markdown = table_markdown(summary, args)
     (args.results / f"{args.name}.md").write_text(markdown)
-    budget = {k: ([str(p) for p in v] if k == "include" else str(v) if isinstance(v, Path) else v)
-              for k, v in vars(args).items()}
+    budget = {k: ([str(p) for p in v] if isinstance(v, list) and v and isinstance(v[0], Path)
+                  else str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
     (args.results / f"{args.name}.json").write_text(json.dumps({"budget": budget, **summary}, indent=2) + "\n")
     print(markdown)
 

@@ -39,8 +39,8 @@ import numpy as np
 import torch
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
-from learner_node.policy import GaussianActor, torch_threads
-from sim_node.batched_env import FULL_STATE, BatchedEnv, default_nthread
+from learner_node.policy import GaussianActor, available_cores, torch_threads
+from sim_node.batched_env import FULL_STATE, BatchedEnv
 from sim_node.runner import collect
 from sim_node.tasks import Task, make_task, reward
 
@@ -267,7 +267,7 @@ def main() -> None:
     parser.add_argument("--num-envs-point-mass", type=int, default=1024)
     parser.add_argument("--num-envs-ant", type=int, default=256)
     parser.add_argument("--num-envs-gym", type=int, default=64)
-    parser.add_argument("--nthread", type=int, default=default_nthread())
+    parser.add_argument("--nthread", type=int, default=available_cores())
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--steps", type=int, default=40)
     args = parser.parse_args()

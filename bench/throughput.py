@@ -53,8 +53,8 @@ from sim_throughput import raw_rollout  # the same baseline as bench/sim_through
 from goid_curriculum.bag.reader import open_bag
 from goid_curriculum.ros import loopback_env
 from goid_curriculum.run_data import diagnostic_values
-from learner_node.policy import GaussianActor
-from sim_node.batched_env import BatchedEnv, default_nthread
+from learner_node.policy import GaussianActor, available_cores
+from sim_node.batched_env import BatchedEnv
 from sim_node.runner import collect
 from sim_node.tasks import make_task
 
@@ -152,7 +152,7 @@ def bench_env(name: str, args: argparse.Namespace, work: Path, domain: int) -> d
     """Interleaved rounds of (a), (b), (c), (a) for one env; prints and returns medians and ratios."""
     task = make_task(name)
     num_envs = args.num_envs or max(1, task.samples_per_update // task.horizon)  # the sim node's default
-    nthread = default_nthread()  # the sim node's default: every core
+    nthread = available_cores()  # the sim node's default: every core
     iterations = args.iterations_point_mass if name.startswith("point_mass") else args.iterations_ant
     env = BatchedEnv(task, num_envs, nthread=nthread, seed=0)
     actor = GaussianActor(task.obs_dim, task.act_dim)

@@ -127,7 +127,7 @@ def save_checkpoint(checkpoint_dir: str | Path, state: LearnerState,
         "optimizer_param_groups": param_groups,
         "numpy_rng": state.numpy_rng.bit_generator.state,
         "extra": state.extra,
-        "pending": state.pending_record if state.pending_samples is not None else None,
+        "pending": state.pending_record,
     }
     write_json_atomic(tmp / LEARNER_JSON, meta)
     if before_commit is not None:

@@ -610,14 +610,14 @@ class LearnerNode(ros.Node):
 
     def learner_state(self) -> LearnerState:
         """The state a checkpoint stores."""
+        pending = self.pending_fit
         return LearnerState(
             iteration=self.iteration, updates=self.updates, actor=self.actor, critic=self.critic,
             optimizer=self.optimizer, value_generator=self.value_generator, numpy_rng=self.numpy_rng,
             visited=self.visited, extra={"total_samples": self.total_samples, "env": self.task.name,
                                          "seed": self.params.seed},
-            pending_samples=self.pending_fit.samples if self.pending_fit else None,
-            pending_record={"info": self.pending_fit.info, "stats": self.pending_fit.stats} if self.pending_fit
-            else None)
+            pending_samples=pending.samples if pending else None,
+            pending_record={"info": pending.info, "stats": pending.stats} if pending else None)
 
     def checkpoint(self) -> Path | None:
         """Checkpoint the completed iteration (learner + curriculum); a failure is logged, not fatal."""

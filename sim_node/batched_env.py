@@ -22,11 +22,6 @@ from sim_node.tasks import Task, reward
 FULL_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
 
 
-def default_nthread() -> int:
-    """Threads for the rollout pool: every core the process may use."""
-    return available_cores()
-
-
 class BatchedEnv:
     """`num_envs` goal-conditioned copies of `task`, reset per copy and stepped as one batch.
 
@@ -42,7 +37,7 @@ class BatchedEnv:
         self.task = task
         self.num_envs = num_envs
         self.horizon = task.horizon if horizon is None else int(horizon)
-        self.nthread = default_nthread() if nthread is None else int(nthread)
+        self.nthread = available_cores() if nthread is None else int(nthread)
         self.model = mujoco.MjModel.from_xml_string(task.xml)
         self.rng = np.random.default_rng(seed)
 
