@@ -3,11 +3,13 @@
 (a)  raw batched `mujoco.rollout` with zero actions, one call per control step (frame skip physics
      steps), the states carried from call to call: the physics floor of closed-loop stepping;
 (a1) the same physics as one long rollout call (no per-step return to Python), for reference;
-(a2) as (a), but split over nthread Python threads, each stepping its share of the copies with its
-     own call per step and no pool (`mujoco.rollout` releases the GIL): the pool's per-call cost,
-     which matters for small batches (the point mass's 50 copies in `goid train`);
+(a2) as (a), but on the shards of the sim node's ShardedEnv (default 2), each in its own Python
+     thread with its own call per step (`mujoco.rollout` releases the GIL; a shard gets a pool only
+     with 2 or more threads of its own): the pool's per-call cost, which matters for small batches
+     (the point mass's 50 copies in `goid train`);
 (b)  our BatchedEnv with the policy acting: `sim_node.runner.collect` (policy forward, sampling,
      log-probs, rewards, terminations, auto-resets, experience arrays);
+(b2) the same collect on the ShardedEnv the sim node runs (each shard's loop in its own thread);
 (c)  Gymnasium itself: our task as a `gymnasium.envs.mujoco.MujocoEnv` (same MJCF file, same frame
      skip; its step is mj_step(nstep=frame_skip) + mj_rnePostConstraint, as Gymnasium-Robotics'
      maze envs do) under TimeLimit, in a `gymnasium.vector.SyncVectorEnv` (same-step autoreset), the
@@ -40,7 +42,7 @@ import torch
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
 from learner_node.policy import GaussianActor, available_cores, torch_threads
-from sim_node.batched_env import FULL_STATE, BatchedEnv
+from sim_node.batched_env import FULL_STATE, BatchedEnv, ShardedEnv
 from sim_node.runner import collect
 from sim_node.tasks import Task, make_task, reward
 
@@ -84,8 +86,8 @@ def raw_rollout_split(envs: list[BatchedEnv], steps: int) -> float:
     return steps * sum(env.num_envs for env in envs) / (time.perf_counter() - start)
 
 
-def our_env(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, steps: int, seed: int) -> float:
-    """(b): env-steps/s of `collect` with the policy acting."""
+def our_env(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarray, steps: int, seed: int) -> float:
+    """(b), (b2): env-steps/s of `collect` with the policy acting."""
     start = time.perf_counter()
     collect(env, actor, goals, steps * env.num_envs, seed)
     return steps * env.num_envs / (time.perf_counter() - start)
@@ -201,8 +203,7 @@ def bench_env(name: str, num_envs: int, num_envs_gym: int, nthread: int, rounds:
     """Interleaved rounds of (a), (a1), (b), (c), (c0) for one env; prints and returns the medians."""
     task = make_task(name)
     env = BatchedEnv(task, num_envs, nthread=nthread, seed=0)
-    shares = np.array_split(np.arange(num_envs), max(1, nthread))
-    split_envs = [BatchedEnv(task, len(share), nthread=0, seed=k) for k, share in enumerate(shares) if len(share)]
+    sharded = ShardedEnv(task, num_envs, nthread=nthread, seed=0)
     actor = GaussianActor(task.obs_dim, task.act_dim)
     rng = np.random.default_rng(0)
     goals = task.sample_feasible(300, rng)
@@ -219,14 +220,16 @@ def bench_env(name: str, num_envs: int, num_envs_gym: int, nthread: int, rounds:
     # Warm-up: thread pool, torch kernels, caches.
     raw_rollout(env, 3), our_env(env, actor, goals, 3, 0), gym_loop(singles, actor, goals, 3, rng)
     gymnasium_vector(vector_env, actor, 3)
-    raw_rollout_split(split_envs, 3)
-    results: dict[str, list[float]] = {"a": [], "a1": [], "a2": [], "b": [], "c": [], "c0": []}
+    raw_rollout_split(sharded.shards, 3), our_env(sharded, actor, goals, 3, 0)
+    results: dict[str, list[float]] = {"a": [], "a1": [], "a2": [], "b": [], "b2": [], "c": [],
+                                        "c0": []}
     gym_steps = max(steps // 2, 5)
     for r in range(rounds):
         results["a"].append(raw_rollout(env, steps))
         results["a1"].append(raw_rollout_one_call(env, steps))
-        results["a2"].append(raw_rollout_split(split_envs, steps))
+        results["a2"].append(raw_rollout_split(sharded.shards, steps))
         results["b"].append(our_env(env, actor, goals, steps, seed=r))
+        results["b2"].append(our_env(sharded, actor, goals, steps, seed=r))
         results["c"].append(gymnasium_vector(vector_env, actor, gym_steps))
         results["c0"].append(gym_loop(singles, actor, goals, gym_steps, rng))
     median = {key: float(np.median(values)) for key, values in results.items()}
@@ -242,9 +245,12 @@ def bench_env(name: str, num_envs: int, num_envs_gym: int, nthread: int, rounds:
           f"rounds={rounds} steps/round={steps} load(1 min)={load:.1f} on {os.cpu_count()} cores")
     print(f"  (a)  raw rollout, zero actions, call per step : {median['a']:10.0f} env-steps/s")
     print(f"  (a1) raw rollout, zero actions, one call      : {median['a1']:10.0f} env-steps/s")
-    print(f"  (a2) raw rollout, {len(split_envs)} threads x no pool          : {median['a2']:10.0f} env-steps/s "
+    print(f"  (a2) raw rollout, {len(sharded.shards)} shards in threads        : {median['a2']:10.0f} env-steps/s "
           f"(a2)/(a) {float(np.median(np.divide(results['a2'], results['a']))):.2f}")
     print(f"  (b)  BatchedEnv + policy (collect)            : {median['b']:10.0f} env-steps/s")
+    print(f"  (b2) ShardedEnv + policy (the sim node's)     : {median['b2']:10.0f} env-steps/s "
+          f"(b2)/(a) {float(np.median(np.divide(results['b2'], results['a']))):.2f}, "
+          f"(b2)/(a2) {float(np.median(np.divide(results['b2'], results['a2']))):.2f}")
     print(f"  (c)  Gymnasium MujocoEnv in SyncVectorEnv     : {median['c']:10.0f} env-steps/s")
     print(f"  (c0) lean hand-written single-env loop        : {median['c0']:10.0f} env-steps/s")
     print(f"  (b)/(a)  = {ratio_ba:5.2f}  (target >= {target_ba})  {verdict_ba}")
@@ -253,8 +259,7 @@ def bench_env(name: str, num_envs: int, num_envs_gym: int, nthread: int, rounds:
     print(f"  (b)/(c)  = {ratio_bc:5.2f}  (target >= {target_bc})  {verdict_bc}")
     print(f"  (b)/(c0) = {ratio_bc0:5.2f}")
     env.close()
-    for split_env in split_envs:
-        split_env.close()
+    sharded.close()
     vector_env.close()
     return {**median, "b/a": ratio_ba, "b/a1": ratio_ba1, "b/c": ratio_bc, "b/c0": ratio_bc0}
 

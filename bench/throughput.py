@@ -3,10 +3,12 @@
 Per env, rounds interleave, all with the same model, num_envs and rollout threads:
 
 (a) raw: zero-action `mujoco.rollout` calls, one per control step, states carried between calls (the
-    physics floor of closed-loop stepping; as (a) of bench/sim_throughput.py), measured just before
-    and just after each `goid train` run;
-(b) in-process `sim_node.runner.collect` of one update's samples with a fresh policy (BatchedEnv +
-    policy, no DDS), to split the learner's collect time into simulation and service transfer;
+    physics floor of closed-loop stepping; as (a) of bench/sim_throughput.py), through one pool of
+    every core, and (a2) the same split as the sim node splits its copies (its shards, each stepped
+    by its own thread; (a2) of bench/sim_throughput.py); both measured just before and just after each
+    `goid train` run; the baseline of a round is the faster of the two;
+(b) in-process `sim_node.runner.collect` of one update's samples with a fresh policy (the sim node's
+    ShardedEnv + policy, no DDS), to split the learner's collect time into simulation and transfer;
 (c) a real `goid train` subprocess (curriculum, sim, learner and recorder on loopback DDS in its own
     domain) for a few iterations; coverage evaluation is off (--coverage-every > iterations) because
     it is evaluation, not training. From the bag: the training window runs from the curriculum's
@@ -25,7 +27,8 @@ takes CPU from the MuJoCo threads: +40 ms per point-mass collect), a trained pol
 the recorder's and the other nodes' threads inside the goid train process, plus load noise between
 (b) and (c).
 
-Ratios are medians over rounds of (c) / mean of the (a) runs next to it. Targets: >= 0.8 for the ant,
+Ratios are medians over rounds of (c) / the baseline (the faster of the mean (a) and the mean (a2)
+runs next to it); (c)/(a) and (c)/(a2) are printed too. Targets: >= 0.8 for the ant,
 >= 0.5 for the point mass. The machine may be shared: the load average is printed with each env.
 
     .venv/bin/python bench/throughput.py [--envs point_mass_multipath free_ant] [--rounds 2]
@@ -48,28 +51,31 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from sim_throughput import raw_rollout  # the same baseline as bench/sim_throughput.py
+from sim_throughput import raw_rollout, raw_rollout_split  # the baselines of bench/sim_throughput.py
 
 from goid_curriculum.bag.reader import open_bag
 from goid_curriculum.ros import loopback_env
 from goid_curriculum.run_data import diagnostic_values
 from learner_node.policy import GaussianActor, available_cores
-from sim_node.batched_env import BatchedEnv
+from sim_node.batched_env import BatchedEnv, ShardedEnv
 from sim_node.runner import collect
 from sim_node.tasks import make_task
 
 TARGETS = {"point_mass_multipath": 0.5, "free_ant": 0.8, "maze_ant": 0.8}
 
 
-def raw_rate(env: BatchedEnv, seconds: float) -> float:
-    """(a) for about `seconds`: median of short runs of the horizon's length."""
+def raw_rate(env: BatchedEnv | ShardedEnv, seconds: float) -> float:
+    """(a) on a BatchedEnv, (a2) on a ShardedEnv, for about `seconds`: median of runs of a horizon."""
     rates, start = [], time.perf_counter()
     while time.perf_counter() - start < seconds or len(rates) < 3:
-        rates.append(raw_rollout(env, env.task.horizon))
+        if isinstance(env, ShardedEnv):
+            rates.append(raw_rollout_split(env.shards, env.task.horizon))
+        else:
+            rates.append(raw_rollout(env, env.task.horizon))
     return statistics.median(rates)
 
 
-def direct_collect_rate(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, samples: int, seed: int) -> float:
+def direct_collect_rate(env: ShardedEnv, actor: GaussianActor, goals: np.ndarray, samples: int, seed: int) -> float:
     """(b): samples/s of one in-process collect of `samples`."""
     start = time.perf_counter()
     experience, _ = collect(env, actor, goals, samples, seed)
@@ -155,25 +161,32 @@ def bench_env(name: str, args: argparse.Namespace, work: Path, domain: int) -> d
     nthread = available_cores()  # the sim node's default: every core
     iterations = args.iterations_point_mass if name.startswith("point_mass") else args.iterations_ant
     env = BatchedEnv(task, num_envs, nthread=nthread, seed=0)
+    sharded = ShardedEnv(task, num_envs, nthread=nthread, seed=0)  # the sim node's defaults
     actor = GaussianActor(task.obs_dim, task.act_dim)
     goals = task.sample_feasible(300, np.random.default_rng(0))
     raw_rate(env, 0.5)  # warm-up: thread pool, caches
-    direct_collect_rate(env, actor, goals, num_envs * 5, seed=0)
+    raw_rate(sharded, 0.5)
+    direct_collect_rate(sharded, actor, goals, num_envs * 5, seed=0)
     rows = []
     for r in range(args.rounds):
-        raw_before = raw_rate(env, args.raw_seconds)
-        direct = direct_collect_rate(env, actor, goals, task.samples_per_update, seed=r)
+        pooled_before, split_before = raw_rate(env, args.raw_seconds), raw_rate(sharded, args.raw_seconds)
+        direct = direct_collect_rate(sharded, actor, goals, task.samples_per_update, seed=r)
         run = run_goid_train(name, iterations, args.updates_per_iteration, num_envs, domain + r,
                              work / f"{name}_r{r}", work / f"{name}_r{r}.log")
-        raw_after = raw_rate(env, args.raw_seconds)
-        raw = (raw_before + raw_after) / 2
-        rows.append({"raw": raw, "direct_collect": direct, "train": run.samples_per_s,
-                     "end_to_end": run.end_to_end_samples_per_s, "ratio": run.samples_per_s / raw,
+        pooled_after, split_after = raw_rate(env, args.raw_seconds), raw_rate(sharded, args.raw_seconds)
+        pooled, split = (pooled_before + pooled_after) / 2, (split_before + split_after) / 2
+        raw = max(pooled, split)
+        rows.append({"raw": raw, "raw_pooled": pooled, "raw_split": split, "direct_collect": direct,
+                     "train": run.samples_per_s, "end_to_end": run.end_to_end_samples_per_s,
+                     "ratio": run.samples_per_s / raw, "ratio_pooled": run.samples_per_s / pooled,
+                     "ratio_split": run.samples_per_s / split,
                      "ratio_end_to_end": run.end_to_end_samples_per_s / raw, "run": asdict(run)})
-        print(f"  round {r}: raw {raw:,.0f} (before {raw_before:,.0f}, after {raw_after:,.0f}), in-process "
-              f"collect {direct:,.0f}, goid train {run.samples_per_s:,.0f} samples/s over {run.window_s:.1f} s "
+        print(f"  round {r}: raw pooled {pooled:,.0f} ({pooled_before:,.0f}, {pooled_after:,.0f}), split "
+              f"{split:,.0f} ({split_before:,.0f}, {split_after:,.0f}), in-process collect {direct:,.0f}, "
+              f"goid train {run.samples_per_s:,.0f} samples/s over {run.window_s:.1f} s "
               f"({run.samples:,.0f} samples), end-to-end {run.end_to_end_samples_per_s:,.0f}", flush=True)
     env.close()
+    sharded.close()
 
     def median(key: str) -> float:
         return float(np.median([row[key] for row in rows]))
@@ -190,14 +203,16 @@ def bench_env(name: str, args: argparse.Namespace, work: Path, domain: int) -> d
     target = TARGETS[name]
     ratio = median("ratio")
     load = os.getloadavg()
-    print(f"{name}: num_envs {num_envs}, nthread {nthread}, {iterations} iterations x "
+    print(f"{name}: num_envs {num_envs} in {len(sharded.shards)} shards, nthread {nthread}, {iterations} iterations x "
           f"{args.updates_per_iteration} updates x {task.samples_per_update:,} samples, rounds {args.rounds}, "
           f"load {load[0]:.1f}/{load[1]:.1f} (1/5 min) on {os.cpu_count()} cores")
-    print(f"  (a) raw batched rollout       : {median('raw'):10,.0f} env-steps/s")
-    print(f"  (b) in-process collect        : {median('direct_collect'):10,.0f} samples/s")
-    print(f"  (c) goid train, training      : {median('train'):10,.0f} samples/s   (c)/(a) = {ratio:.3f} "
-          f"(target >= {target}) {'ok' if ratio >= target else 'MISSED'}")
-    print(f"      goid train, end-to-end    : {median('end_to_end'):10,.0f} samples/s   (c)/(a) = "
+    print(f"  (a)  raw rollout, one pool    : {median('raw_pooled'):10,.0f} env-steps/s")
+    print(f"  (a2) raw rollout, the shards  : {median('raw_split'):10,.0f} env-steps/s")
+    print(f"  (b)  in-process collect       : {median('direct_collect'):10,.0f} samples/s")
+    print(f"  (c)  goid train, training     : {median('train'):10,.0f} samples/s   (c)/baseline = {ratio:.3f} "
+          f"(target >= {target}) {'ok' if ratio >= target else 'MISSED'}; (c)/(a) "
+          f"{median('ratio_pooled'):.3f}, (c)/(a2) {median('ratio_split'):.3f}")
+    print(f"       goid train, end-to-end   : {median('end_to_end'):10,.0f} samples/s   (c)/baseline = "
           f"{median('ratio_end_to_end'):.3f}  (start-up + bootstrap {median_run('before_window_s'):.1f} s, "
           f"process {median_run('end_to_end_s'):.1f} s)")
     print(f"  where the training window goes (medians, {window:.1f} s, {updates:.0f} updates):")
@@ -212,7 +227,10 @@ def bench_env(name: str, args: argparse.Namespace, work: Path, domain: int) -> d
     return {"env": name, "num_envs": num_envs, "nthread": nthread, "iterations": iterations,
             "updates_per_iteration": args.updates_per_iteration, "samples_per_update": task.samples_per_update,
             "rounds": rows, "load_average": load, "target": target,
-            "median": {"raw": median("raw"), "direct_collect": median("direct_collect"),
+            "shards": len(sharded.shards),
+            "median": {"raw": median("raw"), "raw_pooled": median("raw_pooled"), "raw_split": median("raw_split"),
+                       "ratio_pooled": median("ratio_pooled"), "ratio_split": median("ratio_split"),
+                       "direct_collect": median("direct_collect"),
                        "train": median("train"), "end_to_end": median("end_to_end"),
                        "ratio": ratio, "ratio_end_to_end": median("ratio_end_to_end")},
             "breakdown_s": {"window": window, "collect": collect_s, "simulation_in_process": sim_s,

@@ -53,7 +53,7 @@ def evaluate_logged_policy(path: str | Path, iteration: int | None = None, rollo
                            env: str | None = None, figure: str | Path | None = None,
                            num_envs: int = 256) -> EvalResult:
     """Coverage (mean success over the env's 0.5 m grid) of the policy after `iteration`."""
-    from sim_node.batched_env import BatchedEnv
+    from sim_node.batched_env import ShardedEnv
     from sim_node.runner import evaluate
     from sim_node.tasks import make_task
 
@@ -74,8 +74,11 @@ def evaluate_logged_policy(path: str | Path, iteration: int | None = None, rollo
     actor, _ = actor_from_bytes(policies[version])
     task = make_task(env)
     grid = task.coverage_grid(0.5)
-    batched = BatchedEnv(task, num_envs=min(num_envs, len(grid) * rollouts), seed=seed)
-    success = evaluate(batched, actor, grid, rollouts, seed)
+    batched = ShardedEnv(task, num_envs=min(num_envs, len(grid) * rollouts), seed=seed)
+    try:
+        success = evaluate(batched, actor, grid, rollouts, seed)
+    finally:
+        batched.close()
     drawn = None
     if figure is not None:
         from goid_curriculum.plots import EvolutionPanel, arena_for_env, goal_evolution_figure

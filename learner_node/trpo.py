@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from learner_node.batch import ExperienceBatch, as_experience_batch
+from learner_node.mlp_grads import mlp_backward, mlp_layer_inputs, scripted_fit_epochs
 from learner_node.policy import GaussianActor, ValueFunction
 
 # ---------------------------------------------------------------------------------------------
@@ -140,27 +141,6 @@ def tanh_mlp_linears(net: nn.Sequential, what: str) -> list[nn.Linear]:
     return linears
 
 
-@torch.no_grad()
-def tanh_mlp_inputs(linears: Sequence[nn.Linear], x: torch.Tensor) -> list[torch.Tensor]:
-    """The input of each Linear of a tanh MLP: x, then each hidden layer's tanh output."""
-    inputs = [x]
-    for layer in linears[:-1]:
-        inputs.append(torch.tanh(torch.addmm(layer.bias, inputs[-1], layer.weight.t())))
-    return inputs
-
-
-@torch.no_grad()
-def tanh_mlp_backward(linears: Sequence[nn.Linear], inputs: Sequence[torch.Tensor], grad_out: torch.Tensor
-                      ) -> list[torch.Tensor]:
-    """Gradients of sum(grad_out * MLP(x)) for each layer's weight and bias, in parameter order."""
-    grads: list[torch.Tensor] = []
-    for index in reversed(range(len(linears))):
-        grads[:0] = [grad_out.t() @ inputs[index], grad_out.sum(0)]
-        if index > 0:  # through the tanh whose output is this layer's input
-            grad_out = (grad_out @ linears[index].weight) * (1.0 - inputs[index] * inputs[index])
-    return grads
-
-
 def make_fisher_vector_product(actor: GaussianActor, obs: torch.Tensor, damping: float
                                ) -> Callable[[torch.Tensor], torch.Tensor]:
     """The map v -> (F + damping I) v at the actor's current parameters (Schulman et al. 2015, app. C.1).
@@ -176,7 +156,8 @@ def make_fisher_vector_product(actor: GaussianActor, obs: torch.Tensor, damping:
     weight and bias.
     """
     linears = tanh_mlp_linears(actor.mean, "the actor's mean")
-    inputs = tanh_mlp_inputs(linears, obs)
+    weights = [layer.weight.detach() for layer in linears]
+    inputs = mlp_layer_inputs(weights, [layer.bias.detach() for layer in linears], obs)
     slopes = [1.0 - hidden * hidden for hidden in inputs[1:]]  # tanh' of each hidden layer, kept for every product
     inverse_variance = torch.exp(-2.0 * actor.log_std.detach()) / obs.shape[0]
     layout = [actor.log_std] + [p for layer in linears for p in (layer.weight, layer.bias)]
@@ -195,7 +176,7 @@ def make_fisher_vector_product(actor: GaussianActor, obs: torch.Tensor, damping:
                 d_out.addmm_(tangent, layer.weight.t())
             tangent = d_out * slopes[index] if index < len(slopes) else d_out
         # J^T diag(1/sigma^2) (J v) / N: backpropagate the weighted tangent.
-        grads = tanh_mlp_backward(linears, inputs, tangent * inverse_variance)
+        grads = mlp_backward(weights, inputs, tangent * inverse_variance)
         return torch.cat([2.0 * parts[0], *(g.reshape(-1) for g in grads)]) + damping * v
 
     return fisher_vector_product
@@ -422,41 +403,51 @@ def policy_step(actor: GaussianActor, samples: RolloutSamples, config: TRPOConfi
     }
 
 
-@torch.no_grad()
-def squared_error_gradients(linears: Sequence[nn.Linear], obs: torch.Tensor, targets: torch.Tensor) -> None:
-    """Set each layer's .grad to the gradient of mean((V(obs) - targets)^2) for the tanh MLP `linears`.
-
-    Backpropagation written out for the critic's shape: a quarter less time than autograd for the
-    ant's 100,000-sample fits, the same gradients (tests/test_trpo.py compares them).
-    """
-    inputs = tanh_mlp_inputs(linears, obs)
-    values = torch.addmm(linears[-1].bias, inputs[-1], linears[-1].weight.t())
-    grads = tanh_mlp_backward(linears, inputs, (values - targets[:, None]) * (2.0 / len(targets)))
-    for param, grad in zip((p for layer in linears for p in (layer.weight, layer.bias)), grads):
-        param.grad = grad
-
-
 def fit_value(critic: ValueFunction, critic_optimizer: torch.optim.Optimizer, samples: RolloutSamples,
               config: TRPOConfig = TRPOConfig(), generator: torch.Generator | None = None) -> dict[str, float]:
     """Value-function regression on the samples' lambda-returns: value_epochs passes of minibatch Adam.
 
-    Each epoch shuffles once and takes contiguous minibatches of the shuffled copy (the same
-    minibatches as indexing with the permutation step by step, one gather per epoch instead of two
-    per step). Returns train/value_loss (after) and train/value_loss_before.
+    Each epoch shuffles once and takes contiguous minibatches of the shuffled copy. The optimiser must
+    be `make_critic_optimizer`'s fused Adam: the whole fit runs as one TorchScript call
+    (`mlp_grads.fit_epochs_eager`, its gradients written out for the tanh MLP) on the optimiser's own
+    state, the same numbers as `.grad` + `optimizer.step()` (tests/test_trpo.py compares them bit for
+    bit) without holding the GIL. Returns train/value_loss (after) and train/value_loss_before.
     """
     linears = tanh_mlp_linears(critic.net, "the critic")
     obs, returns = samples.observations, samples.returns
     value_loss_before = float(((samples.values - returns) ** 2).mean())
-    for _ in range(config.value_epochs):
-        order = torch.randperm(len(returns), generator=generator)
-        shuffled_obs, shuffled_returns = obs[order], returns[order]
-        for start in range(0, len(returns), config.value_minibatch):
-            stop = start + config.value_minibatch
-            squared_error_gradients(linears, shuffled_obs[start:stop], shuffled_returns[start:stop])
-            critic_optimizer.step()
+    orders = [torch.randperm(len(returns), generator=generator) for _ in range(config.value_epochs)]
+    if orders:
+        group, state = fused_adam_state(critic_optimizer)
+        weights = [layer.weight.detach() for layer in linears]
+        biases = [layer.bias.detach() for layer in linears]
+        params = [p for layer in linears for p in (layer.weight, layer.bias)]
+        beta1, beta2 = group["betas"]
+        scripted_fit_epochs()(weights, biases, [state[p]["exp_avg"] for p in params],
+                              [state[p]["exp_avg_sq"] for p in params], [state[p]["step"] for p in params],
+                              obs, returns, orders, config.value_minibatch, float(group["lr"]), float(beta1),
+                              float(beta2), float(group["eps"]))
     with torch.no_grad():
         value_loss = float(((critic(obs) - returns) ** 2).mean())
     return {"train/value_loss": value_loss, "train/value_loss_before": value_loss_before}
+
+
+def fused_adam_state(optimizer: torch.optim.Optimizer) -> tuple[dict[str, Any], dict[Any, dict[str, torch.Tensor]]]:
+    """The one param group and the per-parameter state of a fused Adam, created as Adam's first step would."""
+    groups = optimizer.param_groups
+    plain = (isinstance(optimizer, torch.optim.Adam) and len(groups) == 1 and groups[0]["fused"]
+             and not groups[0]["amsgrad"] and not groups[0]["maximize"] and groups[0]["weight_decay"] == 0)
+    if not plain:
+        raise TypeError("fit_value needs make_critic_optimizer's Adam (fused, one group, no amsgrad, "
+                        f"maximize or weight decay), got {optimizer!r}")
+    for param in groups[0]["params"]:
+        if not optimizer.state[param]:
+            optimizer.state[param] = {
+                "step": torch.zeros((), dtype=torch.float32),  # a fused Adam's step counter
+                "exp_avg": torch.zeros_like(param, memory_format=torch.preserve_format),
+                "exp_avg_sq": torch.zeros_like(param, memory_format=torch.preserve_format),
+            }
+    return groups[0], optimizer.state
 
 
 def make_critic_optimizer(critic: nn.Module, config: TRPOConfig) -> torch.optim.Adam:

@@ -8,9 +8,16 @@ terminations are whole-batch numpy expressions.
 MuJoCo's rollout starts each call from the given states with a zero solver warmstart
 (`qacc_warmstart` is not part of the physics state), so a copy's trajectory equals a plain `mj_step`
 loop up to the solver tolerance, not bit for bit (tests/test_envs.py checks both).
+
+`ShardedEnv` splits the copies into a few `BatchedEnv`s that step side by side in their own threads,
+which is what the sim node runs.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from typing import TypeVar
 
 import mujoco
 import mujoco.rollout
@@ -20,6 +27,8 @@ from learner_node.policy import available_cores
 from sim_node.tasks import Task, reward
 
 FULL_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
+DEFAULT_SHARDS = 2
+Result = TypeVar("Result")
 
 
 class BatchedEnv:
@@ -30,7 +39,7 @@ class BatchedEnv:
     termination). The env never resets itself: the caller resets finished copies with `reset(mask=)`.
     """
 
-    def __init__(self, task: Task, num_envs: int, nthread: int | None = None, seed: int = 0,
+    def __init__(self, task: Task, num_envs: int, nthread: int | None = None, seed: int | Sequence[int] = 0,
                  horizon: int | None = None):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
@@ -150,3 +159,63 @@ class BatchedEnv:
         if self.pool is not None:
             self.pool.close()
             self.pool = None
+
+
+class ShardedEnv:
+    """`num_envs` copies of `task` as `shards` BatchedEnvs of near-equal size, each stepped by its own thread.
+
+    Why: a `rollout` call through MuJoCo's pool costs about 0.1 ms (a third of a 50-copy point-mass
+    step), and the Python between calls leaves the pool idle. Shards in their own threads (`rollout`
+    releases the GIL) overlap one shard's Python with another's physics: 1.5x the point mass's collect,
+    1.08x the ant's on 2 cores (bench/sim_throughput.py). Each shard has its own random stream (shard i
+    is seeded with [seed, i]), so the samples depend on the number of shards, never on `nthread`:
+    a shard runs without a pool (in its thread) unless nthread / shards gives it 2 or more threads.
+    `runner.collect` and `runner.evaluate` take either class.
+    """
+
+    def __init__(self, task: Task, num_envs: int, nthread: int | None = None, seed: int = 0,
+                 horizon: int | None = None, shards: int = DEFAULT_SHARDS):
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if shards < 1:
+            raise ValueError(f"shards must be >= 1, got {shards}")
+        count = min(int(shards), num_envs)
+        self.nthread = available_cores() if nthread is None else int(nthread)
+        shard_threads = self.nthread // count if self.nthread // count > 1 else 0
+        bounds = [num_envs * i // count for i in range(count + 1)]
+        self.shards = [BatchedEnv(task, high - low, nthread=shard_threads, seed=[int(seed), i], horizon=horizon)
+                       for i, (low, high) in enumerate(zip(bounds[:-1], bounds[1:]))]
+        self.task, self.num_envs = task, num_envs
+        self.horizon, self.model = self.shards[0].horizon, self.shards[0].model
+        self.executor = ThreadPoolExecutor(count - 1, thread_name_prefix="shard") if count > 1 else None
+
+    @property
+    def steps(self) -> np.ndarray:
+        """(B,) control steps of each copy's running episode (a copy, shard by shard)."""
+        return np.concatenate([shard.steps for shard in self.shards])
+
+    @property
+    def goals(self) -> np.ndarray:
+        """(B, goal_dim) each copy's goal (a copy, shard by shard)."""
+        return np.concatenate([shard.goals for shard in self.shards])
+
+    def map(self, work: Callable[[int, BatchedEnv], Result]) -> list[Result]:
+        """[work(i, shard i) for every shard], run side by side; shard 0 runs in the calling thread."""
+        futures = [self.executor.submit(work, i, shard) for i, shard in enumerate(self.shards[1:], 1)
+                   ] if self.executor is not None else []
+        try:
+            first = work(0, self.shards[0])
+        finally:  # the other shards must stop touching their envs before an error leaves here
+            others = [future.exception() for future in futures]
+        for error in others:
+            if error is not None:
+                raise error
+        return [first] + [future.result() for future in futures]
+
+    def close(self) -> None:
+        """Stop the shards' threads and pools."""
+        if self.executor is not None:
+            self.executor.shutdown()
+            self.executor = None
+        for shard in self.shards:
+            shard.close()

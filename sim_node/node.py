@@ -27,7 +27,7 @@ from goid_curriculum import ros
 from goid_curriculum.pointcloud import KNOWN_ATTRIBUTES, cloud_to_goals, goals_to_cloud
 from goid_curriculum.ros.shell import declare_all, parameter, parameter_parser, run_node_main
 from learner_node.policy import GaussianActor, PolicyFormatError, actor_from_bytes
-from sim_node.batched_env import BatchedEnv
+from sim_node.batched_env import DEFAULT_SHARDS, BatchedEnv, ShardedEnv
 from sim_node.runner import Experience, Outcomes, collect, evaluate
 from sim_node.tasks import TASKS, Task, make_task
 
@@ -49,8 +49,12 @@ class SimParameters:
     num_envs: int = parameter(0, "environments stepped together; 0: samples_per_update / horizon of the env "
                               "(50 point mass, 200 ant), so one collect spans a whole episode",
                            lambda v: 0 <= v <= 65536 or "must be in 0..65536")
-    nthread: int = parameter(0, "threads of the MuJoCo rollout pool; 0: every core this process may use",
+    nthread: int = parameter(0, "MuJoCo threads in all; 0: every core this process may use. Each shard steps "
+                              "in its own thread, with a pool of nthread / shards threads when that is 2 or more",
                           lambda v: 0 <= v <= 1024 or "must be in 0..1024")
+    shards: int = parameter(DEFAULT_SHARDS, "groups of envs stepped side by side in their own threads, each with "
+                                            "its own random stream: the samples depend on it, not on nthread",
+                         lambda v: 1 <= v <= 256 or "must be in 1..256")
     seed: int = parameter(0, "base seed; mixed with the node's full name (so /sim_0 and /sim_1 differ) and "
                           "with each request's seed",
                        lambda v: v >= 0 or "must be >= 0")
@@ -84,13 +88,13 @@ class RequestError(ValueError):
 
 
 class SimNode(ros.Node):
-    """The sim node: owns one BatchedEnv and serves collect / evaluate with it."""
+    """The sim node: owns one ShardedEnv and serves collect / evaluate with it."""
 
     def __init__(self, name: str = NODE_NAME, namespace: str | None = None, cli_args: list[str] | None = None,
                  parameter_overrides: dict[str, Any] | None = None):
         super().__init__(name, namespace=namespace or DEFAULT_NAMESPACE, cli_args=cli_args,
                          parameter_overrides=parameter_overrides)
-        self.env: BatchedEnv | None = None
+        self.env: ShardedEnv | None = None
         try:
             self.params = SimParameters.declare(self)
         except Exception:
@@ -102,8 +106,8 @@ class SimNode(ros.Node):
         horizon = self.params.horizon or self.task.horizon
         num_envs = self.params.num_envs or max(1, self.task.samples_per_update // horizon)
         env_seed = int(np.random.SeedSequence([self.params.seed, self.name_stream]).generate_state(1)[0])
-        self.env = BatchedEnv(self.task, num_envs, nthread=self.params.nthread or None, seed=env_seed,
-                              horizon=horizon)
+        self.env = ShardedEnv(self.task, num_envs, nthread=self.params.nthread or None, seed=env_seed,
+                              horizon=horizon, shards=self.params.shards)
         self.control_dt = self.task.frame_skip * self.env.model.opt.timestep
         # Which (iteration, goals) the copies' running episodes belong to; None: restart next collect.
         self.episodes_key: tuple[int, bytes] | None = None
@@ -125,7 +129,8 @@ class SimNode(ros.Node):
         self.create_service(ros.get_type("goid_interfaces/srv/Collect"), "collect", self.on_collect)
         self.create_service(ros.get_type("goid_interfaces/srv/Evaluate"), "evaluate", self.on_evaluate)
         self.get_logger().info(
-            f"{self.task.name}: {num_envs} envs, horizon {horizon}, {self.env.nthread} threads, "
+            f"{self.task.name}: {num_envs} envs in {len(self.env.shards)} shards, horizon {horizon}, "
+            f"{self.env.nthread} threads, "
             f"serving {self.resolve_name('collect')} and {self.resolve_name('evaluate')}")
 
     # -- callbacks ---------------------------------------------------------------------------------
@@ -284,7 +289,7 @@ class SimNode(ros.Node):
         self.goal_pub.publish(goal)
 
     def destroy_node(self) -> None:
-        """Stop the rollout thread pool, then the node."""
+        """Stop the shards' threads and rollout pools, then the node."""
         if self.env is not None:
             self.env.close()
         super().destroy_node()

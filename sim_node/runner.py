@@ -3,19 +3,23 @@
 `collect` gathers a time-major batch for the learner (interfaces/msg/ExperienceBatch.msg field for
 field) and the outcomes of the episodes that finished (EpisodeOutcomes.msg); `evaluate` runs a fixed
 number of episodes per goal and returns each goal's success rate. Each episode's goal is drawn
-uniformly from the goal set given; finished copies restart at once with a new goal.
+uniformly from the goal set given; finished copies restart at once with a new goal. On a ShardedEnv
+each shard runs the same loop in its own thread with its own random streams, and the pieces are
+joined (samples depend on the request's seed and the number of shards).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import NamedTuple, TypeVar
 
 import numpy as np
 
 from learner_node.policy import GaussianActor, NumpyActor
-from sim_node.batched_env import BatchedEnv
+from sim_node.batched_env import BatchedEnv, ShardedEnv
+
+Result = TypeVar("Result")
 
 
 class Experience(NamedTuple):
@@ -51,7 +55,7 @@ class Outcomes(NamedTuple):
     lengths: np.ndarray  # (episodes,) uint32
 
 
-def check_goals(env: BatchedEnv, goals: np.ndarray) -> np.ndarray:
+def check_goals(env: BatchedEnv | ShardedEnv, goals: np.ndarray) -> np.ndarray:
     """Goals as a (G, goal_dim) float64 array; raises ValueError for an empty or misshapen set."""
     goals = np.asarray(goals, dtype=np.float64)
     if goals.ndim != 2 or goals.shape[1] != env.task.goal_dim or len(goals) == 0:
@@ -59,26 +63,48 @@ def check_goals(env: BatchedEnv, goals: np.ndarray) -> np.ndarray:
     return goals
 
 
-def collect(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, num_samples: int, seed: int,
+def each_shard(env: BatchedEnv | ShardedEnv, work: Callable[[int, BatchedEnv], Result]) -> list[Result]:
+    """work(i, shard) for every shard of a ShardedEnv, side by side; a BatchedEnv is one shard."""
+    return env.map(work) if isinstance(env, ShardedEnv) else [work(0, env)]
+
+
+def shard_streams(seed: int, shard: int) -> tuple[np.random.Generator, np.random.Generator]:
+    """A shard's goal/queue stream and its policy-noise stream for a request's seed."""
+    return np.random.default_rng([int(seed), 0, shard]), np.random.default_rng([int(seed), 1, shard])
+
+
+def collect(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarray, num_samples: int, seed: int,
             reset: bool = True, on_step: Callable[[BatchedEnv], None] | None = None,
             ) -> tuple[Experience, Outcomes]:
     """Act with `actor` on all copies for ceil(num_samples / num_envs) steps.
 
     With reset=True (or a never-reset env) every copy starts a new episode first; with reset=False the
-    copies' current episodes go on (their goals came from an earlier call). `on_step(env)` runs after
-    every step, before finished copies restart (the node publishes the watched env's pose there).
-    Returns the experience and the outcomes of the episodes that finished during this call.
+    copies' current episodes go on (their goals came from an earlier call). `on_step(shard)` runs after
+    every step of the first shard (which holds copy 0), before its finished copies restart (the node
+    publishes the watched env's pose there). Returns the experience, rows time-major over all copies,
+    and the outcomes of the episodes that finished during this call.
     """
     goals = check_goals(env, goals)
     if num_samples < 1:
         raise ValueError(f"num_samples must be >= 1, got {num_samples}")
-    task, num_envs = env.task, env.num_envs
-    num_steps = math.ceil(num_samples / num_envs)
-    rows = num_steps * num_envs
-    rng = np.random.default_rng(seed)
-    action_rng = np.random.default_rng([int(seed), 1])  # the policy's noise, apart from the goal draws
+    num_steps = math.ceil(num_samples / env.num_envs)
     policy = NumpyActor(actor)
 
+    def run(index: int, shard: BatchedEnv) -> tuple[Experience, Outcomes]:
+        goal_rng, action_rng = shard_streams(seed, index)
+        return collect_shard(shard, policy, goals, num_steps, goal_rng, action_rng, reset,
+                             on_step if index == 0 else None)
+
+    parts = each_shard(env, run)
+    return parts[0] if len(parts) == 1 else merge_shards(parts)
+
+
+def collect_shard(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, num_steps: int,
+                  rng: np.random.Generator, action_rng: np.random.Generator, reset: bool,
+                  on_step: Callable[[BatchedEnv], None] | None) -> tuple[Experience, Outcomes]:
+    """`collect` on one BatchedEnv for num_steps steps, goals drawn from `rng`, actions from `action_rng`."""
+    task, num_envs = env.task, env.num_envs
+    rows = num_steps * num_envs
     observations = np.empty((rows, task.obs_dim), dtype=np.float32)
     actions = np.empty((rows, task.act_dim), dtype=np.float32)
     log_probs = np.empty(rows, dtype=np.float32)
@@ -138,27 +164,70 @@ def collect(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, num_sample
     return experience, outcomes
 
 
-def evaluate(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, rollouts_per_goal: int, seed: int,
-             deterministic: bool = False, on_step: Callable[[BatchedEnv], None] | None = None,
+def merge_shards(parts: list[tuple[Experience, Outcomes]]) -> tuple[Experience, Outcomes]:
+    """The shards' experience as one time-major batch (shard 0's copies first in each step), outcomes joined."""
+    experiences = [experience for experience, _ in parts]
+    first, num_steps = experiences[0], experiences[0].num_steps
+    widths = [experience.num_envs for experience in experiences]
+    num_envs = sum(widths)
+
+    def interleave(name: str) -> np.ndarray:
+        pieces = [getattr(e, name).reshape(num_steps, e.num_envs, -1) for e in experiences]
+        return np.concatenate(pieces, axis=1).reshape(num_steps * num_envs, *getattr(first, name).shape[1:])
+
+    # Row t * width + b of a shard becomes row t * num_envs + offset + b of the whole batch.
+    offsets = np.cumsum([0] + widths[:-1])
+    rows = np.concatenate([(e.bootstrap_rows // e.num_envs) * num_envs + offset + e.bootstrap_rows % e.num_envs
+                           for e, offset in zip(experiences, offsets)])
+    order = np.argsort(rows, kind="stable")
+    experience = first._replace(
+        num_envs=num_envs,
+        **{name: interleave(name) for name in ("observations", "actions", "log_probs", "rewards", "terminated",
+                                                "truncated", "achieved_goals")},
+        bootstrap_rows=rows[order].astype(np.uint32),
+        bootstrap_observations=np.concatenate([e.bootstrap_observations for e in experiences])[order],
+    )
+    outcomes = [outcome for _, outcome in parts]
+    joined = outcomes[0]._replace(**{name: np.concatenate([getattr(o, name) for o in outcomes])
+                                     for name in ("goals", "success", "lengths")})
+    return experience, joined
+
+
+def evaluate(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarray, rollouts_per_goal: int,
+             seed: int, deterministic: bool = False, on_step: Callable[[BatchedEnv], None] | None = None,
              ) -> np.ndarray:
     """Mean success per goal, (G,) float32, over rollouts_per_goal fresh episodes each.
 
-    The G * rollouts_per_goal episodes are queued over the copies; a copy that finishes takes the next
-    queued episode, and copies left without one keep stepping idle until the last episode ends. The
-    policy samples its actions unless deterministic=True (then it acts with its mean). `on_step(env)`
-    runs after every step, as in `collect`.
+    The G * rollouts_per_goal episodes are shuffled into one queue, dealt round-robin to the shards;
+    within a shard a copy that finishes takes the next queued episode, and copies left without one
+    keep stepping idle until the shard's last episode ends. The policy samples its actions unless
+    deterministic=True (then it acts with its mean). `on_step(shard)` runs as in `collect`.
     """
     goals = check_goals(env, goals)
     if rollouts_per_goal < 1:
         raise ValueError(f"rollouts_per_goal must be >= 1, got {rollouts_per_goal}")
-    num_envs = env.num_envs
     # Episode e is conditioned on goal episode_goal[e]; shuffled so no goal waits for the tail.
-    rng = np.random.default_rng(seed)
-    episode_goal = rng.permutation(np.repeat(np.arange(len(goals)), rollouts_per_goal))
-    action_rng = np.random.default_rng([int(seed), 1])  # the policy's noise, apart from the queue
+    episode_goal = np.random.default_rng(seed).permutation(np.repeat(np.arange(len(goals)), rollouts_per_goal))
     policy = NumpyActor(actor)
-    successes = np.zeros(len(goals), dtype=np.int64)
+    num_shards = len(env.shards) if isinstance(env, ShardedEnv) else 1
 
+    def run(index: int, shard: BatchedEnv) -> np.ndarray:
+        _, action_rng = shard_streams(seed, index)
+        return evaluate_queue(shard, policy, goals, episode_goal[index::num_shards], action_rng, deterministic,
+                              on_step if index == 0 else None)
+
+    successes = np.sum(each_shard(env, run), axis=0)
+    return (successes / rollouts_per_goal).astype(np.float32)
+
+
+def evaluate_queue(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, episode_goal: np.ndarray,
+                   action_rng: np.random.Generator, deterministic: bool,
+                   on_step: Callable[[BatchedEnv], None] | None) -> np.ndarray:
+    """Successes per goal, (G,) int64, of the queued episodes (episode e chases goals[episode_goal[e]])."""
+    num_envs = env.num_envs
+    successes = np.zeros(len(goals), dtype=np.int64)
+    if len(episode_goal) == 0:
+        return successes
     # episode_of_env[b]: the episode copy b runs, -1 when idle (idle copies chase goal 0).
     episode_of_env = np.full(num_envs, -1, dtype=np.int64)
     first = min(num_envs, len(episode_goal))
@@ -184,7 +253,7 @@ def evaluate(env: BatchedEnv, actor: GaussianActor, goals: np.ndarray, rollouts_
         next_episode = min(next_episode + len(done_envs), len(episode_goal))
         episode_of_env[done_envs] = new_episodes
         obs = env.reset(goals[np.where(new_episodes >= 0, episode_goal[new_episodes], 0)], mask=done)
-    return (successes / rollouts_per_goal).astype(np.float32)
+    return successes
 
 
 def concat(parts: list[np.ndarray], empty_shape: tuple[int, ...], dtype: type) -> np.ndarray:

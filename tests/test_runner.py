@@ -4,15 +4,21 @@ import numpy as np
 import pytest
 import torch
 
-from learner_node.policy import GaussianActor
-from sim_node.batched_env import BatchedEnv
-from sim_node.runner import collect, evaluate
+from learner_node.policy import GaussianActor, NumpyActor
+from sim_node.batched_env import BatchedEnv, ShardedEnv
+from sim_node.runner import collect, collect_shard, evaluate, shard_streams
 from sim_node.tasks import make_task
 
+# Every behaviour test runs on one BatchedEnv and on a ShardedEnv of three shards (what the node runs).
+SHARDS = pytest.mark.parametrize("shards", [None, 3], ids=["batched", "3 shards"])
 
-def point_mass_setup(num_envs=6, horizon=12, seed=0):
+
+def point_mass_setup(num_envs=6, horizon=12, seed=0, shards=None, nthread=1):
     task = make_task("point_mass_multipath")
-    env = BatchedEnv(task, num_envs, nthread=1, seed=seed, horizon=horizon)
+    if shards is None:
+        env = BatchedEnv(task, num_envs, nthread=nthread, seed=seed, horizon=horizon)
+    else:
+        env = ShardedEnv(task, num_envs, nthread=nthread, seed=seed, horizon=horizon, shards=shards)
     torch.manual_seed(seed)
     actor = GaussianActor(task.obs_dim, task.act_dim)
     return task, env, actor
@@ -23,8 +29,9 @@ def goal_set(task):
     return np.array([task.start, (3.25, 3.25), (-3.25, -3.25), (0.1, -0.1)])
 
 
-def test_experience_shapes_and_rows():
-    task, env, actor = point_mass_setup()
+@SHARDS
+def test_experience_shapes_and_rows(shards):
+    task, env, actor = point_mass_setup(shards=shards)
     experience, outcomes = collect(env, actor, goal_set(task), num_samples=100, seed=1)
     rows = 17 * 6  # ceil(100 / 6) steps of 6 copies
     assert (experience.num_steps, experience.num_envs) == (17, 6)
@@ -43,8 +50,9 @@ def test_experience_shapes_and_rows():
     np.testing.assert_allclose(experience.log_probs, expected.detach().numpy(), rtol=1e-5, atol=1e-5)
 
 
-def test_goals_come_from_the_set_and_successes_agree_with_rewards():
-    task, env, actor = point_mass_setup()
+@SHARDS
+def test_goals_come_from_the_set_and_successes_agree_with_rewards(shards):
+    task, env, actor = point_mass_setup(shards=shards)
     goals = goal_set(task)
     experience, outcomes = collect(env, actor, goals, num_samples=6 * 40, seed=2)
     obs_goals = experience.observations[:, -2:]
@@ -64,8 +72,9 @@ def test_goals_come_from_the_set_and_successes_agree_with_rewards():
     assert outcomes.success[near].all() and not outcomes.success[~near].any()
 
 
-def test_rows_chain_within_episodes_and_bootstrap_rows():
-    task, env, actor = point_mass_setup(num_envs=5, horizon=9)
+@SHARDS
+def test_rows_chain_within_episodes_and_bootstrap_rows(shards):
+    task, env, actor = point_mass_setup(num_envs=5, horizon=9, shards=shards)
     experience, _ = collect(env, actor, goal_set(task), num_samples=5 * 25, seed=3)
     B, T = experience.num_envs, experience.num_steps
     done = (experience.terminated | experience.truncated).astype(bool)
@@ -87,10 +96,11 @@ def test_rows_chain_within_episodes_and_bootstrap_rows():
                                   experience.observations[experience.bootstrap_rows, -2:])
 
 
-def test_collect_is_deterministic_and_can_continue_episodes():
-    task, env, actor = point_mass_setup(seed=4)
+@SHARDS
+def test_collect_is_deterministic_and_can_continue_episodes(shards):
+    task, env, actor = point_mass_setup(seed=4, shards=shards)
     first, first_out = collect(env, actor, goal_set(task), 60, seed=7)
-    task, env2, actor2 = point_mass_setup(seed=4)
+    task, env2, actor2 = point_mass_setup(seed=4, shards=shards)
     again, again_out = collect(env2, actor2, goal_set(task), 60, seed=7)
     for a, b in zip(first + first_out, again + again_out):
         np.testing.assert_array_equal(a, b)
@@ -100,8 +110,9 @@ def test_collect_is_deterministic_and_can_continue_episodes():
     assert ((env.steps == steps_before + 1) | (env.steps == 0)).all()
 
 
-def test_evaluate_success_per_goal():
-    task, env, actor = point_mass_setup(num_envs=4, horizon=10)
+@SHARDS
+def test_evaluate_success_per_goal(shards):
+    task, env, actor = point_mass_setup(num_envs=4, horizon=10, shards=shards)
     goals = np.array([task.start, (3.25, 3.25), (0.05, 0.05)])
     success = evaluate(env, actor, goals, rollouts_per_goal=3, seed=0)
     assert success.shape == (3,) and success.dtype == np.float32
@@ -117,3 +128,50 @@ def test_bad_arguments_raise():
         collect(env, actor, goal_set(task), 0, seed=0)
     with pytest.raises(ValueError, match="rollouts_per_goal"):
         evaluate(env, actor, goal_set(task), 0, seed=0)
+
+
+def test_sharded_collect_is_the_shards_own_collects_side_by_side():
+    task, env, actor = point_mass_setup(num_envs=7, horizon=9, seed=5, shards=3)
+    experience, outcomes = collect(env, actor, goal_set(task), num_samples=7 * 20, seed=11)
+    widths = [shard.num_envs for shard in env.shards]
+    assert widths == [2, 2, 3] and experience.num_envs == 7
+    policy, offset = NumpyActor(actor), 0
+    expected_bootstrap, expected_episodes = [], 0
+    for index, width in enumerate(widths):
+        alone = BatchedEnv(task, width, nthread=1, seed=[5, index], horizon=9)
+        part, part_outcomes = collect_shard(alone, policy, goal_set(task), 20, *shard_streams(11, index),
+                                            reset=True, on_step=None)
+        columns = (np.arange(20)[:, None] * 7 + offset + np.arange(width)).reshape(-1)
+        for name in ("observations", "actions", "log_probs", "rewards", "terminated", "truncated",
+                     "achieved_goals"):
+            np.testing.assert_array_equal(getattr(experience, name)[columns], getattr(part, name))
+        expected_bootstrap.append(columns[part.bootstrap_rows])
+        expected_episodes += len(part_outcomes.success)
+        offset += width
+    np.testing.assert_array_equal(experience.bootstrap_rows, np.sort(np.concatenate(expected_bootstrap)))
+    assert len(outcomes.success) == expected_episodes
+
+
+def test_sharded_samples_do_not_depend_on_the_threads():
+    # nthread=1: every shard without a pool; nthread=4: two shards with a pool of two threads each.
+    results = []
+    for nthread in (1, 4):
+        task, env, actor = point_mass_setup(num_envs=8, horizon=15, seed=6, shards=2, nthread=nthread)
+        experience, outcomes = collect(env, actor, goal_set(task), num_samples=8 * 30, seed=3)
+        success = evaluate(env, actor, goal_set(task), rollouts_per_goal=5, seed=4)
+        results.append((experience, outcomes, success))
+        env.close()
+    (a, a_out, a_success), (b, b_out, b_success) = results
+    for x, y in zip(a + a_out, b + b_out):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(a_success, b_success)
+
+
+def test_sharded_evaluate_runs_every_queued_episode_once():
+    # A goal at the start is reached at once, the far corner never: the rates are exact for any split.
+    task, env, actor = point_mass_setup(num_envs=5, horizon=6, seed=7, shards=4)
+    goals = np.array([task.start, (3.25, 3.25)] * 3)
+    success = evaluate(env, actor, goals, rollouts_per_goal=7, seed=2)
+    np.testing.assert_array_equal(success, [1.0, 0.0] * 3)
+    with pytest.raises(ValueError, match="shards must be"):
+        ShardedEnv(task, 4, shards=0)

@@ -165,17 +165,20 @@ def test_default_names_and_parameters(ros_env):
     try:
         assert node.resolve_name("evaluate") == "/sim_1/evaluate"
         assert node.env.num_envs == 50
+        assert [shard.num_envs for shard in node.env.shards] == [25, 25]  # shards: 2 by default
     finally:
         node.destroy_node()
     with pytest.raises(ros.ParameterError, match="unknown env"):
         SimNode(parameter_overrides={"env": "cartpole"})
+    with pytest.raises(ros.ParameterError, match="shards.*1..256"):
+        SimNode(parameter_overrides={"shards": 0})
 
 
 def test_help_lists_every_parameter(capsys):
     with pytest.raises(SystemExit):
         build_parser().parse_args(["--help"])
     text = capsys.readouterr().out
-    for name in ("--env", "--num-envs", "--nthread", "--seed", "--pose-rate", "--horizon"):
+    for name in ("--env", "--num-envs", "--nthread", "--shards", "--seed", "--pose-rate", "--horizon"):
         assert name in text
     assert "point_mass_multipath" in text
 

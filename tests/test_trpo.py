@@ -6,19 +6,21 @@ import torch
 from torch.func import functional_call
 
 from learner_node.batch import ExperienceBatch, as_experience_batch, stack_envs
+from learner_node.mlp_grads import squared_error_grads
 from learner_node.policy import GaussianActor, NumpyActor, ValueFunction
 from learner_node.trpo import (
+    RolloutSamples,
     TRPOConfig,
     compute_samples,
     conjugate_gradient,
     fisher_vector_product,
+    fit_value,
     flat_grad,
     flat_params,
     gae,
     line_search,
     make_critic_optimizer,
     set_flat_params,
-    squared_error_gradients,
     tanh_mlp_linears,
     trpo_update,
 )
@@ -239,11 +241,47 @@ def test_value_gradients_by_hand_equal_autograd():
     obs, targets = torch.randn(33, 5), torch.randn(33)
     loss = ((critic(obs) - targets) ** 2).mean()
     expected = torch.autograd.grad(loss, list(critic.parameters()))
-    for param in critic.parameters():
-        param.grad = torch.full_like(param, 99.0)  # stale values must be overwritten, not added to
-    squared_error_gradients(tanh_mlp_linears(critic.net, "critic"), obs, targets)
-    for param, grad in zip(critic.parameters(), expected):
-        torch.testing.assert_close(param.grad, grad, atol=1e-6, rtol=1e-5)
+    linears = tanh_mlp_linears(critic.net, "critic")
+    with torch.no_grad():
+        got = squared_error_grads([layer.weight for layer in linears], [layer.bias for layer in linears], obs, targets)
+    for grad, want in zip(got, expected):
+        torch.testing.assert_close(grad, want, atol=1e-6, rtol=1e-5)
+
+
+def test_scripted_value_fit_is_adam_step_by_step_bit_for_bit():
+    # The reference: each minibatch's gradients into .grad, then torch's own fused Adam step.
+    torch.manual_seed(4)
+    critic = ValueFunction(obs_dim=6, hidden_sizes=(16, 8))
+    obs, returns = torch.randn(700, 6), torch.randn(700)
+    zeros = torch.zeros(700)
+    samples = RolloutSamples(obs, zeros, zeros, zeros, returns, zeros, zeros)
+    config = TRPOConfig(value_epochs=3, value_minibatch=128)  # 700 = 5 x 128 + 60: a short last minibatch
+    reference = ValueFunction(obs_dim=6, hidden_sizes=(16, 8))
+    reference.load_state_dict(critic.state_dict())
+    optimizer, reference_optimizer = make_critic_optimizer(critic, config), make_critic_optimizer(reference, config)
+    generator, reference_generator = torch.Generator().manual_seed(9), torch.Generator().manual_seed(9)
+    linears = tanh_mlp_linears(reference.net, "critic")
+    for _ in range(2):  # the second fit starts from the Adam state the first left
+        fit_value(critic, optimizer, samples, config, generator)
+        for _ in range(config.value_epochs):
+            order = torch.randperm(700, generator=reference_generator)
+            for start in range(0, 700, 128):
+                rows = order[start:start + 128]
+                with torch.no_grad():
+                    grads = squared_error_grads([layer.weight for layer in linears],
+                                                [layer.bias for layer in linears], obs[rows], returns[rows])
+                for param, grad in zip(reference.parameters(), grads):
+                    param.grad = grad
+                reference_optimizer.step()
+    for got, want in zip(critic.state_dict().values(), reference.state_dict().values()):
+        assert torch.equal(got, want)
+    got_state, want_state = optimizer.state_dict()["state"], reference_optimizer.state_dict()["state"]
+    assert got_state.keys() == want_state.keys() and float(got_state[0]["step"]) == 2 * 3 * 6
+    for index in got_state:
+        for name in ("step", "exp_avg", "exp_avg_sq"):
+            assert torch.equal(got_state[index][name], want_state[index][name])
+    with pytest.raises(TypeError, match="fused"):
+        fit_value(critic, torch.optim.SGD(critic.parameters(), lr=0.1), samples, config)
 
 
 def test_hand_differentiated_parts_refuse_other_networks():
