@@ -162,15 +162,16 @@ class BatchedEnv:
 
 
 class ShardedEnv:
-    """`num_envs` copies of `task` as `shards` BatchedEnvs of near-equal size, each stepped by its own thread.
+    """`num_envs` copies of `task` as `shards` BatchedEnvs of near-equal size, stepped side by side.
 
     Why: a `rollout` call through MuJoCo's pool costs about 0.1 ms (a third of a 50-copy point-mass
-    step), and the Python between calls leaves the pool idle. Shards in their own threads (`rollout`
-    releases the GIL) overlap one shard's Python with another's physics: 1.5x the point mass's collect,
-    1.08x the ant's on 2 cores (bench/sim_throughput.py). Each shard has its own random stream (shard i
-    is seeded with [seed, i]), so the samples depend on the number of shards, never on `nthread`:
-    a shard runs without a pool (in its thread) unless nthread / shards gives it 2 or more threads.
-    `runner.collect` and `runner.evaluate` take either class.
+    step), and the Python between calls leaves the pool idle. Shards whose loops run in their own
+    threads (`rollout` releases the GIL) overlap one shard's Python with another's physics: 1.5x the
+    point mass's collect, 1.08x the ant's on 2 cores (bench/sim_throughput.py). The shards' loops are
+    spread over min(shards, nthread) threads (with one thread they run one after another), and a
+    shard gets a pool of nthread / shards threads when that is 2 or more. Each shard has its own
+    random stream (shard i is seeded with [seed, i]), so the samples depend on the number of shards,
+    never on `nthread`. `runner.collect` and `runner.evaluate` take either class.
     """
 
     def __init__(self, task: Task, num_envs: int, nthread: int | None = None, seed: int = 0,
@@ -180,14 +181,15 @@ class ShardedEnv:
         if shards < 1:
             raise ValueError(f"shards must be >= 1, got {shards}")
         count = min(int(shards), num_envs)
-        self.nthread = available_cores() if nthread is None else int(nthread)
+        self.nthread = available_cores() if nthread is None else max(1, int(nthread))
         shard_threads = self.nthread // count if self.nthread // count > 1 else 0
         bounds = [num_envs * i // count for i in range(count + 1)]
         self.shards = [BatchedEnv(task, high - low, nthread=shard_threads, seed=[int(seed), i], horizon=horizon)
                        for i, (low, high) in enumerate(zip(bounds[:-1], bounds[1:]))]
         self.task, self.num_envs = task, num_envs
         self.horizon, self.model = self.shards[0].horizon, self.shards[0].model
-        self.executor = ThreadPoolExecutor(count - 1, thread_name_prefix="shard") if count > 1 else None
+        self.workers = min(count, self.nthread)  # threads running shard loops, the caller's included
+        self.executor = ThreadPoolExecutor(self.workers - 1, thread_name_prefix="shard") if self.workers > 1 else None
 
     @property
     def steps(self) -> np.ndarray:
@@ -200,17 +202,23 @@ class ShardedEnv:
         return np.concatenate([shard.goals for shard in self.shards])
 
     def map(self, work: Callable[[int, BatchedEnv], Result]) -> list[Result]:
-        """[work(i, shard i) for every shard], run side by side; shard 0 runs in the calling thread."""
-        futures = [self.executor.submit(work, i, shard) for i, shard in enumerate(self.shards[1:], 1)
-                   ] if self.executor is not None else []
+        """[work(i, shard i) for every shard]: thread w runs shards w, w + workers, ... in turn (w = 0: the caller)."""
+        def run_group(first: int) -> list[Result]:
+            return [work(i, self.shards[i]) for i in range(first, len(self.shards), self.workers)]
+
+        futures = [self.executor.submit(run_group, w) for w in range(1, self.workers)] if self.executor else []
         try:
-            first = work(0, self.shards[0])
-        finally:  # the other shards must stop touching their envs before an error leaves here
-            others = [future.exception() for future in futures]
-        for error in others:
+            groups = [run_group(0)]
+        finally:  # the other threads must stop touching their shards before an error leaves here
+            errors = [future.exception() for future in futures]
+        for error in errors:
             if error is not None:
                 raise error
-        return [first] + [future.result() for future in futures]
+        groups += [future.result() for future in futures]
+        results: list[Result] = [None] * len(self.shards)  # type: ignore[list-item]
+        for w, group in enumerate(groups):
+            results[w::self.workers] = group
+        return results
 
     def close(self) -> None:
         """Stop the shards' threads and pools."""

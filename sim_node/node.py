@@ -49,8 +49,9 @@ class SimParameters:
     num_envs: int = parameter(0, "environments stepped together; 0: samples_per_update / horizon of the env "
                               "(50 point mass, 200 ant), so one collect spans a whole episode",
                            lambda v: 0 <= v <= 65536 or "must be in 0..65536")
-    nthread: int = parameter(0, "MuJoCo threads in all; 0: every core this process may use. Each shard steps "
-                              "in its own thread, with a pool of nthread / shards threads when that is 2 or more",
+    nthread: int = parameter(0, "threads stepping the envs in all; 0: every core this process may use. The "
+                              "shards run on min(shards, nthread) threads, each shard with a pool of "
+                              "nthread / shards threads when that is 2 or more",
                           lambda v: 0 <= v <= 1024 or "must be in 0..1024")
     shards: int = parameter(DEFAULT_SHARDS, "groups of envs stepped side by side in their own threads, each with "
                                             "its own random stream: the samples depend on it, not on nthread",

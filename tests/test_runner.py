@@ -152,19 +152,22 @@ def test_sharded_collect_is_the_shards_own_collects_side_by_side():
     assert len(outcomes.success) == expected_episodes
 
 
-def test_sharded_samples_do_not_depend_on_the_threads():
-    # nthread=1: every shard without a pool; nthread=4: two shards with a pool of two threads each.
+@pytest.mark.parametrize("shards", [2, 3])
+def test_sharded_samples_do_not_depend_on_the_threads(shards):
+    # nthread 1: the shards one after another; 2: two threads; 6: a pool of 2 or 3 threads per shard.
     results = []
-    for nthread in (1, 4):
-        task, env, actor = point_mass_setup(num_envs=8, horizon=15, seed=6, shards=2, nthread=nthread)
+    for nthread in (1, 2, 6):
+        task, env, actor = point_mass_setup(num_envs=8, horizon=15, seed=6, shards=shards, nthread=nthread)
+        assert env.workers == min(shards, nthread)
         experience, outcomes = collect(env, actor, goal_set(task), num_samples=8 * 30, seed=3)
         success = evaluate(env, actor, goal_set(task), rollouts_per_goal=5, seed=4)
         results.append((experience, outcomes, success))
         env.close()
-    (a, a_out, a_success), (b, b_out, b_success) = results
-    for x, y in zip(a + a_out, b + b_out):
-        np.testing.assert_array_equal(x, y)
-    np.testing.assert_array_equal(a_success, b_success)
+    (a, a_out, a_success), *others = results
+    for b, b_out, b_success in others:
+        for x, y in zip(a + a_out, b + b_out):
+            np.testing.assert_array_equal(x, y)
+        np.testing.assert_array_equal(a_success, b_success)
 
 
 def test_sharded_evaluate_runs_every_queued_episode_once():
