@@ -193,12 +193,12 @@ class ShardedEnv:
 
     @property
     def steps(self) -> np.ndarray:
-        """(B,) control steps of each copy's running episode (a copy, shard by shard)."""
+        """(B,) control steps of each copy's running episode, shard after shard (a new array)."""
         return np.concatenate([shard.steps for shard in self.shards])
 
     @property
     def goals(self) -> np.ndarray:
-        """(B, goal_dim) each copy's goal (a copy, shard by shard)."""
+        """(B, goal_dim) each copy's goal, shard after shard (a new array)."""
         return np.concatenate([shard.goals for shard in self.shards])
 
     def map(self, work: Callable[[int, BatchedEnv], Result]) -> list[Result]:

@@ -4,8 +4,8 @@
 field) and the outcomes of the episodes that finished (EpisodeOutcomes.msg); `evaluate` runs a fixed
 number of episodes per goal and returns each goal's success rate. Each episode's goal is drawn
 uniformly from the goal set given; finished copies restart at once with a new goal. On a ShardedEnv
-each shard runs the same loop in its own thread with its own random streams, and the pieces are
-joined (samples depend on the request's seed and the number of shards).
+each shard runs the same loop with its own random streams, side by side on the env's threads, and
+the pieces are joined (samples depend on the request's seed and the number of shards).
 """
 
 from __future__ import annotations
