@@ -22,6 +22,7 @@ from typing import TypeVar
 import mujoco
 import mujoco.rollout
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from learner_node.policy import available_cores
 from sim_node.tasks import Task, reward
@@ -29,6 +30,16 @@ from sim_node.tasks import Task, reward
 FULL_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
 DEFAULT_SHARDS = 2
 Result = TypeVar("Result")
+
+
+def single_threaded_numpy_blas() -> None:
+    """Limit numpy's BLAS (OpenBLAS) to one thread for the whole process.
+
+    Why: the policy's small matmuls between rollout calls woke OpenBLAS's worker threads, which spin
+    beside MuJoCo's and the shards' threads: with one thread the point mass's collect ran 1.26x
+    (50 copies in 2 shards) to 1.6x (1,024 copies) faster on 2 cores. torch has its own threads.
+    """
+    threadpool_limits(limits=1, user_api="blas")
 
 
 class BatchedEnv:
@@ -43,6 +54,7 @@ class BatchedEnv:
                  horizon: int | None = None):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        single_threaded_numpy_blas()
         self.task = task
         self.num_envs = num_envs
         self.horizon = task.horizon if horizon is None else int(horizon)

@@ -5,6 +5,7 @@ import math
 import mujoco
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_info
 
 from sim_node.batched_env import FULL_STATE, BatchedEnv
 from sim_node.tasks import TASKS, make_task, reward
@@ -217,3 +218,11 @@ def test_ant_touches_maze_walls():
     names = {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, int(g))
              for c in data.contact[: data.ncon] for g in (c.geom1, c.geom2)}
     assert any(name.startswith("wall_") for name in names), names
+
+
+def test_an_env_limits_numpy_blas_to_one_thread():
+    # OpenBLAS's spinning workers slowed the policy's matmuls beside MuJoCo's threads.
+    env = BatchedEnv(make_task("point_mass_multipath"), 2, nthread=1, seed=0)
+    env.close()
+    blas = [info for info in threadpool_info() if info["user_api"] == "blas"]
+    assert blas and all(info["num_threads"] == 1 for info in blas)
