@@ -47,7 +47,7 @@ class TrainOptions:
     coverage_every: int = 5
     coverage_rollouts: int = 3
     sim_nodes: int = 1
-    threads: int = 0  # CPU threads of each sim's MuJoCo pool and of the learner's policy step; 0: every core
+    threads: int = 0  # CPU threads of each sim (its env shards) and of the learner's policy step; 0: every core
 
     def check(self) -> TrainOptions:
         """Raise TrainError naming the first bad value."""

@@ -3,10 +3,11 @@
 A network is given as its Linear layers' weights and biases (weights[i] is (out, in)); the hidden
 layers are tanh. `trpo.py` builds the Fisher-vector product and the value fit on these functions.
 
-`fit_epochs` runs a whole value fit (every minibatch's gradients and torch's fused Adam kernel) in
-one TorchScript call, which holds no GIL: the learner fits while the sims collect in the same
-process (`goid train`), and eager torch's GIL hand-off at each of its ~2,500 small ops per fit made
-the fit 3x slower beside the sims' threads and slowed them too. No `from __future__ import
+`fit_epochs`, compiled by TorchScript (`scripted_fit_epochs`), runs a whole value fit (every
+minibatch's gradients and torch's fused Adam kernel) in one call that holds no GIL: the learner
+fits while the sims collect in the same process (`goid train`), and eager torch's GIL hand-off at
+each of its ~2,500 small ops per fit made the fit 3x slower beside the sims' threads and slowed
+them too. No `from __future__ import
 annotations` here: TorchScript reads these annotations.
 """
 
@@ -44,7 +45,7 @@ def squared_error_grads(weights: list[Tensor], biases: list[Tensor], obs: Tensor
     return mlp_backward(weights, inputs, (values - targets.unsqueeze(1)) * (2.0 / targets.shape[0]))
 
 
-def fit_epochs_eager(weights: list[Tensor], biases: list[Tensor], exp_avgs: list[Tensor],
+def fit_epochs(weights: list[Tensor], biases: list[Tensor], exp_avgs: list[Tensor],
                      exp_avg_sqs: list[Tensor], steps: list[Tensor], obs: Tensor, targets: Tensor,
                      orders: list[Tensor], minibatch: int, lr: float, beta1: float, beta2: float,
                      eps: float) -> None:
@@ -72,8 +73,8 @@ def fit_epochs_eager(weights: list[Tensor], biases: list[Tensor], exp_avgs: list
 
 @functools.cache
 def scripted_fit_epochs() -> Callable[..., None]:
-    """`fit_epochs_eager` compiled by TorchScript (once per process, on first use)."""
+    """`fit_epochs` compiled by TorchScript (once per process, on first use)."""
     with warnings.catch_warnings():
         # TorchScript is deprecated in torch 2.x but present in the pinned 2.13, and runs this loop without the GIL.
         warnings.filterwarnings("ignore", message=".*torch.jit.script.*", category=DeprecationWarning)
-        return torch.jit.script(fit_epochs_eager)
+        return torch.jit.script(fit_epochs)

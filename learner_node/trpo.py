@@ -409,7 +409,7 @@ def fit_value(critic: ValueFunction, critic_optimizer: torch.optim.Optimizer, sa
 
     Each epoch shuffles once and takes contiguous minibatches of the shuffled copy. The optimiser must
     be `make_critic_optimizer`'s fused Adam: the whole fit runs as one TorchScript call
-    (`mlp_grads.fit_epochs_eager`, its gradients written out for the tanh MLP) on the optimiser's own
+    (`mlp_grads.fit_epochs`, its gradients written out for the tanh MLP) on the optimiser's own
     state, the same numbers as `.grad` + `optimizer.step()` (tests/test_trpo.py compares them bit for
     bit) without holding the GIL. Returns train/value_loss (after) and train/value_loss_before.
     """

@@ -166,6 +166,15 @@ class BatchedEnv:
         self.last_obs = self.observations()
         return self.last_obs, rewards, terminated, truncated, achieved
 
+    @property
+    def shards(self) -> list[BatchedEnv]:
+        """[self]: one BatchedEnv is one shard, so `runner` treats it like a ShardedEnv."""
+        return [self]
+
+    def map(self, work: Callable[[int, BatchedEnv], Result]) -> list[Result]:
+        """[work(0, self)], as ShardedEnv.map for a single shard."""
+        return [work(0, self)]
+
     def close(self) -> None:
         """Stop the thread pool."""
         if self.pool is not None:
@@ -183,7 +192,8 @@ class ShardedEnv:
     spread over min(shards, nthread) threads (with one thread they run one after another), and a
     shard gets a pool of nthread / shards threads when that is 2 or more. Each shard has its own
     random stream (shard i is seeded with [seed, i]), so the samples depend on the number of shards,
-    never on `nthread`. `runner.collect` and `runner.evaluate` take either class.
+    never on `nthread`. `runner.collect` and `runner.evaluate` take either class (both have
+    `shards` and `map`).
     """
 
     def __init__(self, task: Task, num_envs: int, nthread: int | None = None, seed: int = 0,
@@ -207,11 +217,6 @@ class ShardedEnv:
     def steps(self) -> np.ndarray:
         """(B,) control steps of each copy's running episode, shard after shard (a new array)."""
         return np.concatenate([shard.steps for shard in self.shards])
-
-    @property
-    def goals(self) -> np.ndarray:
-        """(B, goal_dim) each copy's goal, shard after shard (a new array)."""
-        return np.concatenate([shard.goals for shard in self.shards])
 
     def map(self, work: Callable[[int, BatchedEnv], Result]) -> list[Result]:
         """[work(i, shard i) for every shard]: thread w runs shards w, w + workers, ... in turn (w = 0: the caller)."""

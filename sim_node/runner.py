@@ -12,14 +12,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import NamedTuple, TypeVar
+from typing import NamedTuple
 
 import numpy as np
 
 from learner_node.policy import GaussianActor, NumpyActor
 from sim_node.batched_env import BatchedEnv, ShardedEnv
-
-Result = TypeVar("Result")
 
 
 class Experience(NamedTuple):
@@ -63,11 +61,6 @@ def check_goals(env: BatchedEnv | ShardedEnv, goals: np.ndarray) -> np.ndarray:
     return goals
 
 
-def each_shard(env: BatchedEnv | ShardedEnv, work: Callable[[int, BatchedEnv], Result]) -> list[Result]:
-    """work(i, shard) for every shard of a ShardedEnv, side by side; a BatchedEnv is one shard."""
-    return env.map(work) if isinstance(env, ShardedEnv) else [work(0, env)]
-
-
 def shard_streams(seed: int, shard: int) -> tuple[np.random.Generator, np.random.Generator]:
     """A shard's goal/queue stream and its policy-noise stream for a request's seed."""
     return np.random.default_rng([int(seed), 0, shard]), np.random.default_rng([int(seed), 1, shard])
@@ -95,7 +88,7 @@ def collect(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarra
         return collect_shard(shard, policy, goals, num_steps, goal_rng, action_rng, reset,
                              on_step if index == 0 else None)
 
-    parts = each_shard(env, run)
+    parts = env.map(run)
     return parts[0] if len(parts) == 1 else merge_shards(parts)
 
 
@@ -209,14 +202,14 @@ def evaluate(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarr
     # Episode e is conditioned on goal episode_goal[e]; shuffled so no goal waits for the tail.
     episode_goal = np.random.default_rng(seed).permutation(np.repeat(np.arange(len(goals)), rollouts_per_goal))
     policy = NumpyActor(actor)
-    num_shards = len(env.shards) if isinstance(env, ShardedEnv) else 1
+    num_shards = len(env.shards)
 
     def run(index: int, shard: BatchedEnv) -> np.ndarray:
         _, action_rng = shard_streams(seed, index)
         return evaluate_queue(shard, policy, goals, episode_goal[index::num_shards], action_rng, deterministic,
                               on_step if index == 0 else None)
 
-    successes = np.sum(each_shard(env, run), axis=0)
+    successes = np.sum(env.map(run), axis=0)
     return (successes / rollouts_per_goal).astype(np.float32)
 
 

@@ -37,7 +37,7 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--coverage-every", type=int,
                         help=f"evaluate coverage every N iterations (default {defaults.coverage_every})")
     parser.add_argument("--threads", type=int,
-                        help="CPU threads of each sim node's MuJoCo pool and of the learner's policy step "
+                        help="CPU threads of each sim node (its env shards) and of the learner's policy step "
                              "(default: every core; on a machine shared with other runs, its share)")
     parser.add_argument("--coverage-rollouts", type=int,
                         help=f"rollouts per coverage goal (default {defaults.coverage_rollouts})")
