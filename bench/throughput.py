@@ -7,6 +7,11 @@ Per env, rounds interleave, all with the same model, num_envs and rollout thread
     every core, and (a2) the same split as the sim node splits its copies (its shards, each stepped
     by its own thread; (a2) of bench/sim_throughput.py); both measured just before and just after each
     `goid train` run; the baseline of a round is the faster of the two;
+(a3) the physics the run actually did: its last update's batch (the newest checkpoint's pending
+    value-fit samples) stepped raw on the sim's shards, one rollout call per recorded step from the
+    recorded states (qpos, qvel from the observations) with the recorded actions; printed with the
+    share of those states in contact, to show what a trained policy's wall contacts cost against
+    zero actions (information, not the baseline: it is one batch, the last and most trained);
 (b) in-process `sim_node.runner.collect` of one update's samples with a fresh policy (the sim node's
     ShardedEnv + policy, no DDS), to split the learner's collect time into simulation and transfer;
 (c) a real `goid train` subprocess (curriculum, sim, learner and recorder on loopback DDS in its own
@@ -28,7 +33,7 @@ the recorder's and the other nodes' threads inside the goid train process, plus 
 (b) and (c).
 
 Ratios are medians over rounds of (c) / the baseline (the faster of the mean (a) and the mean (a2)
-runs next to it); (c)/(a) and (c)/(a2) are printed too. Targets: >= 0.8 for the ant,
+runs next to it); (c)/(a), (c)/(a2) and (c)/(a3) are printed too. Targets: >= 0.8 for the ant,
 >= 0.5 for the point mass. The machine may be shared: the load average is printed with each env.
 
     .venv/bin/python bench/throughput.py [--envs point_mass_multipath free_ant] [--rounds 2]
@@ -46,16 +51,20 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import mujoco
 import numpy as np
+from safetensors.numpy import load_file
 from sim_throughput import raw_rollout, raw_rollout_split  # the baselines of bench/sim_throughput.py
 
 from goid_curriculum.bag.reader import open_bag
 from goid_curriculum.ros import loopback_env
 from goid_curriculum.run_data import diagnostic_values
+from learner_node.checkpoint import LEARNER_TENSORS, latest_checkpoint
 from learner_node.policy import GaussianActor, available_cores
 from sim_node.batched_env import BatchedEnv, ShardedEnv
 from sim_node.runner import collect
@@ -73,6 +82,81 @@ def raw_rate(env: BatchedEnv | ShardedEnv, seconds: float) -> float:
         else:
             rates.append(raw_rollout(env, env.task.horizon))
     return statistics.median(rates)
+
+
+def replay_controls(env: BatchedEnv, observations: np.ndarray, actions: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """A shard's recorded steps as rollout inputs: states (T, B, nstate) and controls (T, B, frame_skip, nu).
+
+    The observations start with qpos and qvel (checked), which with the model's initial state are
+    the full physics state (time aside); actions are clipped as `BatchedEnv.step` clips them.
+    """
+    model, task = env.model, env.task
+    probe = np.random.default_rng(0).standard_normal((1, model.nq + model.nv))
+    state = np.empty((1, task.state_dim))
+    task.agent_state(probe[:, : model.nq], probe[:, model.nq:], state)
+    if not np.allclose(state[:, : model.nq + model.nv], probe):
+        raise ValueError(f"{task.name}: observations do not start with (qpos, qvel); cannot replay them")
+    steps = len(observations) // env.num_envs
+    states = np.tile(env.initial_state, (steps, env.num_envs, 1))
+    states[:, :, env.qpos_slice] = observations[:, : model.nq].reshape(steps, env.num_envs, model.nq)
+    states[:, :, env.qvel_slice] = observations[:, model.nq: model.nq + model.nv].reshape(steps, env.num_envs,
+                                                                                       model.nv)
+    clipped = np.clip(actions.reshape(steps, env.num_envs, model.nu), env.ctrl_low, env.ctrl_high)
+    controls = np.ascontiguousarray(np.repeat(clipped[:, :, None, :], task.frame_skip, axis=2))
+    return states, controls
+
+
+def replay(env: BatchedEnv, states: np.ndarray, controls: np.ndarray) -> None:
+    """One rollout call per recorded step, each from the recorded states with the recorded controls."""
+    for step_states, step_controls in zip(states, controls):
+        env.pool.rollout(env.batch_models, env.thread_data, step_states, step_controls, skip_checks=True,
+                         nstep=env.task.frame_skip, state=env.trajectory, sensordata=env.sensordata)
+
+
+def run_batch(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Observations and actions of the run's last update (its newest checkpoint's pending value fit)."""
+    directory = latest_checkpoint(run_dir / "checkpoint")
+    if directory is None:
+        raise RuntimeError(f"{run_dir}: no checkpoint to replay")
+    tensors = load_file(directory / LEARNER_TENSORS)
+    return tensors["pending.observations"], tensors["pending.actions"]
+
+
+def replay_rate(env: ShardedEnv, observations: np.ndarray, actions: np.ndarray, repeats: int = 3) -> float:
+    """(a3): env-steps/s of the recorded batch stepped raw on the sim's shards, each in its own thread.
+
+    The batch is time-major over the sim's copies, shard 0's first in each step (`runner.merge_shards`).
+    """
+    steps = len(observations) // env.num_envs
+    rows = np.arange(steps * env.num_envs).reshape(steps, env.num_envs)
+    bounds = np.cumsum([0] + [shard.num_envs for shard in env.shards])
+    inputs = [replay_controls(shard, observations[rows[:, low:high].ravel()], actions[rows[:, low:high].ravel()])
+              for shard, low, high in zip(env.shards, bounds[:-1], bounds[1:])]
+    rates = []
+    for _ in range(repeats):
+        threads = [threading.Thread(target=replay, args=(shard, *shard_inputs))
+                   for shard, shard_inputs in zip(env.shards, inputs)]
+        start = time.perf_counter()
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        rates.append(steps * env.num_envs / (time.perf_counter() - start))
+    return statistics.median(rates)
+
+
+def contact_fraction(env: BatchedEnv, observations: np.ndarray, samples: int = 2000) -> float:
+    """Share of the recorded states (a random subset) in which the agent touches something."""
+    model, data = env.model, mujoco.MjData(env.model)
+    rows = np.random.default_rng(0).choice(len(observations), size=min(samples, len(observations)), replace=False)
+    touching = 0
+    for row in rows:
+        data.qpos[:] = observations[row, : model.nq]
+        data.qvel[:] = observations[row, model.nq: model.nq + model.nv]
+        mujoco.mj_forward(model, data)
+        touching += data.ncon > 0
+    return touching / len(rows)
 
 
 def direct_collect_rate(env: ShardedEnv, actor: GaussianActor, goals: np.ndarray, samples: int, seed: int) -> float:
@@ -174,17 +258,21 @@ def bench_env(name: str, args: argparse.Namespace, work: Path, domain: int) -> d
         run = run_goid_train(name, iterations, args.updates_per_iteration, num_envs, domain + r,
                              work / f"{name}_r{r}", work / f"{name}_r{r}.log")
         pooled_after, split_after = raw_rate(env, args.raw_seconds), raw_rate(sharded, args.raw_seconds)
+        observations, actions = run_batch(work / f"{name}_r{r}")
+        replayed = replay_rate(sharded, observations, actions)
+        touching = contact_fraction(env, observations)
         pooled, split = (pooled_before + pooled_after) / 2, (split_before + split_after) / 2
-        raw = max(pooled, split)
-        rows.append({"raw": raw, "raw_pooled": pooled, "raw_split": split, "direct_collect": direct,
-                     "train": run.samples_per_s, "end_to_end": run.end_to_end_samples_per_s,
-                     "ratio": run.samples_per_s / raw, "ratio_pooled": run.samples_per_s / pooled,
-                     "ratio_split": run.samples_per_s / split,
-                     "ratio_end_to_end": run.end_to_end_samples_per_s / raw, "run": asdict(run)})
+        rows.append({"raw_pooled": pooled, "raw_split": split, "raw_replay": replayed, "contact_fraction": touching,
+                     "direct_collect": direct, "train": run.samples_per_s, "end_to_end": run.end_to_end_samples_per_s,
+                     "raw": max(pooled, split), "ratio": run.samples_per_s / max(pooled, split),
+                     "ratio_pooled": run.samples_per_s / pooled, "ratio_split": run.samples_per_s / split,
+                     "ratio_replay": run.samples_per_s / replayed,
+                     "ratio_end_to_end": run.end_to_end_samples_per_s / max(pooled, split), "run": asdict(run)})
         print(f"  round {r}: raw pooled {pooled:,.0f} ({pooled_before:,.0f}, {pooled_after:,.0f}), split "
-              f"{split:,.0f} ({split_before:,.0f}, {split_after:,.0f}), in-process collect {direct:,.0f}, "
-              f"goid train {run.samples_per_s:,.0f} samples/s over {run.window_s:.1f} s "
-              f"({run.samples:,.0f} samples), end-to-end {run.end_to_end_samples_per_s:,.0f}", flush=True)
+              f"{split:,.0f} ({split_before:,.0f}, {split_after:,.0f}), the run's last batch replayed {replayed:,.0f} "
+              f"({100 * touching:.0f} % of its states in contact), in-process collect {direct:,.0f}, goid train "
+              f"{run.samples_per_s:,.0f} samples/s over {run.window_s:.1f} s ({run.samples:,.0f} samples), "
+              f"end-to-end {run.end_to_end_samples_per_s:,.0f}", flush=True)
     env.close()
     sharded.close()
 
@@ -198,27 +286,30 @@ def bench_env(name: str, args: argparse.Namespace, work: Path, domain: int) -> d
     window, collect_s, policy_s, value_fit_s, rest_s = (
         median_run(k) for k in ("window_s", "collect_s", "policy_s", "value_fit_s", "rest_s"))
     updates = median_run("update_count")
-    sim_s = samples / median("direct_collect")  # what the same samples cost in-process
-    physics_s = samples / median("raw")
+    sim_s = samples / median("direct_collect")  # what the same samples cost in-process (fresh policy)
+    physics_s = samples / median("raw_replay")  # at the rate of the run's last batch, stepped raw
     target = TARGETS[name]
     ratio = median("ratio")
     load = os.getloadavg()
     print(f"{name}: num_envs {num_envs} in {len(sharded.shards)} shards, nthread {nthread}, {iterations} iterations x "
           f"{args.updates_per_iteration} updates x {task.samples_per_update:,} samples, rounds {args.rounds}, "
           f"load {load[0]:.1f}/{load[1]:.1f} (1/5 min) on {os.cpu_count()} cores")
-    print(f"  (a)  raw rollout, one pool    : {median('raw_pooled'):10,.0f} env-steps/s")
-    print(f"  (a2) raw rollout, the shards  : {median('raw_split'):10,.0f} env-steps/s")
-    print(f"  (b)  in-process collect       : {median('direct_collect'):10,.0f} samples/s")
-    print(f"  (c)  goid train, training     : {median('train'):10,.0f} samples/s   (c)/baseline = {ratio:.3f} "
-          f"(target >= {target}) {'ok' if ratio >= target else 'MISSED'}; (c)/(a) "
-          f"{median('ratio_pooled'):.3f}, (c)/(a2) {median('ratio_split'):.3f}")
-    print(f"       goid train, end-to-end   : {median('end_to_end'):10,.0f} samples/s   (c)/baseline = "
+    print(f"  (a)  raw rollout, zero actions, one pool   : {median('raw_pooled'):10,.0f} env-steps/s")
+    print(f"  (a2) raw rollout, zero actions, the shards : {median('raw_split'):10,.0f} env-steps/s")
+    print(f"  (a3) raw rollout, the run's last batch     : {median('raw_replay'):10,.0f} env-steps/s   "
+          f"({100 * median('contact_fraction'):.0f} % of its states in contact; (a3)/(a2) "
+          f"{median('raw_replay') / median('raw_split'):.2f})")
+    print(f"  (b)  in-process collect, fresh policy      : {median('direct_collect'):10,.0f} samples/s")
+    print(f"  (c)  goid train, training window           : {median('train'):10,.0f} samples/s   "
+          f"(c)/baseline = {ratio:.3f} (target >= {target}) {'ok' if ratio >= target else 'MISSED'}; (c)/(a) "
+          f"{median('ratio_pooled'):.3f}, (c)/(a2) {median('ratio_split'):.3f}, (c)/(a3) {median('ratio_replay'):.3f}")
+    print(f"       goid train, end-to-end                : {median('end_to_end'):10,.0f} samples/s   / baseline = "
           f"{median('ratio_end_to_end'):.3f}  (start-up + bootstrap {median_run('before_window_s'):.1f} s, "
           f"process {median_run('end_to_end_s'):.1f} s)")
     print(f"  where the training window goes (medians, {window:.1f} s, {updates:.0f} updates):")
     for label, seconds in (("collect (learner's view)", collect_s),
                            ("  of which simulation, in-process rate", min(sim_s, collect_s)),
-                           ("  of which physics alone, raw rate", physics_s),
+                           ("  of which physics alone, at (a3)'s rate", physics_s),
                            ("  beyond in-process collect (see doc)", max(collect_s - sim_s, 0.0)),
                            ("value fits (all but the last inside collects)", value_fit_s),
                            ("TRPO policy step + advantages", policy_s),
@@ -228,10 +319,12 @@ def bench_env(name: str, args: argparse.Namespace, work: Path, domain: int) -> d
             "updates_per_iteration": args.updates_per_iteration, "samples_per_update": task.samples_per_update,
             "rounds": rows, "load_average": load, "target": target,
             "shards": len(sharded.shards),
-            "median": {"raw": median("raw"), "raw_pooled": median("raw_pooled"), "raw_split": median("raw_split"),
-                       "ratio_pooled": median("ratio_pooled"), "ratio_split": median("ratio_split"),
-                       "direct_collect": median("direct_collect"),
-                       "train": median("train"), "end_to_end": median("end_to_end"),
+            "median": {"raw_pooled": median("raw_pooled"), "raw_split": median("raw_split"),
+                       "raw_replay": median("raw_replay"), "contact_fraction": median("contact_fraction"),
+                       "raw": median("raw"), "ratio_pooled": median("ratio_pooled"),
+                       "ratio_split": median("ratio_split"), "ratio_replay": median("ratio_replay"),
+                       "direct_collect": median("direct_collect"), "train": median("train"),
+                       "end_to_end": median("end_to_end"),
                        "ratio": ratio, "ratio_end_to_end": median("ratio_end_to_end")},
             "breakdown_s": {"window": window, "collect": collect_s, "simulation_in_process": sim_s,
                             "physics_raw": physics_s, "policy_step": policy_s, "value_fit": value_fit_s,

@@ -93,6 +93,15 @@ def test_two_iterations_leave_every_topic_a_checkpoint_and_figures(trained_run):
             assert set(attributes["label"].tolist()) <= {0.0, 1.0, 2.0}
             assert (abs(goals) <= 4.5).all()
 
+    # Into a pipe the progress is one line after the bootstrap and one per iteration, no carriage returns.
+    assert "\r" not in result.stderr
+    progress = [line for line in result.stderr.splitlines() if line.startswith(("bootstrap done", "iteration: "))]
+    assert [line.split(",")[0] for line in progress] == ["bootstrap done", "iteration: 1/2", "iteration: 2/2"]
+    assert progress[0].startswith("bootstrap done, iteration: 0/2, elapsed ")
+    for line in progress[1:]:
+        assert re.fullmatch(r"iteration: \d/2, elapsed [\d:]+, ETA [\d:?]+, coverage (\d\.\d\d|nan) "
+                            r"success \d\.\d\d [\d,]+ samples/s", line), line
+
     # Figures: printed, real images.
     figures = [run_dir / "figures" / name for name in ("goals_run.png", "coverage_point_mass_multipath.png")]
     for figure in figures:
@@ -109,6 +118,8 @@ def test_resume_continues_at_iteration_3(trained_run, ros_env, tmp_path):
     result = run_goid(ros_env, "train", "--resume", str(run_dir), "--iterations", "3", "--threads", "1")
     assert result.returncode == 0, result.stderr[-3000:]
     assert f"done after iteration 3: bag {run_dir / 'bag_1'}" in result.stdout
+    assert [line.split(",")[0] for line in result.stderr.splitlines()
+            if line.startswith(("bootstrap done", "iteration: "))] == ["iteration: 3/3"]
     assert manifest_iteration(run_dir) == 3
     # The first session's bag is untouched; the new one holds iteration 3 only.
     assert [s["iteration"] for s in learner_stats(run_dir / "bag")] == ["1", "1", "2", "2"]

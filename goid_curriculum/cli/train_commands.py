@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
 import time
 from pathlib import Path
+from typing import TextIO
 
 from goid_curriculum.cli.main import CliError
 from goid_curriculum.train import ENVS, LABELINGS, METHODS, TrainError, TrainOptions
@@ -61,13 +63,26 @@ def options_from_args(args: argparse.Namespace) -> tuple[TrainOptions, dict]:
 
 
 class ProgressBar:
-    """A tqdm bar over outer iterations with coverage, success rate, samples/s and ETA."""
+    """Progress over outer iterations: coverage, success rate, samples/s and ETA.
 
-    def __init__(self, total: int, initial: int) -> None:
+    On a terminal a tqdm bar redraws in place after every update; into a file or a pipe (a log,
+    CI, `nohup`) it prints one plain line after the bootstrap and after each iteration instead of a
+    stream of carriage returns.
+    """
+
+    BAR = "{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}] {postfix}"
+    LINE = "{desc}{n_fmt}/{total_fmt}, elapsed {elapsed}, ETA {remaining}{postfix}"  # tqdm ends desc with ": "
+
+    def __init__(self, total: int, initial: int, stream: TextIO | None = None) -> None:
         from tqdm import tqdm
 
+        self.stream = sys.stderr if stream is None else stream
+        self.interactive = self.stream.isatty()
+        # The line mode keeps tqdm for its rate and ETA but draws nothing itself.
+        self.sink = None if self.interactive else open(os.devnull, "w")  # noqa: SIM115 (closed in close)
         self.bar = tqdm(total=total, initial=initial, unit="it", dynamic_ncols=True,
-                        bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}] {postfix}")
+                        file=self.stream if self.interactive else self.sink,
+                        bar_format=self.BAR if self.interactive else self.LINE)
         self.coverage = self.success = float("nan")
         self.rate = 0.0
 
@@ -78,11 +93,12 @@ class ProgressBar:
             self.coverage = float(coverage)
         event = info.get("event")
         if event == "bootstrap":
-            self.bar.set_description("bootstrap done")
-            self.bar.refresh()
+            self.bar.set_description("bootstrap done" if self.interactive else "bootstrap done, iteration")
+            self.show(line=True)
             return
         iteration = int(info.get("iteration", self.bar.n))
-        self.bar.set_description(f"iteration {iteration} update {info.get('update', '-')}")
+        self.bar.set_description(f"iteration {iteration} update {info.get('update', '-')}"
+                                 if self.interactive else "iteration")
         if event == "update":
             self.success = float(info.get("success_rate", float("nan")))
             self.rate = float(info.get("samples_per_second", 0.0))
@@ -90,12 +106,20 @@ class ProgressBar:
                                  f"{self.rate:,.0f} samples/s", refresh=False)
         if event == "iteration":
             self.bar.update(max(0, iteration - self.bar.n))
-        else:
+        self.show(line=event == "iteration")
+
+    def show(self, line: bool) -> None:
+        """Redraw the bar, or in line mode print the current state as one line when `line`."""
+        if self.interactive:
             self.bar.refresh()
+        elif line:
+            print(str(self.bar), file=self.stream, flush=True)
 
     def close(self) -> None:
         """Finish the bar line."""
         self.bar.close()
+        if self.sink is not None:
+            self.sink.close()
 
 
 def install_stop_handlers(stop: threading.Event) -> None:
