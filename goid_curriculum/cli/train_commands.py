@@ -113,7 +113,8 @@ class ProgressBar:
         if self.interactive:
             self.bar.refresh()
         elif line:
-            print(str(self.bar), file=self.stream, flush=True)
+            self.stream.write(f"{self.bar}\n")  # one write, so a log line from another thread cannot split it
+            self.stream.flush()
 
     def close(self) -> None:
         """Finish the bar line."""
