@@ -5,6 +5,7 @@ Each run is a `goid` subprocess on loopback DDS in its own domain (point mass, t
 
 from __future__ import annotations
 
+import io
 import re
 import shutil
 import signal
@@ -33,6 +34,7 @@ from e2e_helpers import (
 
 from goid_curriculum.bag.reader import open_bag
 from goid_curriculum.cli.main import main as goid_main
+from goid_curriculum.cli.train_commands import ProgressBar
 from goid_curriculum.pointcloud import cloud_to_goals
 from goid_curriculum.train import TrainOptions, node_parameters
 
@@ -129,6 +131,39 @@ def test_resume_continues_at_iteration_3(trained_run, ros_env, tmp_path):
     assert policy_versions(run_dir / "bag_1") == [4, 5, 6]
     assert '"iterations": 3' in (run_dir / "run.json").read_text()
     assert '"threads": 1' in (run_dir / "run.json").read_text()
+
+
+class TerminalStream(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def feed_progress(bar: ProgressBar, iterations: range) -> None:
+    """The learner's calls for a bootstrap and two updates per iteration."""
+    bar({"event": "bootstrap"})
+    for iteration in iterations:
+        for update in (1, 2):
+            bar({"event": "update", "iteration": iteration, "update": update, "success_rate": 0.25 * update,
+                 "samples_per_second": 12345.0})
+        bar({"event": "iteration", "iteration": iteration, "coverage": iteration / 10})
+    bar.close()
+
+
+def test_progress_is_one_line_per_iteration_into_a_file_and_a_bar_on_a_terminal():
+    log = io.StringIO()
+    feed_progress(ProgressBar(3, 0, stream=log), range(1, 4))
+    lines = log.getvalue().splitlines()
+    assert "\r" not in log.getvalue() and len(lines) == 4
+    assert lines[0].startswith("bootstrap done, iteration: 0/3, elapsed ")
+    for iteration, line in enumerate(lines[1:], start=1):
+        assert line.startswith(f"iteration: {iteration}/3, elapsed ")
+        assert line.endswith(f"coverage {iteration / 10:.2f} success 0.50 12,345 samples/s")
+
+    terminal = TerminalStream()
+    feed_progress(ProgressBar(3, 0, stream=terminal), range(1, 4))
+    screen = terminal.getvalue()
+    assert screen.count("\r") >= 7  # redrawn in place after the bootstrap and every update
+    assert "iteration 3 update 2" in screen and "3/3" in screen and "coverage 0.30 success 0.50" in screen
 
 
 def test_threads_go_to_every_sim_and_the_policy_step(tmp_path):
