@@ -174,6 +174,14 @@ class EvaluateError(RuntimeError):
     """/sim/evaluate did not give success values (absent, timed out, or ok=false)."""
 
 
+def stored_float(text: str) -> float:
+    """A float written with repr(); NaN for anything else (an older or hand-edited checkpoint)."""
+    try:
+        return float(text)
+    except ValueError:
+        return float("nan")
+
+
 class CurriculumNode(ros.Node):
     """The curriculum node: owns one `Curriculum` and serves goal requests with it."""
 
@@ -319,9 +327,12 @@ class CurriculumNode(ros.Node):
                 if request.restore:
                     extra = self.curriculum.load_checkpoint(path)
                     response.iteration = int(extra.get("iteration", self.curriculum.iteration))
+                    # The last measured coverage, so a resumed run's stats and progress show it at once.
+                    self.last_coverage = stored_float(extra.get("coverage", "nan"))
                 else:
                     self.curriculum.save_checkpoint(
-                        path, extra_metadata={"iteration": str(int(request.iteration))}
+                        path, extra_metadata={"iteration": str(int(request.iteration)),
+                                              "coverage": repr(self.last_coverage)}
                     )
                     response.iteration = int(request.iteration)
         except (CurriculumInputError, OSError) as error:

@@ -122,6 +122,13 @@ def test_resume_continues_at_iteration_3(trained_run, ros_env, tmp_path):
     assert f"done after iteration 3: bag {run_dir / 'bag_1'}" in result.stdout
     assert [line.split(",")[0] for line in result.stderr.splitlines()
             if line.startswith(("bootstrap done", "iteration: "))] == ["iteration: 3/3"]
+    # The restored curriculum (serving iteration 2, as checkpointed) states the coverage it had then, not NaN.
+    def stats(bag_dir: Path) -> list[dict[str, str]]:
+        with open_bag(bag_dir) as bag:
+            return [diagnostic_values(item.message) for item in bag.messages(["/curriculum/stats"])]
+    serving_2 = [s["coverage"] for s in stats(run_dir / "bag") if s["iteration"] == "2"]
+    restored = stats(run_dir / "bag_1")[0]
+    assert serving_2[0] != "nan" and (restored["iteration"], restored["coverage"]) == ("2", serving_2[0])
     assert manifest_iteration(run_dir) == 3
     # The first session's bag is untouched; the new one holds iteration 3 only.
     assert [s["iteration"] for s in learner_stats(run_dir / "bag")] == ["1", "1", "2", "2"]
