@@ -191,6 +191,8 @@ def run_grid(cells: list[Cell], args: argparse.Namespace) -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, on_term)
+    # Started in the background by a non-interactive shell, Python would inherit SIGINT ignored.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         while pending or running:
             while pending and len(running) < args.jobs:
