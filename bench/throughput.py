@@ -5,7 +5,8 @@ Per env, rounds interleave, all with the same model, num_envs and rollout thread
 (a) raw: zero-action `mujoco.rollout` calls, one per control step, states carried between calls (the
     physics floor of closed-loop stepping; as (a) of bench/sim_throughput.py), through one pool of
     every core, and (a2) the same split as the sim node splits its copies (its shards, each stepped
-    by its own thread; (a2) of bench/sim_throughput.py); both measured just before and just after each
+    by its own thread, or in turn on fewer threads as the sim runs them with fewer; (a2) of
+    bench/sim_throughput.py); both measured just before and just after each
     `goid train` run; the baseline of a round is the faster of the two;
 (a3) the physics the run actually did: its last update's batch (the newest checkpoint's pending
     value-fit samples) stepped raw on the sim's shards, one rollout call per recorded step from the
@@ -38,7 +39,7 @@ runs next to it); (c)/(a), (c)/(a2) and (c)/(a3) are printed too. Targets: >= 0.
 
     .venv/bin/python bench/throughput.py [--envs point_mass_multipath free_ant] [--rounds 2]
         [--iterations-point-mass 3] [--iterations-ant 2] [--updates-per-iteration 5]
-        [--num-envs 0] [--domain 200] [--keep DIR] [--json results/throughput.json]
+        [--num-envs 0] [--threads 0] [--domain 200] [--keep DIR] [--json results/throughput.json]
 """
 
 from __future__ import annotations
@@ -53,13 +54,14 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import mujoco
 import numpy as np
 from safetensors.numpy import load_file
-from sim_throughput import raw_rollout, raw_rollout_split  # the baselines of bench/sim_throughput.py
+from sim_throughput import raw_rollout  # (a) of bench/sim_throughput.py
 
 from goid_curriculum.bag.reader import open_bag
 from goid_curriculum.ros import loopback_env
@@ -78,7 +80,7 @@ def raw_rate(env: BatchedEnv | ShardedEnv, seconds: float) -> float:
     rates, start = [], time.perf_counter()
     while time.perf_counter() - start < seconds or len(rates) < 3:
         if isinstance(env, ShardedEnv):
-            rates.append(raw_rollout_split(env.shards, env.task.horizon))
+            rates.append(steps_per_s(env, env.task.horizon, lambda shard: raw_rollout(shard, env.task.horizon)))
         else:
             rates.append(raw_rollout(env, env.task.horizon))
     return statistics.median(rates)
@@ -133,17 +135,28 @@ def replay_rate(env: ShardedEnv, observations: np.ndarray, actions: np.ndarray, 
     bounds = np.cumsum([0] + [shard.num_envs for shard in env.shards])
     inputs = [replay_controls(shard, observations[rows[:, low:high].ravel()], actions[rows[:, low:high].ravel()])
               for shard, low, high in zip(env.shards, bounds[:-1], bounds[1:])]
-    rates = []
-    for _ in range(repeats):
-        threads = [threading.Thread(target=replay, args=(shard, *shard_inputs))
-                   for shard, shard_inputs in zip(env.shards, inputs)]
-        start = time.perf_counter()
-        for thread in threads:
-            thread.start()
-        for thread in threads:
-            thread.join()
-        rates.append(steps * env.num_envs / (time.perf_counter() - start))
-    return statistics.median(rates)
+    by_shard = {id(shard): shard_inputs for shard, shard_inputs in zip(env.shards, inputs)}
+    return statistics.median(steps_per_s(env, steps, lambda shard: replay(shard, *by_shard[id(shard)]))
+                             for _ in range(repeats))
+
+
+def steps_per_s(env: ShardedEnv, steps: int, work: Callable[[BatchedEnv], object]) -> float:
+    """Env-steps/s of `work(shard)` (`steps` control steps of it) for every shard, on the sim's own threads.
+
+    Thread w steps shards w, w + workers, ... in turn, as ShardedEnv.map runs them, so a run with
+    fewer threads than shards (`--threads 1`) is measured on as many threads as the sim has.
+    """
+    def run_group(first: int) -> None:
+        for shard in env.shards[first::env.workers]:
+            work(shard)
+
+    threads = [threading.Thread(target=run_group, args=(w,)) for w in range(env.workers)]
+    start = time.perf_counter()
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    return steps * env.num_envs / (time.perf_counter() - start)
 
 
 def contact_fraction(env: BatchedEnv, observations: np.ndarray, samples: int = 2000) -> float:
@@ -221,12 +234,14 @@ def read_train_run(bag_path: Path, iterations: int, started_ns: int, end_to_end_
                     update_count=updates)
 
 
-def run_goid_train(env_name: str, iterations: int, updates: int, num_envs: int, domain: int,
+def run_goid_train(env_name: str, iterations: int, updates: int, num_envs: int, threads: int, domain: int,
                    out: Path, log: Path) -> TrainRun:
     """(c): one `goid train` subprocess on loopback DDS; its numbers from the bag."""
     command = [sys.executable, "-m", "goid_curriculum.cli.main", "train", "--env", env_name,
                "--iterations", str(iterations), "--updates-per-iteration", str(updates),
                "--num-envs", str(num_envs), "--coverage-every", str(iterations + 1), "--out", str(out)]
+    if threads:
+        command += ["--threads", str(threads)]
     env = {**os.environ, **loopback_env(domain)}
     started_ns = time.time_ns()
     start = time.perf_counter()
@@ -242,7 +257,7 @@ def bench_env(name: str, args: argparse.Namespace, work: Path, domain: int) -> d
     """Interleaved rounds of (a), (b), (c), (a) for one env; prints and returns medians and ratios."""
     task = make_task(name)
     num_envs = args.num_envs or max(1, task.samples_per_update // task.horizon)  # the sim node's default
-    nthread = available_cores()  # the sim node's default: every core
+    nthread = args.threads or available_cores()  # the sim node's default: every core
     iterations = args.iterations_point_mass if name.startswith("point_mass") else args.iterations_ant
     env = BatchedEnv(task, num_envs, nthread=nthread, seed=0)
     sharded = ShardedEnv(task, num_envs, nthread=nthread, seed=0)  # the sim node's defaults
@@ -255,7 +270,7 @@ def bench_env(name: str, args: argparse.Namespace, work: Path, domain: int) -> d
     for r in range(args.rounds):
         pooled_before, split_before = raw_rate(env, args.raw_seconds), raw_rate(sharded, args.raw_seconds)
         direct = direct_collect_rate(sharded, actor, goals, task.samples_per_update, seed=r)
-        run = run_goid_train(name, iterations, args.updates_per_iteration, num_envs, domain + r,
+        run = run_goid_train(name, iterations, args.updates_per_iteration, num_envs, args.threads, domain + r,
                              work / f"{name}_r{r}", work / f"{name}_r{r}.log")
         pooled_after, split_after = raw_rate(env, args.raw_seconds), raw_rate(sharded, args.raw_seconds)
         observations, actions = run_batch(work / f"{name}_r{r}")
@@ -340,6 +355,9 @@ def main() -> None:
     parser.add_argument("--iterations-ant", type=int, default=2)
     parser.add_argument("--updates-per-iteration", type=int, default=5)
     parser.add_argument("--num-envs", type=int, default=0, help="0: the sim node's default, samples/horizon")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="threads of the raw baselines and `goid train --threads` (0: every core, the default); "
+                             "below the core count, the learner's work gets cores of its own")
     parser.add_argument("--raw-seconds", type=float, default=3.0, help="length of each raw stepping measurement")
     parser.add_argument("--domain", type=int, default=200, help="DDS domain id of the first goid train run")
     parser.add_argument("--keep", type=Path, help="keep the runs' directories here (default: a temp dir)")
