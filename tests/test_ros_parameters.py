@@ -129,3 +129,87 @@ def test_logger_writes_stderr_and_rosout(ros_env, capsys):
         line.level == 20 and line.name == "chatty" and line.function == "test_logger_writes_stderr_and_rosout"
     )
     assert not any(line.msg == "hidden at INFO" for line in lines)
+
+
+# RIHS01 hashes from ROS 2 Jazzy's generated rcl_interfaces (rosidl_generator_c's list_parameters__description.c).
+JAZZY_PARAMETER_HASHES = {
+    "rcl_interfaces/srv/ListParameters": "RIHS01_3e6062bfbb27bfb8730d4cef2558221f51a11646d78e7bb30a1e83afac3aad9d",
+    "rcl_interfaces/srv/ListParameters_Request":
+        "RIHS01_a1b0b5d6b967a5b8ac5bc8563c3ea678f349e312a6a4967227c5a96bc5ce38df",
+    "rcl_interfaces/srv/ListParameters_Response":
+        "RIHS01_31b937b82de3612426be79f231e386259f97e8dc843e3f2845288b4bfa296bdd",
+    "rcl_interfaces/msg/ListParametersResult":
+        "RIHS01_237ae3428413dcbcfb452b510c42355f3a2b021dc091afa3e18526d57022f1cd",
+}
+
+
+def test_parameter_service_types_hash_as_ros2_jazzy():
+    from goid_curriculum.ros.parameter_services import DEFINITIONS, service_type
+    from goid_curriculum.ros.typesys import type_hash
+
+    for base in DEFINITIONS:
+        assert service_type(base).Request and service_type(base).Response
+    assert {name: type_hash(name) for name in JAZZY_PARAMETER_HASHES} == JAZZY_PARAMETER_HASHES
+
+
+def test_listed_names_follow_prefixes_and_depth():
+    from goid_curriculum.ros.parameter_services import listed_names
+
+    names = ["seed", "buffer.max_size", "buffer.noise.variance", "env"]
+    assert listed_names(names, [], 0) == (sorted(names), ["buffer", "buffer.noise"])
+    assert listed_names(names, [], 1) == (["env", "seed"], [])
+    assert listed_names(names, ["buffer"], 1) == (["buffer.max_size"], ["buffer"])
+    assert listed_names(names, ["buffer"], 0) == (["buffer.max_size", "buffer.noise.variance"],
+                                                 ["buffer", "buffer.noise"])
+
+
+def test_ros2_param_services_of_a_node_process(ros_env):
+    """`ros2 param list / get / describe / set` on a real curriculum_node process, over DDS."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from goid_curriculum.ros.parameter_services import service_type
+
+    node_process = subprocess.Popen(
+        [str(Path(sys.executable).parent / "curriculum_node"), "--ros-args", "-p", "generator:=goalgan",
+         "-p", "num_goid:=7"], env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        ros.init([])
+        client_node = ros.Node("param_client", start_parameter_services=False)
+
+        def call(name: str, base: str, **fields):
+            client = client_node.create_client(service_type(base), f"/curriculum/{name}")
+            assert client.wait_for_service(timeout_sec=20.0), f"/curriculum/{name} did not appear"
+            return client.call(service_type(base).Request(**fields), timeout_sec=10.0)
+
+        listed = call("list_parameters", "ListParameters").result
+        assert {"env", "generator", "num_goid", "noise_variance"} <= set(listed.names)
+        assert list(listed.names) == sorted(listed.names) and not listed.prefixes
+
+        values = call("get_parameters", "GetParameters", names=["generator", "num_goid", "noise_variance",
+                                                                  "no_such_parameter"]).values
+        assert [(v.type, v.string_value, v.integer_value, v.double_value) for v in values] == [
+            (4, "goalgan", 0, 0.0), (2, "", 7, 0.0), (3, "", 0, 0.5), (0, "", 0, 0.0)]
+
+        types = call("get_parameter_types", "GetParameterTypes", names=["generator", "num_goid", "nope"]).types
+        assert list(types) == [4, 2, 0]
+
+        (descriptor,) = call("describe_parameters", "DescribeParameters", names=["noise_variance"]).descriptors
+        assert (descriptor.name, descriptor.type, descriptor.read_only) == ("noise_variance", 3, True)
+        assert descriptor.description == "variance per component of the Gaussian perturbation (Algorithm 2)"
+
+        parameter = ros.get_type("rcl_interfaces/msg/Parameter")
+        value = ros.get_type("rcl_interfaces/msg/ParameterValue")
+        results = call("set_parameters", "SetParameters", parameters=[
+            parameter(name="num_goid", value=value(type=2, integer_value=9)),
+            parameter(name="nope", value=value(type=2, integer_value=1))]).results
+        assert [r.successful for r in results] == [False, False]
+        assert "--ros-args -p num_goid:=<value>" in results[0].reason
+        assert "'nope' is not declared by /curriculum" in results[1].reason
+        # Refused, nothing changed, still serving.
+        (after,) = call("get_parameters", "GetParameters", names=["num_goid"]).values
+        assert after.integer_value == 7
+    finally:
+        node_process.terminate()
+        node_process.wait(timeout=20)

@@ -218,14 +218,15 @@ def test_discovery_info_lists_nodes_and_endpoint_gids(peer):
     publications = BuiltinDataReader(ros.get_context().participant, BuiltinTopicDcpsPublication)
     deadline = time.monotonic() + 5.0
     found = {}
-    while time.monotonic() < deadline and len(found) < 4:
+    while time.monotonic() < deadline and len(found) < 10:
         for endpoint in publications.take(N=1000):
             if hasattr(endpoint, "participant_key") and endpoint.participant_key.bytes == bytes(
                 sample.gid.data
             ):
                 found[endpoint.topic_name] = endpoint
         time.sleep(0.05)
-    for topic in ("rt/peer/latched", "rt/peer/pong", "rt/rosout", "rr/peer/collectReply"):
+    for topic in ("rt/peer/latched", "rt/peer/pong", "rt/rosout", "rr/peer/collectReply",
+                  "rr/peer_server/list_parametersReply", "rr/peer_server/get_parametersReply"):
         assert topic in found, sorted(found)
         assert found[topic].key.bytes in writer_gids
         user_data = found[topic].qos[ros_policy_userdata()].data.decode()
@@ -233,7 +234,8 @@ def test_discovery_info_lists_nodes_and_endpoint_gids(peer):
     assert found["rt/peer/pong"].qos[ros_policy_userdata()].data.decode() == (
         "typehash=RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18;"
     )
-    assert len(reader_gids) == 2  # /peer/ping subscription + /peer/collect request reader
+    # /peer/ping subscription, /peer/collect's request reader and the six parameter services' (as rclpy)
+    assert len(reader_gids) == 8
     names = ros.Node("graph_probe").get_node_names()
     assert "peer_server" in names and "graph_probe" in names
 

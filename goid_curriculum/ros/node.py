@@ -22,6 +22,7 @@ from goid_curriculum.ros.arguments import RosArguments, parameter_overrides, par
 from goid_curriculum.ros.context import Context, get_context, write_raw
 from goid_curriculum.ros.futures import Future, ServiceTimeout
 from goid_curriculum.ros.logging import Logger, level_number
+from goid_curriculum.ros.parameter_services import ParameterServices
 from goid_curriculum.ros.parameters import Parameter, ParameterError, validate
 from goid_curriculum.ros.qos import ROSOUT, SERVICES, QoSProfile, as_profile, from_dds
 from goid_curriculum.ros.typesys import Message, ServiceType, get_type, type_hash, type_name_of
@@ -447,6 +448,7 @@ class Node:
         context: Context | None = None,
         enable_rosout: bool = True,
         parameter_overrides: dict[str, Any] | None = None,
+        start_parameter_services: bool = True,
     ):
         self.context = context or get_context()
         local_args = RosArguments()
@@ -483,6 +485,8 @@ class Node:
         if enable_rosout:
             self._rosout = self.create_publisher(get_type("rcl_interfaces/msg/Log"), "/rosout", ROSOUT)
             self._logger = Logger(self._logger_name(), self._log_level(), self._publish_log)
+        # As rclpy: ~/list_parameters, ~/get_parameters, … so `ros2 param` reaches this node.
+        self._parameter_services = ParameterServices(self) if start_parameter_services else None
         with self.context.lock:
             self.context.nodes.append(self)
         self.context.publish_discovery_info()
