@@ -52,7 +52,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -76,13 +75,10 @@ TARGETS = {"point_mass_multipath": 0.5, "free_ant": 0.8, "maze_ant": 0.8}
 
 
 def raw_rate(env: BatchedEnv | ShardedEnv, seconds: float) -> float:
-    """(a) on a BatchedEnv, (a2) on a ShardedEnv, for about `seconds`: median of runs of a horizon."""
+    """(a) on a BatchedEnv (its pool), (a2) on a ShardedEnv (its shards), for about `seconds`: median of runs."""
     rates, start = [], time.perf_counter()
     while time.perf_counter() - start < seconds or len(rates) < 3:
-        if isinstance(env, ShardedEnv):
-            rates.append(steps_per_s(env, env.task.horizon, lambda shard: raw_rollout(shard, env.task.horizon)))
-        else:
-            rates.append(raw_rollout(env, env.task.horizon))
+        rates.append(steps_per_s(env, env.task.horizon, lambda _index, shard: raw_rollout(shard, env.task.horizon)))
     return statistics.median(rates)
 
 
@@ -126,7 +122,7 @@ def run_batch(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def replay_rate(env: ShardedEnv, observations: np.ndarray, actions: np.ndarray, repeats: int = 3) -> float:
-    """(a3): env-steps/s of the recorded batch stepped raw on the sim's shards, each in its own thread.
+    """(a3): env-steps/s of the recorded batch stepped raw on the sim's shards, on the sim's threads.
 
     The batch is time-major over the sim's copies, shard 0's first in each step (`runner.merge_shards`).
     """
@@ -135,27 +131,18 @@ def replay_rate(env: ShardedEnv, observations: np.ndarray, actions: np.ndarray, 
     bounds = np.cumsum([0] + [shard.num_envs for shard in env.shards])
     inputs = [replay_controls(shard, observations[rows[:, low:high].ravel()], actions[rows[:, low:high].ravel()])
               for shard, low, high in zip(env.shards, bounds[:-1], bounds[1:])]
-    by_shard = {id(shard): shard_inputs for shard, shard_inputs in zip(env.shards, inputs)}
-    return statistics.median(steps_per_s(env, steps, lambda shard: replay(shard, *by_shard[id(shard)]))
+    return statistics.median(steps_per_s(env, steps, lambda index, shard: replay(shard, *inputs[index]))
                              for _ in range(repeats))
 
 
-def steps_per_s(env: ShardedEnv, steps: int, work: Callable[[BatchedEnv], object]) -> float:
-    """Env-steps/s of `work(shard)` (`steps` control steps of it) for every shard, on the sim's own threads.
+def steps_per_s(env: BatchedEnv | ShardedEnv, steps: int, work: Callable[[int, BatchedEnv], object]) -> float:
+    """Env-steps/s of `work(i, shard)` (`steps` control steps of every shard) through `env.map`.
 
-    Thread w steps shards w, w + workers, ... in turn, as ShardedEnv.map runs them, so a run with
-    fewer threads than shards (`--threads 1`) is measured on as many threads as the sim has.
+    `map` runs the shards on the sim's own threads (in turn when there are fewer threads than
+    shards, as with `--threads 1`); a BatchedEnv is one shard stepped through its pool.
     """
-    def run_group(first: int) -> None:
-        for shard in env.shards[first::env.workers]:
-            work(shard)
-
-    threads = [threading.Thread(target=run_group, args=(w,)) for w in range(env.workers)]
     start = time.perf_counter()
-    for thread in threads:
-        thread.start()
-    for thread in threads:
-        thread.join()
+    env.map(work)
     return steps * env.num_envs / (time.perf_counter() - start)
 
 

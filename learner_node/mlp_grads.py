@@ -7,8 +7,7 @@ layers are tanh. `trpo.py` builds the Fisher-vector product and the value fit on
 minibatch's gradients and torch's fused Adam kernel) in one call that holds no GIL: the learner
 fits while the sims collect in the same process (`goid train`), and eager torch's GIL hand-off at
 each of its ~2,500 small ops per fit made the fit 3x slower beside the sims' threads and slowed
-them too. No `from __future__ import
-annotations` here: TorchScript reads these annotations.
+them too. No `from __future__ import annotations` here: TorchScript reads these annotations.
 """
 
 import functools
@@ -46,9 +45,9 @@ def squared_error_grads(weights: list[Tensor], biases: list[Tensor], obs: Tensor
 
 
 def fit_epochs(weights: list[Tensor], biases: list[Tensor], exp_avgs: list[Tensor],
-                     exp_avg_sqs: list[Tensor], steps: list[Tensor], obs: Tensor, targets: Tensor,
-                     orders: list[Tensor], minibatch: int, lr: float, beta1: float, beta2: float,
-                     eps: float) -> None:
+               exp_avg_sqs: list[Tensor], steps: list[Tensor], obs: Tensor, targets: Tensor,
+               orders: list[Tensor], minibatch: int, lr: float, beta1: float, beta2: float,
+               eps: float) -> None:
     """Minibatch Adam on mean squared error, one epoch per permutation in `orders`, updating in place.
 
     Each epoch takes contiguous minibatches of the permuted samples. The update is torch.optim.Adam's

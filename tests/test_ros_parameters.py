@@ -173,7 +173,7 @@ def test_ros2_param_services_of_a_node_process(ros_env):
 
     node_process = subprocess.Popen(
         [str(Path(sys.executable).parent / "curriculum_node"), "--ros-args", "-p", "generator:=goalgan",
-         "-p", "num_goid:=7"], env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+         "-p", "num_goid:=7"], env=ros_env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         ros.init([])
         client_node = ros.Node("param_client", start_parameter_services=False)

@@ -93,32 +93,29 @@ class ParameterServices:
 
     def __init__(self, node: Node):
         self.node = node
-        handlers = {
-            "list_parameters": self.on_list, "get_parameters": self.on_get, "get_parameter_types": self.on_types,
-            "describe_parameters": self.on_describe, "set_parameters": self.on_set,
-            "set_parameters_atomically": self.on_set_atomically,
-        }
-        self.services = [node.create_service(service_type(SERVICE_NAMES[name]), f"~/{name}", handler)
-                         for name, handler in handlers.items()]
+        # Each service's handler is the method of its name.
+        self.services = [node.create_service(service_type(base), f"~/{name}", getattr(self, name))
+                         for name, base in SERVICE_NAMES.items()]
 
     def declared(self, name: str) -> Parameter | None:
+        """The node's declared parameter `name`, None if it has none."""
         return self.node._parameters.get(name)
 
-    def on_list(self, request: Any, response: Any) -> Any:
+    def list_parameters(self, request: Any, response: Any) -> Any:
         names, prefixes = listed_names(list(self.node._parameters), list(request.prefixes), int(request.depth))
         response.result = get_type("rcl_interfaces/msg/ListParametersResult")(names=names, prefixes=prefixes)
         return response
 
-    def on_get(self, request: Any, response: Any) -> Any:
+    def get_parameters(self, request: Any, response: Any) -> Any:
         response.values = [parameter_value(self.declared(name)) for name in request.names]
         return response
 
-    def on_types(self, request: Any, response: Any) -> Any:
+    def get_parameter_types(self, request: Any, response: Any) -> Any:
         parameters = [self.declared(name) for name in request.names]
         response.types = [TYPE_CODES[p.type_][0] if p is not None else NOT_SET for p in parameters]
         return response
 
-    def on_describe(self, request: Any, response: Any) -> Any:
+    def describe_parameters(self, request: Any, response: Any) -> Any:
         descriptor = get_type("rcl_interfaces/msg/ParameterDescriptor")
         descriptors = []
         for name in request.names:
@@ -142,11 +139,11 @@ class ParameterServices:
                       f"--ros-args -p {name}:=<value> (or a --params-file)")
         return get_type("rcl_interfaces/msg/SetParametersResult")(successful=False, reason=reason)
 
-    def on_set(self, request: Any, response: Any) -> Any:
+    def set_parameters(self, request: Any, response: Any) -> Any:
         response.results = [self.refusal(parameter.name) for parameter in request.parameters]
         return response
 
-    def on_set_atomically(self, request: Any, response: Any) -> Any:
+    def set_parameters_atomically(self, request: Any, response: Any) -> Any:
         names = [parameter.name for parameter in request.parameters]
         response.result = self.refusal(names[0]) if names else get_type(
             "rcl_interfaces/msg/SetParametersResult")(successful=False, reason="no parameters given")
