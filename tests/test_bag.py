@@ -2,7 +2,7 @@
 
 Oracles: the `mcap` library's reader (raw records, channel metadata, Statistics), rosbags'
 AnyReader and rosbag2 Reader (typed messages, metadata.yaml), and a real rosbag2 bag recorded by
-ROS 2 (../shared/data/ros2-bags/talker: "Hello, world! 0".."9" on /topic).
+ROS 2 (tests/data/ros2-bags/talker: "Hello, world! 0".."9" on /topic).
 """
 
 from __future__ import annotations
@@ -37,9 +37,7 @@ from goid_curriculum.bag.reader import BagError, BagFormatError, BagNotFoundErro
 from goid_curriculum.bag.writer import BagWriteError, BagWriter
 from goid_curriculum.cli.main import main as goid_main
 
-TALKER = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "ros2-bags" / "talker"
-if not TALKER.is_dir():
-    TALKER = Path("/work/shared/data/ros2-bags/talker")
+TALKER = Path(__file__).resolve().parent / "data" / "ros2-bags" / "talker"
 
 # An independent Jazzy typestore (not the one the bag package builds) to make the source messages.
 JAZZY = get_typestore(Stores.ROS2_JAZZY)

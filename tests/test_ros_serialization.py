@@ -12,9 +12,7 @@ from rosbags.typesys.base import Nodetype
 from goid_curriculum import ros
 from goid_curriculum.ros import typesys
 
-TALKER_BAG = Path(__file__).resolve().parents[2] / "shared" / "data" / "ros2-bags" / "talker" / "talker.mcap"
-if not TALKER_BAG.exists():
-    TALKER_BAG = Path("/work/shared/data/ros2-bags/talker/talker.mcap")
+TALKER_BAG = Path(__file__).resolve().parent / "data" / "ros2-bags" / "talker" / "talker.mcap"
 
 
 def talker_messages():
