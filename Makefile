@@ -1,11 +1,12 @@
 # One command each: `make test` sets up .venv and runs lint + tests; `make demo` runs a short training.
+# `make test-fast` leaves out the end-to-end modules (whole graphs, real node processes).
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup test lint demo bench reproduce clean
+.PHONY: setup test test-fast lint demo bench reproduce clean
 
-$(STAMP): requirements.txt requirements-dev.txt setup.py
+$(STAMP): requirements.txt requirements-dev.txt setup.py pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -r requirements-dev.txt
@@ -19,6 +20,9 @@ lint: $(STAMP)
 
 test: lint
 	$(PY) -m pytest -q
+
+test-fast: lint
+	$(PY) -m pytest -q -m "not e2e"
 
 demo: $(STAMP)
 	$(VENV)/bin/goid train --env point_mass_multipath --iterations 20 --coverage-every 5

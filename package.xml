@@ -21,16 +21,15 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-threadpoolctl</exec_depend>
   <exec_depend>python3-pytorch-pip</exec_depend>
   <exec_depend>python3-mujoco-pip</exec_depend>
-  <exec_depend>python3-cyclonedds-pip</exec_depend>
   <exec_depend>python3-rosbags-pip</exec_depend>
-  <exec_depend>python3-mcap-pip</exec_depend>
-  <exec_depend>python3-safetensors-pip</exec_depend>
+  <!-- pip-only, no rosdep key: cyclonedds (pinned 11.0.1), mcap, mcap-ros2-support, safetensors,
+       threadpoolctl, zstandard. requirements.txt installs them (and the rest) into the venv that
+       runs the nodes; README "With ROS 2 tools" shows the venv for ros2 run / ros2 launch. -->
 
   <test_depend>python3-pytest</test_depend>
-  <test_depend>ament_flake8</test_depend>
+  <!-- the suite also uses pytest-timeout, hypothesis, ruff, gymnasium (requirements-dev.txt, pip) -->
 
   <export>
     <build_type>ament_python</build_type>

@@ -31,8 +31,8 @@ SAMPLES_PER_UPDATE = 20_000
 def raw_point_mass_steps_per_second(num_envs: int, steps: int = 40, rounds: int = 5) -> tuple[float, str]:
     """Median control steps/s of the point mass, and how it was measured."""
     try:
+        from goid_curriculum.common.tasks import make_task
         from sim_node.batched_env import BatchedEnv
-        from sim_node.tasks import make_task
     except ImportError:
         return _tiny_model_steps_per_second(steps * num_envs), "mujoco.mj_step on a tiny point-mass model"
     env = BatchedEnv(make_task("point_mass_multipath"), num_envs)

@@ -16,8 +16,9 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from learner_node.batch import ExperienceBatch
-from learner_node.policy import GaussianActor, ValueFunction
+from goid_curriculum.common.experience import ExperienceBatch
+from goid_curriculum.common.policy import GaussianActor
+from learner_node.critic import ValueFunction
 from learner_node.trpo import TRPOConfig, make_critic_optimizer, trpo_update
 
 

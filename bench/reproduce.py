@@ -33,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
+from goid_curriculum.common.cores import available_cores
 from goid_curriculum.ros import loopback_env
 from goid_curriculum.train import ENVS, LABELINGS, METHODS
-from learner_node.policy import available_cores
 
 CELL_FILE = "reproduce.json"  # sessions of this cell, written by this script next to run.json
 PAPER_TABLE_1 = {  # paper Table 1: (GoalGAN rollout, GoalGAN, Perturbation rollout, Perturbation)

@@ -41,10 +41,11 @@ import numpy as np
 import torch
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 
-from learner_node.policy import GaussianActor, available_cores, torch_threads
+from goid_curriculum.common.cores import available_cores, torch_threads
+from goid_curriculum.common.policy import GaussianActor
+from goid_curriculum.common.tasks import Task, make_task, reward
 from sim_node.batched_env import FULL_STATE, BatchedEnv, ShardedEnv
 from sim_node.runner import collect
-from sim_node.tasks import Task, make_task, reward
 
 TARGETS = {"point_mass_multipath": (0.5, 4.0), "free_ant": (0.8, 2.0), "maze_ant": (0.8, 2.0)}
 

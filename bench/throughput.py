@@ -63,13 +63,14 @@ from safetensors.numpy import load_file
 from sim_throughput import raw_rollout  # (a) of bench/sim_throughput.py
 
 from goid_curriculum.bag.reader import open_bag
+from goid_curriculum.common.cores import available_cores
+from goid_curriculum.common.policy import GaussianActor
+from goid_curriculum.common.tasks import make_task
 from goid_curriculum.ros import loopback_env
 from goid_curriculum.run_data import diagnostic_values
 from learner_node.checkpoint import LEARNER_TENSORS, latest_checkpoint
-from learner_node.policy import GaussianActor, available_cores
 from sim_node.batched_env import BatchedEnv, ShardedEnv
 from sim_node.runner import collect
-from sim_node.tasks import make_task
 
 TARGETS = {"point_mass_multipath": 0.5, "free_ant": 0.8, "maze_ant": 0.8}
 

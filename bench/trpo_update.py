@@ -20,11 +20,12 @@ import time
 import numpy as np
 import torch
 
-from learner_node.policy import GaussianActor, ValueFunction
+from goid_curriculum.common.policy import GaussianActor
+from goid_curriculum.common.tasks import make_task
+from learner_node.critic import ValueFunction
 from learner_node.trpo import TRPOConfig, make_critic_optimizer, trpo_update
 from sim_node.batched_env import BatchedEnv
 from sim_node.runner import collect
-from sim_node.tasks import make_task
 
 
 def time_updates(actor: GaussianActor, critic: ValueFunction, batch, config: TRPOConfig, repeats: int

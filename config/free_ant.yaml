@@ -1,5 +1,6 @@
-# free_ant: the paper's experiment (appendix A) for `ros2 launch goid_curriculum goid_launch.py env:=free_ant`
-# or `<node> --ros-args --params-file config/free_ant.yaml`. Keys are fully qualified node names.
+# free_ant: the paper's experiment (appendix A), made by `goid params --env free_ant`.
+# `ros2 launch goid_curriculum goid_launch.py env:=free_ant` reads it; so does any node with
+# `--ros-args --params-file config/free_ant.yaml`. Keys are fully qualified node names.
 /curriculum:
   ros__parameters:
     env: free_ant
@@ -9,10 +10,6 @@
     coverage_every: 5
     coverage_rollouts: 3
     sim_namespace: /sim
-/sim/sim_node:
-  ros__parameters:
-    env: free_ant
-    seed: 0
 /learner:
   ros__parameters:
     env: free_ant
@@ -29,3 +26,7 @@
 /recorder:
   ros__parameters:
     output: bags/free_ant/bag
+/sim/sim_node:
+  ros__parameters:
+    env: free_ant
+    seed: 0

@@ -1,5 +1,6 @@
-# maze_ant: the paper's experiment (appendix A) for `ros2 launch goid_curriculum goid_launch.py env:=maze_ant`
-# or `<node> --ros-args --params-file config/maze_ant.yaml`. Keys are fully qualified node names.
+# maze_ant: the paper's experiment (appendix A), made by `goid params --env maze_ant`.
+# `ros2 launch goid_curriculum goid_launch.py env:=maze_ant` reads it; so does any node with
+# `--ros-args --params-file config/maze_ant.yaml`. Keys are fully qualified node names.
 /curriculum:
   ros__parameters:
     env: maze_ant
@@ -9,10 +10,6 @@
     coverage_every: 5
     coverage_rollouts: 3
     sim_namespace: /sim
-/sim/sim_node:
-  ros__parameters:
-    env: maze_ant
-    seed: 0
 /learner:
   ros__parameters:
     env: maze_ant
@@ -29,3 +26,7 @@
 /recorder:
   ros__parameters:
     output: bags/maze_ant/bag
+/sim/sim_node:
+  ros__parameters:
+    env: maze_ant
+    seed: 0

@@ -1,5 +1,6 @@
-# point_mass_multipath: the paper's experiment (appendix A) for `ros2 launch goid_curriculum goid_launch.py env:=point_mass_multipath`
-# or `<node> --ros-args --params-file config/point_mass_multipath.yaml`. Keys are fully qualified node names.
+# point_mass_multipath: the paper's experiment (appendix A), made by `goid params --env point_mass_multipath`.
+# `ros2 launch goid_curriculum goid_launch.py env:=point_mass_multipath` reads it; so does any node with
+# `--ros-args --params-file config/point_mass_multipath.yaml`. Keys are fully qualified node names.
 /curriculum:
   ros__parameters:
     env: point_mass_multipath
@@ -9,10 +10,6 @@
     coverage_every: 5
     coverage_rollouts: 3
     sim_namespace: /sim
-/sim/sim_node:
-  ros__parameters:
-    env: point_mass_multipath
-    seed: 0
 /learner:
   ros__parameters:
     env: point_mass_multipath
@@ -29,3 +26,7 @@
 /recorder:
   ros__parameters:
     output: bags/point_mass_multipath/bag
+/sim/sim_node:
+  ros__parameters:
+    env: point_mass_multipath
+    seed: 0

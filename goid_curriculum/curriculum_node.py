@@ -1,4 +1,4 @@
-"""curriculum_node: the GOID curriculum on the ROS graph (DESIGN §3), a thin shell around `Curriculum`.
+"""curriculum_node: the GOID curriculum on the ROS graph (docs/design.md §3), a thin shell around `Curriculum`.
 
 - service `/curriculum/request_goals` (RequestGoals): closes iteration i - 1 (labels it from the
   episode reports, or from `/sim/evaluate` rollouts with `labeling: rollouts`; updates the buffers;
@@ -20,6 +20,7 @@ with a warning (and counted in the stats as `reports/rejected`).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 import threading
@@ -30,8 +31,9 @@ from typing import Any
 import numpy as np
 
 from goid_curriculum import ros
+from goid_curriculum.common.pointcloud import cloud_to_goals, goals_to_cloud
+from goid_curriculum.common.tasks import TASKS, make_task
 from goid_curriculum.curriculum import (
-    GENERATORS,
     LABEL_EASY,
     LABEL_GOID,
     LABEL_HARD,
@@ -42,17 +44,14 @@ from goid_curriculum.curriculum import (
     GoalSpace,
     coverage,
 )
-from goid_curriculum.pointcloud import cloud_to_goals, goals_to_cloud
 from goid_curriculum.ros.shell import (
     declare_all,
     non_negative,
     parameter,
     parameter_parser,
     positive,
-    probability,
     run_node_main,
 )
-from sim_node.tasks import TASKS, make_task
 
 NODE_NAME = "curriculum"
 FRAME_ID = "map"
@@ -63,68 +62,17 @@ MARKER_NAMESPACES = {LABEL_EASY: "easy", LABEL_GOID: "goid", LABEL_HARD: "hard"}
 
 
 @dataclass(frozen=True)
-class CurriculumParameters:
-    """The node's parameters (appendix A defaults), read once at start."""
+class CurriculumParameters(CurriculumConfig):
+    """The node's parameters: the pure curriculum's config (appendix A defaults) plus the node's own."""
 
     env: str = parameter(
         "point_mass_multipath",
         f"task whose goal space to use: {', '.join(sorted(TASKS))}",
         lambda v: v in TASKS or f"unknown env; known: {', '.join(sorted(TASKS))}",
     )
-    generator: str = parameter(
-        "perturbation",
-        f"goal generator: {', '.join(sorted(GENERATORS))}",
-        lambda v: v in GENERATORS or f"unknown generator; known: {', '.join(sorted(GENERATORS))}",
-    )
-    labeling: str = parameter(
-        "training",
-        "success estimates from the training episodes (training, the paper's "
-        "rollouts:False) or from separate /sim/evaluate rollouts (rollouts)",
-        lambda v: v in ("training", "rollouts") or "must be training or rollouts",
-    )
-    num_goid: int = parameter(
-        200, "GOID-generator goals per iteration (paper: 200; each request gives its count)", positive
-    )
-    num_easy: int = parameter(
-        100, "easy-buffer goals per iteration (paper: 100; each request gives its count)", non_negative
-    )
-    max_size: int = parameter(300, "GOID buffer capacity (Algorithm 1)", positive)
-    max_new: int = parameter(
-        30, "at most this many GOID buffer insertions per iteration (Algorithm 1)", positive
-    )
-    min_distance: float = parameter(
-        0.0, "minimum distance between goals of a buffer; 0: the env's success radius (paper)", non_negative
-    )
-    noise_variance: float = parameter(
-        0.5, "variance per component of the Gaussian perturbation (Algorithm 2)", non_negative
-    )
-    success_min: float = parameter(
-        0.1, "success probability below which a goal is hard (discarded)", probability
-    )
-    success_max: float = parameter(0.9, "success probability above which a goal is easy", probability)
-    eviction: str = parameter(
-        "uniform",
-        "GOID buffer eviction: uniform (appendix B) or fifo (section 3.1)",
-        lambda v: v in ("uniform", "fifo") or "must be uniform or fifo",
-    )
-    rollouts_per_goal: int = parameter(4, "rollouts per goal for rollouts labeling and the bootstrap", positive)
-    bootstrap_goals: int = parameter(200, "visited states subsampled and labelled at the bootstrap", positive)
     coverage_every: int = parameter(
         5, "evaluate coverage after every this many iterations; 0: never", non_negative
     )
-    coverage_rollouts: int = parameter(3, "rollouts per coverage grid goal", positive)
-    coverage_spacing: float = parameter(0.5, "coverage grid spacing in m", positive)
-    easy_max_size: int = parameter(0, "easy buffer cap; 0: unbounded (the paper's list)", non_negative)
-    gan_train_iterations: int = parameter(
-        250, "GoalGAN: LSGAN training iterations per curriculum step", non_negative
-    )
-    gan_noise_dim: int = parameter(4, "GoalGAN: generator noise dimension", positive)
-    gan_learning_rate: float = parameter(1e-3, "GoalGAN: RMSProp learning rate", positive)
-    gan_batch_size: int = parameter(64, "GoalGAN: batch size", positive)
-    gan_sample_noise_std: float = parameter(
-        0.5, "GoalGAN: std (m) of the Gaussian noise on samples", non_negative
-    )
-    seed: int = parameter(0, "seed of the curriculum's random numbers", non_negative)
     sim_namespace: str = parameter(
         "/sim",
         "namespace of the sim node whose evaluate service labels goals",
@@ -143,31 +91,8 @@ class CurriculumParameters:
         return declare_all(cls, node)
 
     def curriculum_config(self) -> CurriculumConfig:
-        """The pure curriculum's config from these parameters."""
-        return CurriculumConfig(
-            num_goid=self.num_goid,
-            num_easy=self.num_easy,
-            max_size=self.max_size,
-            max_new=self.max_new,
-            min_distance=self.min_distance or None,
-            noise_variance=self.noise_variance,
-            success_min=self.success_min,
-            success_max=self.success_max,
-            eviction=self.eviction,
-            labeling=self.labeling,
-            rollouts_per_goal=self.rollouts_per_goal,
-            bootstrap_goals=self.bootstrap_goals,
-            generator=self.generator,
-            coverage_rollouts=self.coverage_rollouts,
-            coverage_spacing=self.coverage_spacing,
-            easy_max_size=self.easy_max_size,
-            gan_noise_dim=self.gan_noise_dim,
-            gan_learning_rate=self.gan_learning_rate,
-            gan_batch_size=self.gan_batch_size,
-            gan_train_iterations=self.gan_train_iterations,
-            gan_sample_noise_std=self.gan_sample_noise_std,
-            seed=self.seed,
-        )
+        """The pure curriculum's config: these parameters less the node's own."""
+        return CurriculumConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(CurriculumConfig)})
 
 
 class EvaluateError(RuntimeError):
@@ -244,7 +169,7 @@ class CurriculumNode(ros.Node):
             "/curriculum/request_goals",
             self.on_request_goals,
         )
-        self.create_service(
+        self.checkpoint_service = self.create_service(
             ros.get_type("goid_interfaces/srv/Checkpoint"), "/curriculum/checkpoint", self.on_checkpoint
         )
         self.get_logger().info(
@@ -275,7 +200,8 @@ class CurriculumNode(ros.Node):
                     # request for iteration 1, and its outcomes label nothing.
                     continue
                 try:
-                    self.curriculum.add_reports(int(iteration), goals[rows], attributes["success"][rows])
+                    indices = attributes["goal_index"][rows] if "goal_index" in attributes else None
+                    self.curriculum.add_reports(int(iteration), goals[rows], attributes["success"][rows], indices)
                 except CurriculumInputError as error:
                     self.rejected_reports += int(rows.sum())
                     self.get_logger().warning(f"/curriculum/reports: {error}")
@@ -474,10 +400,21 @@ def build_parser() -> argparse.ArgumentParser:
         "/curriculum/reports in; goals, labels, buffers, markers, coverage map and stats out.")
 
 
+# After SIGINT / SIGTERM the node answers checkpoint requests while a client (the learner saving its
+# last complete iteration) is still there, for at most this long after the signal: a terminal's
+# Ctrl-C reaches the learner and the curriculum at the same moment, and the learner needs us to finish.
+SHUTDOWN_GRACE_S = 1.5
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Console script `curriculum_node`: parse flags, start ROS, serve until SIGINT / SIGTERM."""
+    """Console script `curriculum_node`: parse flags, start ROS, serve until SIGINT / SIGTERM.
+
+    Then it goes on serving while the learner's checkpoint client is there (SHUTDOWN_GRACE_S at most).
+    """
     return run_node_main("curriculum_node", build_parser(),
-                         lambda overrides: CurriculumNode(parameter_overrides=overrides), argv)
+                         lambda overrides: CurriculumNode(parameter_overrides=overrides), argv,
+                         linger_while=lambda node: node.checkpoint_service.get_client_count() > 0,
+                         linger_s=SHUTDOWN_GRACE_S)
 
 
 if __name__ == "__main__":

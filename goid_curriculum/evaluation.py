@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 
 from goid_curriculum.bag.reader import open_bag
+from goid_curriculum.common.policy import actor_from_bytes, actor_metadata
 from goid_curriculum.run_data import CURRICULUM_STATS_TOPIC, POLICY_TOPIC, bag_paths
-from learner_node.policy import actor_from_bytes, actor_metadata
 
 
 @dataclass(frozen=True)
@@ -53,9 +53,9 @@ def evaluate_logged_policy(path: str | Path, iteration: int | None = None, rollo
                            env: str | None = None, figure: str | Path | None = None,
                            num_envs: int = 256) -> EvalResult:
     """Coverage (mean success over the env's 0.5 m grid) of the policy after `iteration`."""
+    from goid_curriculum.common.tasks import make_task
     from sim_node.batched_env import ShardedEnv
     from sim_node.runner import evaluate
-    from sim_node.tasks import make_task
 
     path = Path(path)
     policies, logged_env = logged_policies(path)

@@ -3,6 +3,12 @@
 The processes get one ROS params file (`params.yaml` in the run directory, the `/node:
 ros__parameters:` format) and the same DDS environment; the learner drives the run, and when it
 exits the others get SIGINT and finish (the recorder closes the bag).
+
+Shutdown goes in stages (SHUTDOWN_STAGES): the learner first (it checkpoints its last complete
+iteration, which needs the curriculum), then the curriculum and the sims, the recorder last. A
+terminal's Ctrl-C also reaches every process of the group at once; the nodes take that into account
+themselves (the curriculum keeps answering the learner's last checkpoint request, a sim aborts its
+collect, a repeated SIGINT within a few seconds is the same request) and each stops within 2 s.
 """
 
 from __future__ import annotations
@@ -20,25 +26,15 @@ import yaml
 from goid_curriculum.train import (
     TrainOptions,
     default_discovery_env,
-    node_parameters,
+    params_document,
     prepare_run_dir,
     sim_namespaces,
 )
 
-SHUTDOWN_TIMEOUT_S = 20.0
-
-
-def params_document(options: TrainOptions, run_dir: Path, resume: bool, bag_path: Path) -> dict[str, Any]:
-    """One params file for the whole graph, keyed by each node's fully qualified name."""
-    params = node_parameters(options, run_dir, resume)
-    document: dict[str, Any] = {
-        "/curriculum": {"ros__parameters": params["curriculum"]},
-        "/learner": {"ros__parameters": params["learner"]},
-        "/recorder": {"ros__parameters": {"output": str(bag_path)}},
-    }
-    for namespace in sim_namespaces(options.sim_nodes):
-        document[f"{namespace}/sim_node"] = {"ros__parameters": params["sim"]}
-    return document
+SHUTDOWN_TIMEOUT_S = 20.0  # after this, whatever still runs is killed
+STAGE_TIMEOUT_S = 5.0  # the next stage gets its SIGINT at the latest this long after the previous one
+# Who gets SIGINT when: labels of node_commands (sims are "sim" or "sim_<i>").
+SHUTDOWN_STAGES = (("learner",), ("curriculum", "sim"), ("recorder",))
 
 
 def node_commands(options: TrainOptions, params_file: Path) -> list[tuple[str, list[str]]]:
@@ -66,19 +62,54 @@ def tee(stream, path: Path) -> None:
             log.flush()
 
 
+def shutdown_stage(label: str) -> int:
+    """The index in SHUTDOWN_STAGES of a process label (a sim's label is its namespace, e.g. sim_1)."""
+    base = "sim" if label == "sim" or label.startswith("sim_") else label
+    for index, stage in enumerate(SHUTDOWN_STAGES):
+        if base in stage:
+            return index
+    return len(SHUTDOWN_STAGES)  # anything else goes last
+
+
+def shutdown_order(labels: list[str]) -> list[list[str]]:
+    """The labels grouped into the stages they get SIGINT in, first stage first (empty stages left out)."""
+    stages: dict[int, list[str]] = {}
+    for label in labels:
+        stages.setdefault(shutdown_stage(label), []).append(label)
+    return [stages[index] for index in sorted(stages)]
+
+
 def stop_processes(processes: list[tuple[str, subprocess.Popen]]) -> None:
-    """SIGINT every live process, then SIGKILL whatever has not exited in time."""
-    for _, process in processes:
-        if process.poll() is None:
-            process.send_signal(signal.SIGINT)
-    deadline = time.monotonic() + SHUTDOWN_TIMEOUT_S
-    for label, process in processes:
-        try:
-            process.wait(timeout=max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            print(f"goid launch: {label} did not stop in {SHUTDOWN_TIMEOUT_S:.0f} s; killing it", file=sys.stderr)
-            process.kill()
-            process.wait()
+    """SIGINT the live processes stage by stage (SHUTDOWN_STAGES), SIGKILL what runs after SHUTDOWN_TIMEOUT_S.
+
+    A stage gets its SIGINT once every process of the stage before has exited, or STAGE_TIMEOUT_S
+    after that stage's SIGINT.
+    """
+    try:  # a second Ctrl-C must not leave the children half stopped: the deadline below ends it all
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread
+        previous = None
+    try:
+        by_label = dict(processes)
+        deadline = time.monotonic() + SHUTDOWN_TIMEOUT_S
+        for stage in shutdown_order([label for label, _ in processes]):
+            for label in stage:
+                if by_label[label].poll() is None:
+                    by_label[label].send_signal(signal.SIGINT)
+            stage_deadline = min(deadline, time.monotonic() + STAGE_TIMEOUT_S)
+            while time.monotonic() < stage_deadline and any(by_label[label].poll() is None for label in stage):
+                time.sleep(0.02)
+        for label, process in processes:
+            try:
+                process.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                print(f"goid launch: {label} did not stop in {SHUTDOWN_TIMEOUT_S:.0f} s; killing it",
+                      file=sys.stderr)
+                process.kill()
+                process.wait()
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
 
 
 def launch(options: TrainOptions, out: Path | None, resume: Path | None, given: dict[str, Any]) -> int:

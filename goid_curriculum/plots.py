@@ -55,7 +55,7 @@ class EvolutionPanel:
 
 def arena_for_env(env: str) -> Arena:
     """The arena of a registered environment, walls included."""
-    from sim_node.tasks import arena_boxes, make_task, wall_boxes
+    from goid_curriculum.common.tasks import arena_boxes, make_task, wall_boxes
 
     task = make_task(env)
     if task.maze is not None:

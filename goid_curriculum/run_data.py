@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from goid_curriculum.bag.reader import open_bag
-from goid_curriculum.pointcloud import cloud_to_goals
+from goid_curriculum.common.pointcloud import cloud_to_goals
 
 LABELS_TOPIC = "/curriculum/labels"
 COVERAGE_TOPIC = "/curriculum/coverage_map"

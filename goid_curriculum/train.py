@@ -20,9 +20,13 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-ENVS = ("point_mass_multipath", "free_ant", "maze_ant")
-METHODS = ("perturbation", "goalgan", "trajectory", "uniform")
-LABELINGS = ("training", "rollouts")
+from goid_curriculum.common.tasks import TASKS
+from goid_curriculum.curriculum.curriculum import LABELINGS
+from goid_curriculum.curriculum.generators import GENERATORS
+
+# The registries' names (tasks, generators, labelings), in their order.
+ENVS = tuple(TASKS)
+METHODS = tuple(GENERATORS)
 RUN_FILE = "run.json"
 
 
@@ -97,6 +101,31 @@ def node_parameters(options: TrainOptions, run_dir: Path, resume: bool) -> dict[
     if options.threads:
         learner["policy_threads"] = options.threads
     return {"curriculum": curriculum, "sim": sim, "learner": learner}
+
+
+def params_document(options: TrainOptions, run_dir: Path, resume: bool, bag_path: Path) -> dict[str, Any]:
+    """One ROS params file for the whole graph, keyed by each node's fully qualified name.
+
+    The graph's one spec: `goid launch` writes it as RUN/params.yaml, `config/<env>.yaml` is it for the
+    paper's runs (`goid params --env ENV`), and the ROS 2 launch file starts the nodes with that file.
+    """
+    params = node_parameters(options, run_dir, resume)
+    document: dict[str, Any] = {
+        "/curriculum": {"ros__parameters": params["curriculum"]},
+        "/learner": {"ros__parameters": params["learner"]},
+        "/recorder": {"ros__parameters": {"output": str(bag_path)}},
+    }
+    for namespace in sim_namespaces(options.sim_nodes):
+        document[f"{namespace}/sim_node"] = {"ros__parameters": params["sim"]}
+    return document
+
+
+def experiment_params(env: str, method: str = "perturbation", labeling: str = "training", seed: int = 0,
+                      iterations: int = 500) -> dict[str, Any]:
+    """The params document of a paper-budget run of `env`, writing under bags/<env>/ (config/<env>.yaml)."""
+    options = TrainOptions(env=env, method=method, labeling=labeling, seed=seed, iterations=iterations).check()
+    run_dir = Path("bags") / env
+    return params_document(options, run_dir, resume=False, bag_path=run_dir / "bag")
 
 
 def prepare_run_dir(out: Path | None, resume: Path | None, options: TrainOptions,

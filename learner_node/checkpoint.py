@@ -30,7 +30,8 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from learner_node.policy import GaussianActor, ValueFunction
+from goid_curriculum.common.policy import GaussianActor
+from learner_node.critic import ValueFunction
 from learner_node.trpo import RolloutSamples
 
 FORMAT = "goid_curriculum.learner.v1"

@@ -1,6 +1,6 @@
 """learner_node: TRPO on the ROS graph, and the owner of the paper's outer loop (procedure TRAIN).
 
-One run (DESIGN §3, §4, §6):
+One run (docs/design.md §3, §4, §6):
 
 1. Bootstrap: publish the initial policy on `/learner/policy` (transient_local, depth 1), collect a
    batch with it from the sim nodes (`<ns>/collect`, no update), keep the achieved goals it visited.
@@ -15,8 +15,12 @@ One run (DESIGN §3, §4, §6):
    update's samples still to be fitted, + the curriculum's via `/curriculum/checkpoint`, manifest
    last); `resume: true` continues from the last one, that value fit first.
 
-`LearnerNode.run()` drives the loop from the calling thread; callbacks (the `/curriculum/stats`
-subscription) need the node spun by an executor in another thread, as `main` and `goid train` do.
+The loop itself is `learner_node.training.Trainer` (plain code over three protocols); this node
+implements them with service clients and topics: `request_goals` / `save` / `restore` / `coverage`
+over `/curriculum/*`, `collect` over the sims' `<ns>/collect` (`training.SplitCollector`), and
+`publish_policy` / `publish_update` on `/learner/*`. `LearnerNode.run()` drives the loop from the
+calling thread; callbacks (the `/curriculum/stats` subscription) need the node spun by an executor
+in another thread, as `main` and `goid train` do.
 """
 
 from __future__ import annotations
@@ -32,23 +36,25 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from goid_curriculum import ros
-from goid_curriculum.pointcloud import cloud_to_goals, goals_to_cloud
+from goid_curriculum.common.cores import available_cores
+from goid_curriculum.common.pointcloud import cloud_to_goals, goals_to_cloud
+from goid_curriculum.common.tasks import TASKS, make_task
 from goid_curriculum.ros.shell import declare_all, non_negative, parameter, parameter_parser, positive, run_node_main
-from learner_node.batch import as_experience_batch
-from learner_node.checkpoint import (
-    CheckpointError,
-    LearnerState,
-    latest_checkpoint,
-    load_checkpoint,
-    mark_pending_fit_published,
-    save_checkpoint,
+from learner_node.training import (
+    CollectResult,
+    LearnerError,
+    LearnerShutdown,
+    SplitCollector,
+    TrainConfig,
+    Trainer,
+    collect_seed,
+    split_samples,
 )
-from learner_node.policy import GaussianActor, ValueFunction, actor_to_bytes, available_cores, torch_threads
-from learner_node.trpo import RolloutSamples, TRPOConfig, compute_samples, fit_value, make_critic_optimizer, policy_step
-from sim_node.tasks import TASKS, make_task
+from learner_node.trpo import TRPOConfig
+
+__all__ = ["LearnerError", "LearnerNode", "LearnerParameters", "LearnerShutdown", "collect_seed", "split_samples"]
 
 NODE_NAME = "learner"
 POLICY_TOPIC = "/learner/policy"
@@ -59,14 +65,10 @@ CHECKPOINT_SERVICE = "/curriculum/checkpoint"
 FRAME_ID = "map"
 POLL_SECONDS = 0.02  # how often waits look at futures, stop requests and vanished servers
 REQUEST_GOALS_RETRIES = 3  # the curriculum's bootstrap may need a moment to see the first policy
-
-
-class LearnerError(RuntimeError):
-    """The loop cannot go on: a service is missing, refuses, or every sim node failed."""
-
-
-class LearnerShutdown(LearnerError):
-    """ROS shut down (SIGINT / SIGTERM) while the learner was waiting for a reply."""
+# A SIGINT / SIGTERM during the checkpoint of a completed iteration lets it finish for this long after
+# the signal (the curriculum keeps serving that long too, curriculum_node.SHUTDOWN_GRACE_S), so a
+# Ctrl-C never costs the last complete iteration and the node still exits within 2 s.
+CHECKPOINT_SHUTDOWN_GRACE_S = 1.2
 
 
 def _namespaces(v: list[str]) -> bool | str:
@@ -137,46 +139,33 @@ class LearnerParameters:
         names = {f.name for f in dataclasses.fields(TRPOConfig)}
         return TRPOConfig(**{k: v for k, v in dataclasses.asdict(self).items() if k in names})
 
-
-def split_samples(total: int, parts: int) -> list[int]:
-    """`total` samples over `parts` collectors as evenly as possible (the first ones get the remainder)."""
-    if parts < 1:
-        raise ValueError(f"cannot split samples over {parts} collectors")
-    base, remainder = divmod(int(total), parts)
-    return [base + (1 if i < remainder else 0) for i in range(parts)]
+    def train_config(self, samples_per_update: int, policy_threads: int, trpo: TRPOConfig) -> TrainConfig:
+        """The training loop's config: the parameters of the same names, with the env's resolved values."""
+        names = {f.name for f in dataclasses.fields(TrainConfig)} - {"samples_per_update", "policy_threads", "trpo"}
+        values = {k: v for k, v in dataclasses.asdict(self).items() if k in names}
+        return TrainConfig(samples_per_update=samples_per_update, policy_threads=policy_threads, trpo=trpo, **values)
 
 
-def collect_seed(seed: int, iteration: int, update: int, attempt: int, index: int) -> int:
-    """A uint32 seed per collect call, from the run's seed and the call's place in the run."""
-    return int(np.random.SeedSequence([seed, iteration, update, attempt, index]).generate_state(1)[0])
+class SimClient:
+    """One sim's `<ns>/collect` service as a `training.SimEndpoint`."""
 
+    def __init__(self, node: LearnerNode, namespace: str):
+        self.node, self.namespace = node, namespace
+        self.client = node.create_client(node.collect_type, f"{namespace.rstrip('/')}/collect")
 
-@dataclass
-class CollectResult:
-    """The batches and outcomes one update gathered from the sim nodes."""
+    def ready(self) -> bool:
+        """Whether the service is on the graph now."""
+        return self.client.service_is_ready()
 
-    batches: list[Any]
-    success: np.ndarray  # (episodes,) success of the episodes that finished
-    lengths: np.ndarray  # (episodes,)
-    achieved: np.ndarray  # (rows, goal_dim) achieved goals of every sample
-    samples: int
-    contributors: list[str]  # namespaces that returned a batch
-    failures: list[str]  # "ns: reason" for every failed call
-
-
-@dataclass
-class PendingValueFit:
-    """An update whose value fit has not run yet: its samples, loop numbers and policy stats."""
-
-    samples: RolloutSamples
-    info: dict[str, Any]
-    stats: dict[str, float]
-    checkpoint: Path | None = None  # the checkpoint that holds this fit (it is marked once published)
-    publish: bool = True  # False: restored from a checkpoint whose run already published these stats
+    def collect_async(self, iteration: int, goals: Any, num_samples: int, seed: int, policy: bytes) -> Any:
+        """Send a Collect request; the future's result is the response."""
+        request = self.node.collect_type.Request(policy=np.frombuffer(policy, dtype=np.uint8), iteration=iteration,
+                                                 goals=goals, num_samples=num_samples, seed=seed)
+        return self.client.call_async(request)
 
 
 class LearnerNode(ros.Node):
-    """The learner node: owns the actor, the critic and the outer loop of training."""
+    """The learner node: the training loop (`Trainer`) on the ROS graph."""
 
     def __init__(self, name: str = NODE_NAME, namespace: str | None = None, cli_args: list[str] | None = None,
                  parameter_overrides: dict[str, Any] | None = None):
@@ -190,27 +179,8 @@ class LearnerNode(ros.Node):
         self.task = make_task(self.params.env)
         self.samples_per_update = self.params.samples_per_update or self.task.samples_per_update
         self.policy_threads = self.params.policy_threads or available_cores()
-        # Seeded initialisation without touching the process's global torch RNG (other nodes share it).
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(self.params.seed)
-            self.actor = GaussianActor(self.task.obs_dim, self.task.act_dim,
-                                       init_log_std=self.params.init_log_std)
-            self.critic = ValueFunction(self.task.obs_dim)
-        self.optimizer = make_critic_optimizer(self.critic, self.config)
-        self.value_generator = torch.Generator().manual_seed(self.params.seed)
-        self.numpy_rng = np.random.default_rng(self.params.seed)
-        self.iteration = 0  # last complete outer iteration
-        self.updates = 0  # TRPO updates so far: the policy version
-        self.visited = np.zeros((0, self.task.goal_dim), dtype=np.float32)
-        self.total_samples = 0
-        self.resumed_from: Path | None = None
-        self.started = False
-        # Goals the curriculum served for the iteration after the last one trained (see close_last_iteration).
-        self.next_goals: tuple[int, Any] | None = None
-        self.coverage = float("nan")
+        self._coverage = float("nan")
         self.curriculum_stats: dict[str, str] = {}
-        self.dead_sims: dict[str, bool] = {}  # namespace -> seen gone since it failed
-        self.pending_fit: PendingValueFit | None = None  # the last update's value fit, run during the next collect
 
         self.policy_type = ros.get_type("std_msgs/msg/UInt8MultiArray")
         self.dimension_type = ros.get_type("std_msgs/msg/MultiArrayDimension")
@@ -227,15 +197,30 @@ class LearnerNode(ros.Node):
                                  ros.qos.DEFAULT)
         self.request_goals_client = self.create_client(self.request_goals_type, REQUEST_GOALS_SERVICE)
         self.checkpoint_client = self.create_client(self.checkpoint_type, CHECKPOINT_SERVICE)
-        self.collect_clients = {ns: self.create_client(self.collect_type, f"{ns.rstrip('/')}/collect")
-                                for ns in self.params.sim_namespaces}
+        self.sims = {ns: SimClient(self, ns) for ns in self.params.sim_namespaces}
+        self.collect_clients = {ns: sim.client for ns, sim in self.sims.items()}
+        self.split_collector = SplitCollector(self.sims, self.params.seed, self.task.goal_dim,
+                                              self.params.collect_timeout, self.get_logger(),
+                                              should_stop=lambda: not ros.ok(), poll_seconds=POLL_SECONDS)
+        p = self.params
+        self.trainer = Trainer(p.train_config(self.samples_per_update, self.policy_threads, self.config), self.task,
+                               goals=self, collector=self, stats=self, log=self.get_logger())
         self.get_logger().info(
-            f"{self.task.name}: {self.params.iterations} iterations x {self.params.updates_per_iteration} "
-            f"updates x {self.samples_per_update} samples from {', '.join(self.params.sim_namespaces)}, "
+            f"{self.task.name}: {p.iterations} iterations x {p.updates_per_iteration} "
+            f"updates x {self.samples_per_update} samples from {', '.join(p.sim_namespaces)}, "
             f"policy step on {self.policy_threads} threads; "
-            f"checkpoints {'in ' + self.params.checkpoint_dir if self.params.checkpoint_dir else 'off'}")
+            f"checkpoints {'in ' + p.checkpoint_dir if p.checkpoint_dir else 'off'}")
 
-    # -- callbacks ---------------------------------------------------------------------------------
+    # The trainer's state, as the node's (goid train, tests and benches read these).
+    actor = property(lambda self: self.trainer.actor)
+    critic = property(lambda self: self.trainer.critic)
+    optimizer = property(lambda self: self.trainer.optimizer)
+    value_generator = property(lambda self: self.trainer.value_generator)
+    iteration = property(lambda self: self.trainer.iteration)
+    updates = property(lambda self: self.trainer.updates)
+    visited = property(lambda self: self.trainer.visited)
+    total_samples = property(lambda self: self.trainer.total_samples)
+    resumed_from = property(lambda self: self.trainer.resumed_from)
 
     def on_curriculum_stats(self, msg: Any) -> None:
         """Keep the curriculum's latest stats; coverage goes into the progress reports."""
@@ -243,229 +228,27 @@ class LearnerNode(ros.Node):
             values = {kv.key: kv.value for kv in status.values}
             self.curriculum_stats = values
             try:
-                self.coverage = float(values.get("coverage", "nan"))
+                self._coverage = float(values.get("coverage", "nan"))
             except ValueError:
                 pass
 
-    # -- the loop ----------------------------------------------------------------------------------
-
     def run(self, iterations: int | None = None, progress: Callable[[dict[str, Any]], None] | None = None,
             stop: threading.Event | None = None) -> int:
-        """Train until `iterations` outer iterations are complete; returns how many are (resumed ones too).
-
-        `iterations` defaults to the parameter.
-        `progress(info)` gets a dict per update (`event: "update"`), per iteration (`event: "iteration"`)
-        and once after the bootstrap or the resume: iteration, update, success_rate, samples_per_second,
-        coverage (NaN until the curriculum reports it), elapsed seconds, the update's KL, entropy, etc.
-        Setting `stop` (or a ROS shutdown) ends the run after the current update; an unfinished
-        iteration is not checkpointed and is redone on resume.
-        """
-        target = self.params.iterations if iterations is None else int(iterations)
-        start = time.monotonic()
-
-        def stopped() -> bool:
-            return (stop is not None and stop.is_set()) or not ros.ok()
-
-        def report(info: dict[str, Any]) -> None:
-            if progress is not None:
-                progress({**info, "iterations": target, "coverage": self.coverage,
-                          "elapsed": time.monotonic() - start})
-
+        """Wait for the graph, then train (`Trainer.run`); returns how many iterations are complete."""
         self.wait_for_graph()
-        if not self.started:
-            self.started = True
-            if self.params.resume and self.restore():
-                self.publish_policy()
-                report({"event": "resumed", "iteration": self.iteration, "update": 0,
-                        "updates": self.updates, "checkpoint": str(self.resumed_from)})
-            else:
-                self.publish_policy()
-                if self.iteration == 0:
-                    self.bootstrap()
-                    report({"event": "bootstrap", "iteration": 0, "update": 0,
-                            "updates": self.updates, "visited": len(self.visited)})
-        first_iteration, samples_at_start = self.iteration, self.total_samples
-        while self.iteration < target and not stopped():
-            iteration = self.iteration + 1
-            goals_cloud = self.request_goals(iteration)
-            visited_parts: list[np.ndarray] = []
-            iteration_successes: list[np.ndarray] = []
-            for update in range(1, self.params.updates_per_iteration + 1):
-                if stopped():
-                    self.finish_value_fit()
-                    return self.iteration
-                info = self.update(iteration, update, goals_cloud, visited_parts, iteration_successes)
-                report({"event": "update", **info})
-            # The iteration's last value fit runs during the next iteration's first collect; the
-            # checkpoint holds its samples (resume runs it first), so no core waits for it here.
-            self.visited = (np.concatenate(visited_parts) if visited_parts
-                            else np.zeros((0, self.task.goal_dim), np.float32))
-            self.iteration = iteration
-            self.checkpoint()
-            successes = np.concatenate(iteration_successes) if iteration_successes else np.zeros(0)
-            success_rate = float(successes.mean()) if successes.size else float("nan")
-            self.log_progress(iteration, target, success_rate, start, first_iteration, samples_at_start)
-            report({"event": "iteration", "iteration": iteration, "update": self.params.updates_per_iteration,
-                    "updates": self.updates, "success_rate": success_rate,
-                    "samples_per_second": float("nan")})
-        self.finish_value_fit()  # the critic in memory is fitted on every batch when run returns
-        if self.iteration >= target and not stopped():
-            self.close_last_iteration()
-        return self.iteration
+        return self.trainer.run(iterations, progress, stop, should_stop=lambda: not ros.ok())
 
-    def log_progress(self, iteration: int, target: int, success_rate: float, start: float,
-                     first_iteration: int, samples_at_start: int) -> None:
-        """One INFO line per iteration: what `goid launch` and `ros2 run` users watch."""
-        elapsed = time.monotonic() - start
-        done = iteration - first_iteration
-        eta = elapsed / max(done, 1) * (target - iteration)
-        rate = (self.total_samples - samples_at_start) / max(elapsed, 1e-9)
-        self.get_logger().info(
-            f"iteration {iteration}/{target}: success {success_rate:.2f}, coverage {self.coverage:.2f}, "
-            f"{self.total_samples:,} samples, {rate:,.0f} samples/s, ETA {int(eta // 60)}:{int(eta % 60):02d}")
+    # -- GoalSource: the curriculum's services ----------------------------------------------------------
 
-    def close_last_iteration(self) -> None:
-        """Ask for iteration N + 1's goals so the curriculum labels iteration N and logs its coverage.
+    def coverage(self) -> float:
+        """The last coverage on /curriculum/stats (NaN before the first)."""
+        return self._coverage
 
-        The curriculum closes an iteration when the next one's goals are requested (DESIGN §3); without
-        this the bag would lack the last labeling. The goals are kept for a later `run` that goes on.
-        """
-        iteration = self.iteration + 1
-        try:
-            self.next_goals = (iteration, self.request_goals(iteration))
-        except LearnerError as error:
-            self.get_logger().warning(f"could not close iteration {self.iteration}: {error}")
-
-    def update(self, iteration: int, update: int, goals_cloud: Any, visited_parts: list[np.ndarray],
-               iteration_successes: list[np.ndarray]) -> dict[str, Any]:
-        """One update of an iteration: collect from every sim node, the TRPO policy step, publish the policy.
-
-        The value fit on this update's samples waits in `pending_fit` and runs while the sim nodes
-        collect the next update's samples (the next collect needs only the new policy; the next
-        advantages need the fitted critic, so the fit always finishes first): the same computation as
-        fitting at once, in the shadow of the simulation. Its stats go out on /learner/stats when it is done.
-        """
-        t0 = time.monotonic()
-        result = self.collect(iteration, update, goals_cloud, self.samples_per_update,
-                              while_waiting=self.finish_value_fit)
-        self.finish_value_fit()  # in case the collect did not wait (a pending fit must precede the advantages)
-        t1 = time.monotonic()
-        # Every core by default: the sims are idle now (ant policy step 0.20 -> 0.11 s on 2 cores). On a
-        # machine shared with other runs, set policy_threads 1: there two threads were 1.4-2x slower.
-        with torch_threads(self.policy_threads):
-            samples = compute_samples(result.batches, self.critic, self.config.gamma, self.config.lam)
-            stats = policy_step(self.actor, samples, self.config)
-        t2 = time.monotonic()
-        self.updates += 1
-        self.total_samples += result.samples
-        self.publish_policy()
-        share = max(1, self.params.visited_points // self.params.updates_per_iteration)
-        if len(result.achieved):
-            pick = self.numpy_rng.choice(len(result.achieved), size=min(share, len(result.achieved)),
-                                         replace=False)
-            visited_parts.append(result.achieved[pick])
-        iteration_successes.append(result.success)
-        success_rate = float(result.success.mean()) if result.success.size else float("nan")
-        info = {
-            "iteration": iteration, "update": update, "updates": self.updates,
-            # Sparse indicator reward that ends the episode: an episode's return is its success.
-            "return": success_rate, "success_rate": success_rate, "episodes": int(result.success.size),
-            "episode_length": float(result.lengths.mean()) if result.lengths.size else float("nan"),
-            "samples": result.samples, "total_samples": self.total_samples,
-            "samples_per_second": result.samples / max(t2 - t0, 1e-9),
-            "collect_seconds": t1 - t0, "policy_seconds": t2 - t1, "sim_nodes": len(set(result.contributors)),
-            "kl": stats["train/kl"], "entropy": stats["train/entropy"],
-            "line_search_success": stats["train/line_search_success"],
-            "explained_variance": stats["train/explained_variance"],
-        }
-        self.pending_fit = PendingValueFit(samples, info, stats)
-        return info
-
-    def finish_value_fit(self) -> None:
-        """Run the pending value fit, if any, and publish that update's /learner/stats."""
-        pending, self.pending_fit = self.pending_fit, None
-        if pending is None:
-            return
-        start = time.monotonic()
-        # One thread beside the sims' MuJoCo threads: two made the point mass's small Adam steps 8x slower.
-        with torch_threads(1):
-            fit_stats = fit_value(self.critic, self.optimizer, pending.samples, self.config, self.value_generator)
-        seconds = time.monotonic() - start
-        if not pending.publish:
-            return
-        # update_seconds: the TRPO work of the update (policy step + value fit), wherever it ran.
-        info = {**pending.info, "value_fit_seconds": seconds,
-                "update_seconds": pending.info["policy_seconds"] + seconds}
-        self.publish_stats(info, {**pending.stats, **fit_stats})
-        if pending.checkpoint is not None:
-            mark_pending_fit_published(pending.checkpoint)
-
-    def bootstrap(self) -> None:
-        """Initial-policy rollouts (no update); their achieved goals are iteration 1's visited states."""
-        samples = self.params.bootstrap_samples or self.samples_per_update
-        # Episodes need goals to be conditioned on; before any curriculum, uniform feasible ones.
-        goals = self.task.sample_feasible(max(1, self.params.num_goid + self.params.num_easy), self.numpy_rng)
-        cloud = goals_to_cloud(goals, frame_id=FRAME_ID)
-        result = self.collect(0, 0, cloud, samples)
-        self.visited = self.subsample(result.achieved, self.params.visited_points)
-        self.get_logger().info(f"bootstrap: {result.samples} samples of the initial policy, "
-                               f"{len(self.visited)} visited states for the curriculum")
-
-    def subsample(self, points: np.ndarray, count: int) -> np.ndarray:
-        """At most `count` rows of points, drawn without replacement."""
-        if len(points) <= count:
-            return points.astype(np.float32)
-        return points[self.numpy_rng.choice(len(points), size=count, replace=False)].astype(np.float32)
-
-    # -- services ----------------------------------------------------------------------------------
-
-    def wait_for_graph(self) -> None:
-        """Wait for request_goals and at least one sim node; warn about the ones that do not appear."""
-        deadline = time.monotonic() + self.params.discovery_timeout
-        if not self.request_goals_client.wait_for_service(timeout_sec=self.params.discovery_timeout):
-            raise LearnerError(f"{REQUEST_GOALS_SERVICE} did not appear within "
-                               f"{self.params.discovery_timeout:g} s; is the curriculum node running?")
-        while time.monotonic() < deadline and not all(c.service_is_ready() for c in self.collect_clients.values()):
-            time.sleep(POLL_SECONDS)
-        missing = [ns for ns, c in self.collect_clients.items() if not c.service_is_ready()]
-        if len(missing) == len(self.collect_clients):
-            raise LearnerError(f"no sim node serves collect ({', '.join(self.params.sim_namespaces)}) after "
-                               f"{self.params.discovery_timeout:g} s")
-        if missing:
-            self.get_logger().warning(f"sim nodes not (yet) available: {', '.join(missing)}")
-
-    def call(self, client: Any, request: Any, timeout: float, what: str) -> Any:
-        """A service call that raises LearnerError with a clear reason for a timeout or ok=false."""
-        if not client.wait_for_service(timeout_sec=min(timeout, self.params.discovery_timeout)):
-            if not ros.ok():
-                raise LearnerShutdown(f"{what}: shut down")
-            raise LearnerError(f"{what}: {client.srv_name} is not available")
-        future = client.call_async(request)
-        deadline = time.monotonic() + timeout
-        # Poll rather than block, so SIGINT / SIGTERM end a long wait promptly.
-        while not future.done():
-            if not ros.ok():
-                future.cancel()
-                raise LearnerShutdown(f"{what}: shut down while waiting for {client.srv_name}")
-            if time.monotonic() > deadline:
-                future.cancel()
-                raise LearnerError(f"{what}: {client.srv_name} did not reply within {timeout:g} s")
-            future.wait(POLL_SECONDS)
-        try:
-            response = future.result(timeout=0)
-        except Exception as error:  # noqa: BLE001 - cancelled or undecodable: one clear message
-            raise LearnerError(f"{what}: {client.srv_name} gave no usable reply ({error})") from None
-        if not response.ok:
-            raise LearnerError(f"{what}: {response.error}")
-        return response
-
-    def request_goals(self, iteration: int) -> Any:
-        """Goals for `iteration` from the curriculum (which first closes iteration - 1)."""
-        if self.next_goals is not None and self.next_goals[0] == iteration:
-            return self.next_goals[1]
+    def request_goals(self, iteration: int, visited: np.ndarray) -> Any:
+        """The goal cloud for `iteration` from the curriculum (which first closes iteration - 1)."""
         request = self.request_goals_type.Request(
             iteration=iteration, num_goid=self.params.num_goid, num_easy=self.params.num_easy,
-            visited=goals_to_cloud(self.visited, frame_id=FRAME_ID))
+            visited=goals_to_cloud(visited, frame_id=FRAME_ID))
         for attempt in range(REQUEST_GOALS_RETRIES):
             try:
                 response = self.call(self.request_goals_client, request, self.params.service_timeout,
@@ -482,120 +265,39 @@ class LearnerNode(ros.Node):
         self.get_logger().info(f"iteration {iteration}: {len(goals)} goals")
         return response.goals
 
-    def collect(self, iteration: int, update: int, goals_cloud: Any, num_samples: int,
+    def save(self, directory: Path, iteration: int) -> None:
+        """The curriculum writes its state into the checkpoint directory being made (survives a SIGINT briefly)."""
+        request = self.checkpoint_type.Request(path=str(Path(directory).resolve()), restore=False, iteration=iteration)
+        self.call(self.checkpoint_client, request, self.params.service_timeout,
+                  f"saving the curriculum for iteration {iteration}", shutdown_grace=CHECKPOINT_SHUTDOWN_GRACE_S)
+
+    def restore(self, directory: Path, iteration: int) -> int:
+        """The curriculum restores itself from a checkpoint directory; returns its iteration."""
+        request = self.checkpoint_type.Request(path=str(Path(directory).resolve()), restore=True, iteration=iteration)
+        response = self.call(self.checkpoint_client, request, self.params.service_timeout,
+                             f"restoring the curriculum from {directory}")
+        return int(response.iteration)
+
+    # -- Collector: the sims -------------------------------------------------------------------------
+
+    def collect(self, iteration: int, update: int, goals: Any, num_samples: int, policy: bytes,
                 while_waiting: Callable[[], None] | None = None) -> CollectResult:
-        """`num_samples` samples from the sim nodes in parallel; a failed node's share goes to the rest.
+        """`num_samples` samples split over the sim nodes (a goal array is sent as a cloud)."""
+        if isinstance(goals, np.ndarray):
+            goals = goals_to_cloud(goals, frame_id=FRAME_ID)
+        return self.split_collector.collect(iteration, update, goals, num_samples, policy, while_waiting)
 
-        `while_waiting()` runs once, right after the first requests are out (the learner's own work
-        done while the sims simulate).
+    # -- StatsSink: /learner/policy and /learner/stats -----------------------------------------------------
 
-        A node fails when its call times out (collect_timeout), answers ok=false, or its service
-        disappears from the graph while it is collecting. Failed nodes are skipped until they are seen
-        gone and back, or until the next iteration. Raises LearnerError if no node is left.
-        """
-        policy = np.frombuffer(actor_to_bytes(self.actor, self.updates), dtype=np.uint8)
-        if update == 1:
-            self.dead_sims.clear()  # a new iteration retries every node
-        batches: list[Any] = []
-        successes, lengths, achieved, contributors, failures = [], [], [], [], []
-        remaining, attempt = num_samples, 0
-        while remaining > 0:
-            alive = [ns for ns in self.params.sim_namespaces if self.sim_available(ns)]
-            if not alive:
-                raise LearnerError(f"iteration {iteration} update {update}: no sim node left to collect "
-                                   f"{remaining} samples ({'; '.join(failures) or 'none available'})")
-            shares = split_samples(remaining, len(alive))
-            pending: dict[str, tuple[Any, int]] = {}
-            for index, (ns, share) in enumerate(zip(alive, shares)):
-                if share == 0:
-                    continue
-                request = self.collect_type.Request(
-                    policy=policy, iteration=iteration, goals=goals_cloud, num_samples=share,
-                    seed=collect_seed(self.params.seed, iteration, update, attempt, index))
-                pending[ns] = (self.collect_clients[ns].call_async(request), share)
-            deadline = time.monotonic() + self.params.collect_timeout
-            if while_waiting is not None:
-                while_waiting()
-                while_waiting = None
-            while any(not future.done() for future, _ in pending.values()):
-                if not ros.ok():
-                    for future, _share in pending.values():
-                        future.cancel()
-                    raise LearnerShutdown(f"iteration {iteration} update {update}: shut down while collecting")
-                if time.monotonic() > deadline:
-                    break
-                for ns, (future, _share) in pending.items():
-                    # A node that left the graph mid-collect will never answer.
-                    if not future.done() and not self.collect_clients[ns].service_is_ready():
-                        future.cancel()
-                # Wake as soon as a reply lands (a sleep would add half a poll period per update).
-                waiting = [future for future, _share in pending.values() if not future.done()]
-                if waiting:
-                    waiting[0].wait(POLL_SECONDS)
-            for ns, (future, share) in pending.items():
-                reason = None
-                if future.cancelled():
-                    reason = "left the graph during collect"
-                elif not future.done():
-                    future.cancel()
-                    reason = f"no reply within {self.params.collect_timeout:g} s"
-                else:
-                    try:
-                        response = future.result(timeout=0)
-                    except Exception as error:  # noqa: BLE001 - a bad reply is one more failed node
-                        response, reason = None, f"bad reply ({error})"
-                    if response is not None and not response.ok:
-                        reason = f"refused: {response.error}"
-                if reason is not None:
-                    failures.append(f"{ns}: {reason}")
-                    self.dead_sims[ns] = False
-                    self.get_logger().warning(f"collect from {ns} failed ({reason}); its {share} samples go "
-                                              "to the other sim nodes")
-                    continue
-                batch = as_experience_batch(response.batch)
-                batches.append(batch)
-                successes.append(np.asarray(response.outcomes.success, dtype=np.float64))
-                lengths.append(np.asarray(response.outcomes.lengths, dtype=np.float64))
-                achieved.append(batch.achieved_goals)
-                contributors.append(ns)
-                remaining -= share
-            attempt += 1
-        return CollectResult(
-            batches=batches,
-            success=np.concatenate(successes) if successes else np.zeros(0),
-            lengths=np.concatenate(lengths) if lengths else np.zeros(0),
-            achieved=np.concatenate(achieved) if achieved else np.zeros((0, self.task.goal_dim), np.float32),
-            samples=sum(b.num_steps * b.num_envs for b in batches), contributors=contributors,
-            failures=failures)
-
-    def sim_available(self, ns: str) -> bool:
-        """Whether to ask this sim node now: its service is matched and it has not failed lately."""
-        ready = self.collect_clients[ns].service_is_ready()
-        if ns in self.dead_sims:
-            if not ready:
-                self.dead_sims[ns] = True  # seen gone: a later reappearance is a restarted node
-                return False
-            if not self.dead_sims[ns]:
-                return False
-            del self.dead_sims[ns]
-            self.get_logger().info(f"sim node {ns} is back")
-        return ready
-
-    # -- publishing --------------------------------------------------------------------------------
-
-    def publish_policy(self) -> None:
+    def publish_policy(self, policy: bytes, version: int) -> None:
         """The actor on /learner/policy: safetensors bytes, version = update count."""
-        data = actor_to_bytes(self.actor, self.updates)
-        msg = self.policy_type(data=np.frombuffer(data, dtype=np.uint8))
-        msg.layout.dim = [self.dimension_type(label=f"safetensors v{self.updates}", size=len(data),
-                                              stride=len(data))]
+        msg = self.policy_type(data=np.frombuffer(policy, dtype=np.uint8))
+        msg.layout.dim = [self.dimension_type(label=f"safetensors v{version}", size=len(policy), stride=len(policy))]
         self.policy_pub.publish(msg)
 
-    def publish_stats(self, info: dict[str, Any], stats: dict[str, float]) -> None:
+    def publish_update(self, info: dict[str, Any], stats: dict[str, float]) -> None:
         """One DiagnosticStatus "learner" per update with the loop's numbers and every TRPO stat."""
-        values = {key: value for key, value in info.items()}
-        values.update(stats)
-        values["coverage"] = self.coverage
+        values = {**info, **stats, "coverage": self._coverage}
         key_values = [self.key_value_type(key=key, value=f"{value:g}" if isinstance(value, float) else str(value))
                       for key, value in values.items()]
         status = self.diagnostic_status_type(
@@ -606,76 +308,58 @@ class LearnerNode(ros.Node):
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(time.time_ns(), 1_000_000_000)
         self.stats_pub.publish(msg)
 
-    # -- checkpoints -------------------------------------------------------------------------------
+    # -- services ----------------------------------------------------------------------------------
 
-    def learner_state(self) -> LearnerState:
-        """The state a checkpoint stores."""
-        pending = self.pending_fit
-        return LearnerState(
-            iteration=self.iteration, updates=self.updates, actor=self.actor, critic=self.critic,
-            optimizer=self.optimizer, value_generator=self.value_generator, numpy_rng=self.numpy_rng,
-            visited=self.visited, extra={"total_samples": self.total_samples, "env": self.task.name,
-                                         "seed": self.params.seed},
-            pending_samples=pending.samples if pending else None,
-            pending_record={"info": pending.info, "stats": pending.stats} if pending else None)
+    def wait_for_graph(self) -> None:
+        """Wait for request_goals and at least one sim node; warn about the ones that do not appear."""
+        deadline = time.monotonic() + self.params.discovery_timeout
+        if not self.request_goals_client.wait_for_service(timeout_sec=self.params.discovery_timeout):
+            if not ros.ok():
+                raise LearnerShutdown("shut down while waiting for the curriculum and the sim nodes")
+            raise LearnerError(f"{REQUEST_GOALS_SERVICE} did not appear within "
+                               f"{self.params.discovery_timeout:g} s; is the curriculum node running?")
+        while time.monotonic() < deadline and not all(c.service_is_ready() for c in self.collect_clients.values()):
+            time.sleep(POLL_SECONDS)
+        missing = [ns for ns, c in self.collect_clients.items() if not c.service_is_ready()]
+        if len(missing) == len(self.collect_clients):
+            raise LearnerError(f"no sim node serves collect ({', '.join(self.params.sim_namespaces)}) after "
+                               f"{self.params.discovery_timeout:g} s")
+        if missing:
+            self.get_logger().warning(f"sim nodes not (yet) available: {', '.join(missing)}")
 
-    def checkpoint(self) -> Path | None:
-        """Checkpoint the completed iteration (learner + curriculum); a failure is logged, not fatal."""
-        if not self.params.checkpoint_dir:
-            return None
+    def call(self, client: Any, request: Any, timeout: float, what: str, shutdown_grace: float = 0.0) -> Any:
+        """A service call that raises LearnerError with a clear reason for a timeout or ok=false.
 
-        def save_curriculum(directory: Path) -> None:
-            request = self.checkpoint_type.Request(path=str(directory.resolve()), restore=False,
-                                                   iteration=self.iteration)
-            self.call(self.checkpoint_client, request, self.params.service_timeout,
-                      f"saving the curriculum for iteration {self.iteration}")
+        SIGINT / SIGTERM end it with LearnerShutdown, `shutdown_grace` seconds after the signal.
+        """
+        def shut_down() -> bool:
+            return not ros.ok() and self.context.seconds_since_shutdown() >= shutdown_grace
 
+        ready_by = time.monotonic() + min(timeout, self.params.discovery_timeout)
+        while not client.service_is_ready():
+            if shut_down():
+                raise LearnerShutdown(f"{what}: shut down")
+            if time.monotonic() > ready_by:
+                raise LearnerError(f"{what}: {client.srv_name} is not available")
+            time.sleep(POLL_SECONDS)
+        future = client.call_async(request)
+        deadline = time.monotonic() + timeout
+        # Poll rather than block, so SIGINT / SIGTERM end a long wait promptly.
+        while not future.done():
+            if shut_down():
+                future.cancel()
+                raise LearnerShutdown(f"{what}: shut down while waiting for {client.srv_name}")
+            if time.monotonic() > deadline:
+                future.cancel()
+                raise LearnerError(f"{what}: {client.srv_name} did not reply within {timeout:g} s")
+            future.wait(POLL_SECONDS)
         try:
-            path = save_checkpoint(self.params.checkpoint_dir, self.learner_state(), save_curriculum)
-        except (LearnerError, OSError) as error:
-            self.get_logger().error(f"checkpoint of iteration {self.iteration} not written: {error}")
-            return None
-        if self.pending_fit is not None:
-            self.pending_fit.checkpoint = path
-        self.get_logger().info(f"checkpoint: iteration {self.iteration} in {path}")
-        return path
-
-    def restore(self) -> bool:
-        """Load the last complete checkpoint and restore the curriculum from it; False if there is none."""
-        if not self.params.checkpoint_dir:
-            raise LearnerError("resume: true needs checkpoint_dir")
-        try:
-            directory = latest_checkpoint(self.params.checkpoint_dir)
-        except CheckpointError as error:
-            raise LearnerError(f"resume: {error}") from None
-        if directory is None:
-            self.get_logger().warning(f"resume: no complete checkpoint in {self.params.checkpoint_dir}; "
-                                      "starting from scratch")
-            return False
-        state = load_checkpoint(directory, lambda critic: make_critic_optimizer(critic, self.config))
-        if (state.actor.obs_dim, state.actor.act_dim) != (self.task.obs_dim, self.task.act_dim):
-            raise LearnerError(f"resume: {directory} holds a policy for obs_dim {state.actor.obs_dim}, act_dim "
-                               f"{state.actor.act_dim}; {self.task.name} needs {self.task.obs_dim}, "
-                               f"{self.task.act_dim}")
-        request = self.checkpoint_type.Request(path=str(directory.resolve()), restore=True,
-                                               iteration=state.iteration)
-        response = self.call(self.checkpoint_client, request, self.params.service_timeout,
-                             f"restoring the curriculum from {directory}")
-        if int(response.iteration) != state.iteration:
-            raise LearnerError(f"resume: the curriculum restored iteration {response.iteration}, "
-                               f"the learner's checkpoint is iteration {state.iteration}")
-        self.actor, self.critic, self.optimizer = state.actor, state.critic, state.optimizer
-        self.value_generator, self.numpy_rng = state.value_generator, state.numpy_rng
-        self.iteration, self.updates, self.visited = state.iteration, state.updates, state.visited
-        self.total_samples = int(state.extra.get("total_samples", 0))
-        self.pending_fit = None
-        if state.pending_samples is not None:  # runs during the first collect, as it would have
-            self.pending_fit = PendingValueFit(state.pending_samples, state.pending_record["info"],
-                                               state.pending_record["stats"], checkpoint=directory,
-                                               publish=not state.pending_published)
-        self.resumed_from = directory
-        self.get_logger().info(f"resumed from {directory}: iteration {self.iteration}, {self.updates} updates")
-        return True
+            response = future.result(timeout=0)
+        except Exception as error:  # noqa: BLE001 - cancelled or undecodable: one clear message
+            raise LearnerError(f"{what}: {client.srv_name} gave no usable reply ({error})") from None
+        if not response.ok:
+            raise LearnerError(f"{what}: {response.error}")
+        return response
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -3,7 +3,10 @@
 The learner of the GOID paper's appendix A: TRPO (Schulman et al. 2015, https://arxiv.org/abs/1502.05477)
 with GAE (Schulman et al. 2016, https://arxiv.org/abs/1506.02438), gamma 0.998, lambda 0.995, max KL 0.01.
 Reads top to bottom: the math (GAE, flat parameters, conjugate gradient, Fisher-vector product, line
-search), the config, then `trpo_update`, which runs them in order. No ROS here.
+search), the config, then `trpo_update`, which runs them in order. No ROS here. The Fisher-vector
+product and the value fit are written here with autograd, as the papers define them; the fast
+versions training uses by default (`TRPOConfig.kernels`) are in `learner_node/kernels.py`, tested
+equal to these.
 """
 
 from __future__ import annotations
@@ -16,9 +19,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from learner_node.batch import ExperienceBatch, as_experience_batch
-from learner_node.mlp_grads import mlp_backward, mlp_layer_inputs, scripted_fit_epochs
-from learner_node.policy import GaussianActor, ValueFunction
+from goid_curriculum.common.experience import ExperienceBatch, as_experience_batch
+from goid_curriculum.common.policy import GaussianActor
+from learner_node import kernels
+from learner_node.critic import ValueFunction
 
 # ---------------------------------------------------------------------------------------------
 # Generalized Advantage Estimation
@@ -129,63 +133,30 @@ def conjugate_gradient(Avp: Callable[[torch.Tensor], torch.Tensor], b: torch.Ten
     return x
 
 
-def tanh_mlp_linears(net: nn.Sequential, what: str) -> list[nn.Linear]:
-    """The Linear layers of a `policy.mlp` (Linear, Tanh, ..., Linear); TypeError for any other network.
-
-    The Fisher-vector product and the value fit below differentiate this shape by hand.
-    """
-    linears = [layer for layer in net if isinstance(layer, nn.Linear)]
-    expected = [nn.Linear if i % 2 == 0 else nn.Tanh for i in range(2 * len(linears) - 1)]
-    if [type(layer) for layer in net] != expected:
-        raise TypeError(f"{what} must be a tanh MLP (learner_node.policy.mlp), got {net}")
-    return linears
-
-
-def make_fisher_vector_product(actor: GaussianActor, obs: torch.Tensor, damping: float
-                               ) -> Callable[[torch.Tensor], torch.Tensor]:
-    """The map v -> (F + damping I) v at the actor's current parameters (Schulman et al. 2015, app. C.1).
-
-    F is the Hessian of the mean KL(pi_old || pi_theta) at theta = theta_old, which equals the Fisher
-    information of the policy. For a Gaussian with mean mu(s) and a state-independent log-std it is
-    block diagonal: (1/N) sum_n J_n^T diag(1/sigma^2) J_n for the mean network's parameters (J_n the
-    Jacobian of mu(s_n)) and 2 I for the log-std. Each product is one forward-mode pass through the
-    tanh MLP (J v) and one backward pass (J^T w) written out by hand, with the layer activations kept
-    from one forward pass: the same matrix as differentiating the KL twice (Pearlmutter's trick, which
-    tests/test_trpo.py checks it against), at a third of the cost for the ant (no autograd graph).
-    The vector's layout is `flat_params(actor.parameters())`: log-std first, then each Linear's
-    weight and bias.
-    """
-    linears = tanh_mlp_linears(actor.mean, "the actor's mean")
-    weights = [layer.weight.detach() for layer in linears]
-    inputs = mlp_layer_inputs(weights, [layer.bias.detach() for layer in linears], obs)
-    slopes = [1.0 - hidden * hidden for hidden in inputs[1:]]  # tanh' of each hidden layer, kept for every product
-    inverse_variance = torch.exp(-2.0 * actor.log_std.detach()) / obs.shape[0]
-    layout = [actor.log_std] + [p for layer in linears for p in (layer.weight, layer.bias)]
-    if [id(p) for p in actor.parameters()] != [id(p) for p in layout]:
-        raise TypeError("make_fisher_vector_product: actor.parameters() is not log-std then each Linear's weight, bias")
-    sizes = [p.numel() for p in layout]
-
-    @torch.no_grad()
-    def fisher_vector_product(v: torch.Tensor) -> torch.Tensor:
-        parts = torch.split(v, sizes)
-        # J v: the mean's directional derivative along the weight and bias tangents, layer by layer.
-        tangent = None
-        for index, layer in enumerate(linears):
-            d_out = torch.addmm(parts[2 + 2 * index], inputs[index], parts[1 + 2 * index].view_as(layer.weight).t())
-            if tangent is not None:
-                d_out.addmm_(tangent, layer.weight.t())
-            tangent = d_out * slopes[index] if index < len(slopes) else d_out
-        # J^T diag(1/sigma^2) (J v) / N: backpropagate the weighted tangent.
-        grads = mlp_backward(weights, inputs, tangent * inverse_variance)
-        return torch.cat([2.0 * parts[0], *(g.reshape(-1) for g in grads)]) + damping * v
-
-    return fisher_vector_product
-
-
 def fisher_vector_product(actor: GaussianActor, obs: torch.Tensor, v: torch.Tensor,
                           damping: float = 0.0) -> torch.Tensor:
-    """(F + damping I) v for one vector v (Schulman et al. 2015, app. C.1); see make_fisher_vector_product."""
-    return make_fisher_vector_product(actor, obs, damping)(v)
+    """(F + damping I) v for one vector v (Schulman et al. 2015, app. C.1) by the hand-written kernel."""
+    return kernels.make_fisher_vector_product(actor, obs, damping)(v)
+
+
+def make_autograd_fisher_vector_product(actor: GaussianActor, obs: torch.Tensor, damping: float
+                                        ) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The map v -> (F + damping I) v by autograd twice (Pearlmutter's trick): TRPO's definition.
+
+    F is the Hessian of the mean KL(pi_old || pi_theta) at theta = theta_old (the Fisher information
+    of the policy): differentiate the KL once keeping the graph, then its product with v.
+    `kernels.make_fisher_vector_product` computes the same matrix written out for the tanh MLP.
+    """
+    params = list(actor.parameters())
+    with torch.no_grad():
+        old = actor.distribution(obs)
+    kl = torch.distributions.kl_divergence(old, actor.distribution(obs)).sum(-1).mean()
+    kl_gradient = flat_grad(kl, params, create_graph=True)
+
+    def fisher_vector_product(v: torch.Tensor) -> torch.Tensor:
+        return flat_grad(kl_gradient @ v, params, retain_graph=True).detach() + damping * v
+
+    return fisher_vector_product
 
 
 # ---------------------------------------------------------------------------------------------
@@ -246,6 +217,7 @@ class TRPOConfig:
     value_lr: float = 3e-3  # Adam learning rate of the value function
     value_epochs: int = 5  # passes over the batch fitting V to the lambda-returns each update
     value_minibatch: int = 1024  # samples per Adam step of the value fit
+    kernels: bool = True  # the hand-written kernels (learner_node/kernels.py); False: plain autograd, the reference
 
     def __post_init__(self) -> None:
         checks = {
@@ -319,7 +291,7 @@ def trpo_update(actor: GaussianActor, critic: ValueFunction, critic_optimizer: t
     :param actor: Gaussian policy; all its parameters, the log-std included, move inside the trust region.
     :param critic: value function V(s, g), fitted to the GAE lambda-returns after the policy step.
     :param critic_optimizer: optimiser over critic.parameters() (Adam, lr config.value_lr).
-    :param batch: an ExperienceBatch (time-major, see learner_node.batch) or a list of them, one per
+    :param batch: an ExperienceBatch (time-major, see goid_curriculum.common.experience) or a list of them, one per
         sim node; collected with exactly this actor's weights.
     :param config: gamma, lam (GAE); max_kl (trust region); cg_iters, cg_damping (natural gradient);
         line_search_backtracks, line_search_ratio (step acceptance); value_epochs, value_minibatch
@@ -364,7 +336,8 @@ def policy_step(actor: GaussianActor, samples: RolloutSamples, config: TRPOConfi
     old_objective = float(objective.detach())
 
     # Natural gradient direction s = F^-1 g by conjugate gradient on Fisher-vector products.
-    fvp = make_fisher_vector_product(actor, obs[:: config.fisher_subsample], config.cg_damping)
+    make_fvp = kernels.make_fisher_vector_product if config.kernels else make_autograd_fisher_vector_product
+    fvp = make_fvp(actor, obs[:: config.fisher_subsample], config.cg_damping)
     search_direction = conjugate_gradient(fvp, policy_gradient, config.cg_iters, config.cg_residual_tol)
     # Largest step along s with the quadratic KL model 1/2 s^T F s at the bound max_kl.
     s_f_s = float(search_direction @ fvp(search_direction))
@@ -407,47 +380,32 @@ def fit_value(critic: ValueFunction, critic_optimizer: torch.optim.Optimizer, sa
               config: TRPOConfig = TRPOConfig(), generator: torch.Generator | None = None) -> dict[str, float]:
     """Value-function regression on the samples' lambda-returns: value_epochs passes of minibatch Adam.
 
-    Each epoch shuffles once and takes contiguous minibatches of the shuffled copy. The optimiser must
-    be `make_critic_optimizer`'s fused Adam: the whole fit runs as one TorchScript call
-    (`mlp_grads.fit_epochs`, its gradients written out for the tanh MLP) on the optimiser's own
-    state, the same numbers as `.grad` + `optimizer.step()` (tests/test_trpo.py compares them bit for
-    bit) without holding the GIL. Returns train/value_loss (after) and train/value_loss_before.
+    Each epoch shuffles once and takes contiguous minibatches of the shuffled copy. With
+    `config.kernels` the whole fit is one TorchScript call (`kernels.scripted_fit_value`: hand-written
+    gradients and torch's fused Adam on the optimiser's own state, holding no GIL beside the sims);
+    otherwise autograd and `optimizer.step()` per minibatch (`autograd_fit_epochs`, the reference).
+    Returns train/value_loss (after) and train/value_loss_before.
     """
-    linears = tanh_mlp_linears(critic.net, "the critic")
     obs, returns = samples.observations, samples.returns
     value_loss_before = float(((samples.values - returns) ** 2).mean())
     orders = [torch.randperm(len(returns), generator=generator) for _ in range(config.value_epochs)]
     if orders:
-        group, state = fused_adam_state(critic_optimizer)
-        weights = [layer.weight.detach() for layer in linears]
-        biases = [layer.bias.detach() for layer in linears]
-        params = [p for layer in linears for p in (layer.weight, layer.bias)]
-        beta1, beta2 = group["betas"]
-        scripted_fit_epochs()(weights, biases, [state[p]["exp_avg"] for p in params],
-                              [state[p]["exp_avg_sq"] for p in params], [state[p]["step"] for p in params],
-                              obs, returns, orders, config.value_minibatch, float(group["lr"]), float(beta1),
-                              float(beta2), float(group["eps"]))
+        fit = kernels.scripted_fit_value if config.kernels else autograd_fit_epochs
+        fit(critic, critic_optimizer, obs, returns, orders, config.value_minibatch)
     with torch.no_grad():
         value_loss = float(((critic(obs) - returns) ** 2).mean())
     return {"train/value_loss": value_loss, "train/value_loss_before": value_loss_before}
 
 
-def fused_adam_state(optimizer: torch.optim.Optimizer) -> tuple[dict[str, Any], dict[Any, dict[str, torch.Tensor]]]:
-    """The one param group and the per-parameter state of a fused Adam, created as Adam's first step would."""
-    groups = optimizer.param_groups
-    plain = (isinstance(optimizer, torch.optim.Adam) and len(groups) == 1 and groups[0]["fused"]
-             and not groups[0]["amsgrad"] and not groups[0]["maximize"] and groups[0]["weight_decay"] == 0)
-    if not plain:
-        raise TypeError("fit_value needs make_critic_optimizer's Adam (fused, one group, no amsgrad, "
-                        f"maximize or weight decay), got {optimizer!r}")
-    for param in groups[0]["params"]:
-        if not optimizer.state[param]:
-            optimizer.state[param] = {
-                "step": torch.zeros((), dtype=torch.float32),  # a fused Adam's step counter
-                "exp_avg": torch.zeros_like(param, memory_format=torch.preserve_format),
-                "exp_avg_sq": torch.zeros_like(param, memory_format=torch.preserve_format),
-            }
-    return groups[0], optimizer.state
+def autograd_fit_epochs(critic: ValueFunction, optimizer: torch.optim.Optimizer, obs: torch.Tensor,
+                        returns: torch.Tensor, orders: list[torch.Tensor], minibatch: int) -> None:
+    """The plain value fit: per minibatch, autograd of the mean squared error and one optimiser step."""
+    for order in orders:
+        for start in range(0, len(returns), minibatch):
+            rows = order[start:start + minibatch]
+            optimizer.zero_grad(set_to_none=True)
+            ((critic(obs[rows]) - returns[rows]) ** 2).mean().backward()
+            optimizer.step()
 
 
 def make_critic_optimizer(critic: nn.Module, config: TRPOConfig) -> torch.optim.Adam:

@@ -24,8 +24,8 @@ import mujoco.rollout
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from learner_node.policy import available_cores
-from sim_node.tasks import Task, reward
+from goid_curriculum.common.cores import available_cores
+from goid_curriculum.common.tasks import Task, reward
 
 FULL_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS.value
 DEFAULT_SHARDS = 2
@@ -87,6 +87,7 @@ class BatchedEnv:
         self.steps = np.zeros(num_envs, dtype=np.int64)
         self.last_obs = np.zeros((num_envs, task.obs_dim), dtype=np.float32)
         self.was_reset = False
+        self.goal_index = np.zeros(num_envs, dtype=np.int64)  # the runner's: row of its goal set per copy
         # Buffers rollout writes into (skip_checks wants every array preallocated and contiguous).
         self.control = np.zeros((num_envs, task.frame_skip, model.nu))
         self.trajectory = np.zeros((num_envs, task.frame_skip, self.nstate))

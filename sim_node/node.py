@@ -1,4 +1,4 @@
-"""sim_node: a batch of MuJoCo environments behind `collect` and `evaluate` services (DESIGN §3).
+"""sim_node: a batch of MuJoCo environments behind `collect` and `evaluate` services (docs/design.md §3).
 
 Names are relative to the node's namespace (default `/sim`; `-r __ns:=/sim_0` runs a second one):
 
@@ -24,12 +24,13 @@ from typing import Any
 import numpy as np
 
 from goid_curriculum import ros
-from goid_curriculum.pointcloud import KNOWN_ATTRIBUTES, cloud_to_goals, goals_to_cloud
+from goid_curriculum.common.experience import ExperienceBatch, Outcomes
+from goid_curriculum.common.pointcloud import KNOWN_ATTRIBUTES, cloud_to_goals, goals_to_cloud
+from goid_curriculum.common.policy import GaussianActor, PolicyFormatError, actor_from_bytes
+from goid_curriculum.common.tasks import TASKS, Task, make_task
 from goid_curriculum.ros.shell import declare_all, parameter, parameter_parser, run_node_main
-from learner_node.policy import GaussianActor, PolicyFormatError, actor_from_bytes
 from sim_node.batched_env import DEFAULT_SHARDS, BatchedEnv, ShardedEnv
-from sim_node.runner import Experience, Outcomes, collect, evaluate
-from sim_node.tasks import TASKS, Task, make_task
+from sim_node.runner import collect, evaluate
 
 NODE_NAME = "sim_node"
 DEFAULT_NAMESPACE = "/sim"
@@ -88,6 +89,10 @@ class RequestError(ValueError):
     """A bad request: its message is the one-line reason in the response."""
 
 
+class RolloutsAborted(RuntimeError):
+    """ROS shut down (SIGINT / SIGTERM) during a collect or an evaluation: its rollouts stopped."""
+
+
 class SimNode(ros.Node):
     """The sim node: owns one ShardedEnv and serves collect / evaluate with it."""
 
@@ -109,6 +114,7 @@ class SimNode(ros.Node):
         env_seed = int(np.random.SeedSequence([self.params.seed, self.name_stream]).generate_state(1)[0])
         self.env = ShardedEnv(self.task, num_envs, nthread=self.params.nthread or None, seed=env_seed,
                               horizon=horizon, shards=self.params.shards)
+        self.abort_rollouts_on_shutdown()
         self.control_dt = self.task.frame_skip * self.env.model.opt.timestep
         # Which (iteration, goals) the copies' running episodes belong to; None: restart next collect.
         self.episodes_key: tuple[int, bytes] | None = None
@@ -158,8 +164,12 @@ class SimNode(ros.Node):
         reset = not (self.params.continue_episodes and key == self.episodes_key)
         seed = self.request_seed(int(request.seed))
         start = time.perf_counter()
-        experience, outcomes = collect(self.env, actor, goals, num_samples, seed, reset=reset,
-                                       on_step=self.publish_pose)
+        try:
+            experience, outcomes = collect(self.env, actor, goals, num_samples, seed, reset=reset,
+                                           on_step=self.publish_pose)
+        except RolloutsAborted as error:
+            self.episodes_key = None
+            return self.refuse(response, f"collect: {error}")
         self.episodes_key = key
         elapsed = time.perf_counter() - start
         fill_batch(response.batch, experience)
@@ -188,8 +198,12 @@ class SimNode(ros.Node):
                                    f"at most {self.params.max_episodes} episodes in all")
         except RequestError as error:
             return self.refuse(response, f"evaluate: {error}")
-        success = evaluate(self.env, actor, goals, rollouts, self.request_seed(int(request.seed)),
-                           deterministic=self.params.deterministic_evaluation, on_step=self.publish_pose)
+        try:
+            success = evaluate(self.env, actor, goals, rollouts, self.request_seed(int(request.seed)),
+                               deterministic=self.params.deterministic_evaluation, on_step=self.publish_pose)
+        except RolloutsAborted as error:
+            self.episodes_key = None
+            return self.refuse(response, f"evaluate: {error}")
         self.episodes_key = None  # the evaluation replaced the copies' training episodes
         response.success = success
         response.ok, response.error = True, ""
@@ -251,10 +265,11 @@ class SimNode(ros.Node):
     # -- publishing --------------------------------------------------------------------------------
 
     def publish_reports(self, outcomes: Outcomes, iteration: int) -> None:
-        """Episode outcomes on /curriculum/reports: goal dims, success, iteration."""
+        """Episode outcomes on /curriculum/reports: goal dims, success, iteration, goal_index."""
         count = len(outcomes.success)
         cloud = goals_to_cloud(outcomes.goals, attributes={"success": outcomes.success,
-                                                            "iteration": np.full(count, iteration)},
+                                                            "iteration": np.full(count, iteration),
+                                                            "goal_index": outcomes.goal_indices},
                                frame_id=FRAME_ID, stamp=time.time_ns())
         self.reports_pub.publish(cloud)
 
@@ -289,6 +304,22 @@ class SimNode(ros.Node):
         goal.point.x, goal.point.y = float(env.goals[0, 0]), float(env.goals[0, 1])
         self.goal_pub.publish(goal)
 
+    def abort_rollouts_on_shutdown(self) -> None:
+        """Make every shard's step raise RolloutsAborted once ROS shuts down (SIGINT / SIGTERM).
+
+        A collect or an evaluation then ends within one control step of every shard (each shard steps
+        in its own thread) instead of running to its end, so the node stops within a fraction of a
+        second of the signal; the request gets ok=false.
+        """
+        context = self.context
+        for shard in self.env.shards:
+            def step(actions: np.ndarray, _step: Any = shard.step) -> Any:
+                if context.shutdown_requested:
+                    raise RolloutsAborted("aborted: the node is shutting down")
+                return _step(actions)
+
+            shard.step = step
+
     def destroy_node(self) -> None:
         """Stop the shards' threads and rollout pools, then the node."""
         if self.env is not None:
@@ -301,8 +332,8 @@ def format_goal(goal: np.ndarray) -> str:
     return "(" + ", ".join(f"{v:g}" for v in goal) + ")"
 
 
-def fill_batch(msg: Any, experience: Experience) -> None:
-    """Copy an Experience into an ExperienceBatch message, flattening the arrays row-major."""
+def fill_batch(msg: Any, experience: ExperienceBatch) -> None:
+    """Copy an ExperienceBatch into an ExperienceBatch message, flattening the arrays row-major."""
     for name, value in experience._asdict().items():
         setattr(msg, name, value.reshape(-1) if isinstance(value, np.ndarray) else int(value))
 

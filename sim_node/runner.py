@@ -12,45 +12,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import NamedTuple
 
 import numpy as np
 
-from learner_node.policy import GaussianActor, NumpyActor
+from goid_curriculum.common.experience import ExperienceBatch, Outcomes
+from goid_curriculum.common.policy import GaussianActor, NumpyActor
 from sim_node.batched_env import BatchedEnv, ShardedEnv
-
-
-class Experience(NamedTuple):
-    """Time-major experience of num_envs copies over num_steps steps; row r = t * num_envs + b.
-
-    Matches interfaces/msg/ExperienceBatch.msg field for field, with 2-D arrays unflattened.
-    `bootstrap_rows` are rows whose episode goes on but whose successor is not the next row of that
-    copy (a truncation, or the batch's last step), with the observation that followed each.
-    """
-
-    num_steps: int
-    num_envs: int
-    obs_dim: int
-    act_dim: int
-    goal_dim: int
-    observations: np.ndarray            # (rows, obs_dim) float32
-    actions: np.ndarray                 # (rows, act_dim) float32, as sampled (before clipping)
-    log_probs: np.ndarray               # (rows,) float32
-    rewards: np.ndarray                 # (rows,) float32
-    terminated: np.ndarray              # (rows,) uint8
-    truncated: np.ndarray               # (rows,) uint8
-    achieved_goals: np.ndarray          # (rows, goal_dim) float32, after the step: the visited goals
-    bootstrap_rows: np.ndarray          # (K,) uint32, increasing
-    bootstrap_observations: np.ndarray  # (K, obs_dim) float32
-
-
-class Outcomes(NamedTuple):
-    """Per finished episode: its goal, whether it was reached, its length (EpisodeOutcomes.msg)."""
-
-    goal_dim: int
-    goals: np.ndarray    # (episodes, goal_dim) float32
-    success: np.ndarray  # (episodes,) uint8
-    lengths: np.ndarray  # (episodes,) uint32
 
 
 def check_goals(env: BatchedEnv | ShardedEnv, goals: np.ndarray) -> np.ndarray:
@@ -68,7 +35,7 @@ def shard_streams(seed: int, shard: int) -> tuple[np.random.Generator, np.random
 
 def collect(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarray, num_samples: int, seed: int,
             reset: bool = True, on_step: Callable[[BatchedEnv], None] | None = None,
-            ) -> tuple[Experience, Outcomes]:
+            ) -> tuple[ExperienceBatch, Outcomes]:
     """Act with `actor` on all copies for ceil(num_samples / num_envs) steps.
 
     With reset=True (or a never-reset env) every copy starts a new episode first; with reset=False the
@@ -83,7 +50,7 @@ def collect(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarra
     num_steps = math.ceil(num_samples / env.num_envs)
     policy = NumpyActor(actor)
 
-    def run(index: int, shard: BatchedEnv) -> tuple[Experience, Outcomes]:
+    def run(index: int, shard: BatchedEnv) -> tuple[ExperienceBatch, Outcomes]:
         goal_rng, action_rng = shard_streams(seed, index)
         return collect_shard(shard, policy, goals, num_steps, goal_rng, action_rng, reset,
                              on_step if index == 0 else None)
@@ -94,7 +61,7 @@ def collect(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarra
 
 def collect_shard(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, num_steps: int,
                   rng: np.random.Generator, action_rng: np.random.Generator, reset: bool,
-                  on_step: Callable[[BatchedEnv], None] | None) -> tuple[Experience, Outcomes]:
+                  on_step: Callable[[BatchedEnv], None] | None) -> tuple[ExperienceBatch, Outcomes]:
     """`collect` on one BatchedEnv for num_steps steps, goals drawn from `rng`, actions from `action_rng`."""
     task, num_envs = env.task, env.num_envs
     rows = num_steps * num_envs
@@ -110,9 +77,12 @@ def collect_shard(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, num_st
     outcome_goals: list[np.ndarray] = []
     outcome_success: list[np.ndarray] = []
     outcome_lengths: list[np.ndarray] = []
+    outcome_indices: list[np.ndarray] = []
 
     if reset or not env.was_reset:
-        obs = env.reset(goals[rng.integers(len(goals), size=num_envs)])
+        # env.goal_index: the row of `goals` each copy's episode chases (kept for continued episodes).
+        env.goal_index = rng.integers(len(goals), size=num_envs)
+        obs = env.reset(goals[env.goal_index])
     else:
         obs = env.last_obs
     for t in range(num_steps):
@@ -137,11 +107,13 @@ def collect_shard(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, num_st
             outcome_goals.append(env.goals[done].astype(np.float32))
             outcome_success.append((reward[done] > 0).astype(np.uint8))
             outcome_lengths.append(env.steps[done].astype(np.uint32))
-            obs = env.reset(goals[rng.integers(len(goals), size=int(done.sum()))], mask=done)
+            outcome_indices.append(env.goal_index[done].astype(np.uint32))
+            env.goal_index[done] = rng.integers(len(goals), size=int(done.sum()))
+            obs = env.reset(goals[env.goal_index[done]], mask=done)
         else:
             obs = next_obs
 
-    experience = Experience(
+    experience = ExperienceBatch(
         num_steps=num_steps, num_envs=num_envs, obs_dim=task.obs_dim, act_dim=task.act_dim,
         goal_dim=task.goal_dim, observations=observations, actions=actions, log_probs=log_probs,
         rewards=rewards, terminated=terminated, truncated=truncated, achieved_goals=achieved_goals,
@@ -153,11 +125,12 @@ def collect_shard(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, num_st
         goals=concat(outcome_goals, (0, task.goal_dim), np.float32),
         success=concat(outcome_success, (0,), np.uint8),
         lengths=concat(outcome_lengths, (0,), np.uint32),
+        goal_indices=concat(outcome_indices, (0,), np.uint32),
     )
     return experience, outcomes
 
 
-def merge_shards(parts: list[tuple[Experience, Outcomes]]) -> tuple[Experience, Outcomes]:
+def merge_shards(parts: list[tuple[ExperienceBatch, Outcomes]]) -> tuple[ExperienceBatch, Outcomes]:
     """The shards' experience as one time-major batch (shard 0's copies first in each step), outcomes joined."""
     experiences = [experience for experience, _ in parts]
     first, num_steps = experiences[0], experiences[0].num_steps
@@ -182,7 +155,7 @@ def merge_shards(parts: list[tuple[Experience, Outcomes]]) -> tuple[Experience, 
     )
     outcomes = [outcome for _, outcome in parts]
     joined = outcomes[0]._replace(**{name: np.concatenate([getattr(o, name) for o in outcomes])
-                                     for name in ("goals", "success", "lengths")})
+                                     for name in ("goals", "success", "lengths", "goal_indices")})
     return experience, joined
 
 

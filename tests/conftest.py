@@ -54,3 +54,14 @@ def ros_module_env():
     with pytest.MonkeyPatch.context() as monkeypatch:
         yield _enter_ros_env(monkeypatch)
         ros.shutdown()
+
+
+# Whole graphs and real node processes: `make test-fast` leaves these modules out (`-m "not e2e"`).
+E2E_MODULES = {"test_train", "test_launch", "test_cluster", "test_learning", "test_ros_processes",
+               "test_learner_node", "test_record", "test_ros_parameters"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.module is not None and item.module.__name__.rpartition(".")[2] in E2E_MODULES:
+            item.add_marker(pytest.mark.e2e)

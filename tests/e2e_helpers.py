@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from goid_curriculum.bag.reader import open_bag
-from learner_node.policy import actor_metadata
+from goid_curriculum.common.policy import actor_metadata
 
-# Every topic of DESIGN §3 and its type, as `ros2 bag info` names them (point mass, one sim at /sim).
-DESIGN_TOPICS = {
+# Every topic of docs/design.md §3 and its type, as `ros2 bag info` names them (point mass, one sim at /sim).
+GRAPH_TOPICS = {
     "/sim/agent_pose": "geometry_msgs/msg/PoseStamped",
     "/sim/goal": "geometry_msgs/msg/PointStamped",
     "/curriculum/reports": "sensor_msgs/msg/PointCloud2",

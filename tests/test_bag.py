@@ -20,10 +20,12 @@ import numpy as np
 import pytest
 import yaml
 from mcap.reader import make_reader
+from rosbag2_record import check_final_record, decode_bag_metadata, rosbag2_records
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader as Rosbag2Reader
 from rosbags.typesys import Stores, get_typestore
 
+from goid_curriculum.bag import writer as bag_writer
 from goid_curriculum.bag.export import export_topic, point_cloud_columns
 from goid_curriculum.bag.qos import (
     INFINITE_NS,
@@ -279,6 +281,49 @@ def test_written_bag_matches_mcap_reader_and_rosbag2_layout(tmp_path):
         assert rb.duration == samples[-1][4] - samples[0][4] + 1  # rosbags counts the end inclusively
 
 
+def test_rosbag2_record_is_bare_bag_metadata_as_jazzy_reads_it(tmp_path):
+    """The MCAP `rosbag2` record decodes as rosbag2 Jazzy's BagMetadata (`ros2 bag play` / `info x.mcap`)."""
+    samples = write_sample_bag(tmp_path / "run")
+    mcap_file = tmp_path / "run" / "run_0.mcap"
+    info = check_final_record(mcap_file)  # last record: counts = messages in the file = metadata.yaml
+    assert info["message_count"] == len(samples) and len(info["topics_with_message_count"]) == 4
+    # as rosbag2's SequentialWriter: one record when the file is opened (nothing written yet), one at close
+    opening, final = rosbag2_records(mcap_file)
+    assert not final.startswith("rosbag2_bagfile_information") and final.startswith("version: 9\n")
+    opened = decode_bag_metadata(opening)
+    assert opened["message_count"] == 0 and opened["topics_with_message_count"] == []
+    assert opened["relative_file_paths"] == ["run_0.mcap"] and opened["files"][0]["message_count"] == 0
+    # a bag without messages too
+    BagWriter(tmp_path / "empty").close()
+    empty = check_final_record(tmp_path / "empty" / "empty_0.mcap")
+    assert empty["message_count"] == 0 and empty["topics_with_message_count"] == []
+
+
+def test_reader_reads_bags_with_the_old_wrapped_record(tmp_path, monkeypatch):
+    """Bags written before the fix (record wrapped like metadata.yaml) and new ones read the same."""
+    write_sample_bag(tmp_path / "new")
+    monkeypatch.setattr(bag_writer, "serialized_metadata", bag_writer.metadata_yaml)
+    write_sample_bag(tmp_path / "old")
+    assert rosbag2_records(tmp_path / "old" / "old_0.mcap")[-1].startswith("rosbag2_bagfile_information:")
+    with pytest.raises(KeyError):  # what Jazzy rejected: `first invalid key: "version"`
+        decode_bag_metadata(rosbag2_records(tmp_path / "old" / "old_0.mcap")[-1])
+    for new, old in ((tmp_path / "new", tmp_path / "old"), (tmp_path / "new/new_0.mcap", tmp_path / "old/old_0.mcap")):
+        a, b = open_bag(new), open_bag(old)
+        assert (a.metadata_version, a.message_count, a.topics) == (b.metadata_version, b.message_count, b.topics)
+        assert [(m.topic, m.data, m.log_time_ns) for m in a] == [(m.topic, m.data, m.log_time_ns) for m in b]
+
+
+def test_writer_creates_missing_parent_directories(tmp_path):
+    """`bags/launch/run` with no `bags/`: created with its parents, like rosbag2's create_directories."""
+    with BagWriter(tmp_path / "bags" / "launch" / "run") as bag:
+        bag.add_topic("/n", "std_msgs/msg/UInt32")
+        bag.write("/n", b"\x00\x01\x00\x00\x05\x00\x00\x00", 1)
+    assert [m.message.data for m in open_bag(tmp_path / "bags" / "launch" / "run")] == [5]
+    (tmp_path / "a_file").write_text("x")
+    with pytest.raises(BagWriteError, match="cannot create bag directory .*a_file/run"):
+        BagWriter(tmp_path / "a_file" / "run")
+
+
 def test_our_reader_round_trip_and_export(tmp_path):
     samples = write_sample_bag(tmp_path / "run")
     bag = open_bag(tmp_path / "run")
@@ -383,6 +428,9 @@ def test_unfinished_file_reads_up_to_last_flushed_chunk(tmp_path):
     (killed / "killed_0.mcap").write_bytes(snapshot)
     bag = open_bag(killed)
     assert bag.recovered and bag.message_count == 20
+    # what a killed rosbag2 leaves too: the opening `rosbag2` record, a valid BagMetadata of no messages
+    (opening,) = rosbag2_records(killed / "killed_0.mcap")
+    assert decode_bag_metadata(opening)["message_count"] == 0
     assert [m.message.data for m in bag] == [f"m{i}" for i in range(20)]
     assert "Recovered:" in __import__("goid_curriculum.bag.info", fromlist=["x"]).describe_bag(bag)
     # cut inside the second chunk record: only the first chunk survives

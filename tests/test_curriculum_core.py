@@ -69,7 +69,7 @@ def test_config_defaults_are_the_paper_values():
     with pytest.raises(ValueError, match="generator"):
         CurriculumConfig(generator="vae")
     with pytest.raises(ValueError, match="unknown goal generator"):
-        make_generator("vae", goal_low=(0,), goal_high=(1,))
+        make_generator("vae", CurriculumConfig(), np.zeros(1), np.ones(1), 0.3, np.random.default_rng(0))
 
 
 def test_first_request_without_buffers_serves_visited_or_uniform_as_bootstrap():
@@ -286,3 +286,28 @@ def test_stats_names_are_stable():
         "iteration", "goid_buffer/size", "easy_buffer/size", "goid_buffer/inserted", "easy_buffer/inserted",
         "labels/easy", "labels/goid", "labels/hard", "labels/unlabeled", "served/easy", "served/goid",
         "served/bootstrap", "reports/episodes"}
+
+
+def test_reports_by_goal_index_count_per_index_and_pool_duplicates():
+    curriculum = Curriculum(CurriculumConfig(eviction="fifo"), SPACE)
+    served_goals, _ = curriculum.request_goals(1, 3, 2)
+    # Reported by index: two episodes of row 0, one of row 1.
+    indices = np.array([0, 0, 1])
+    curriculum.add_reports(1, served_goals[indices], np.array([1.0, 0.0, 1.0]), indices)
+    with pytest.raises(CurriculumInputError, match="not served"):
+        curriculum.add_reports(1, served_goals[[1]], np.array([1.0]), np.array([0]))  # row 0 is another goal
+    with pytest.raises(CurriculumInputError, match="not served"):
+        curriculum.add_reports(1, served_goals[[1]], np.array([1.0]), np.array([len(served_goals)]))
+    with pytest.raises(CurriculumInputError, match="whole numbers"):
+        curriculum.add_reports(1, served_goals[[1]], np.array([1.0]), np.array([0.5]))
+    # Without indices the goals are looked up: the same counts.
+    other = Curriculum(CurriculumConfig(eviction="fifo"), SPACE)
+    other.request_goals(1, 3, 2)
+    other.add_reports(1, served_goals[indices].astype(np.float32), np.array([1.0, 0.0, 1.0]))
+    np.testing.assert_array_equal(curriculum._report_index, other._report_index)
+    # An older checkpoint (no reports/index) restores the same indices.
+    tensors, metadata = curriculum.state_dict()
+    del tensors["reports/index"]
+    restored = Curriculum(CurriculumConfig(eviction="fifo"), SPACE)
+    restored.load_state_dict(tensors, metadata)
+    np.testing.assert_array_equal(restored._report_index, indices)

@@ -3,7 +3,8 @@
 import numpy as np
 import torch
 
-from goid_curriculum.curriculum import LABEL_EASY, LABEL_GOID, make_generator
+from goid_curriculum.curriculum import LABEL_EASY, LABEL_GOID
+from goid_curriculum.curriculum.goalgan import GoalGAN
 
 RING = (2.0, 3.5)
 
@@ -15,7 +16,7 @@ def ring_labels(goals):
 
 def test_goalgan_generates_goals_in_a_ring_of_goid_labels():
     torch.set_num_threads(1)
-    gan = make_generator("goalgan", goal_low=(-5.0, -5.0), goal_high=(5.0, 5.0), seed=0)
+    gan = GoalGAN((-5.0, -5.0), (5.0, 5.0), seed=0)
     assert not gan.ready
     rng = np.random.default_rng(0)
     for _ in range(3):  # three curriculum steps of ~250 LSGAN iterations on uniform labelled goals

@@ -15,13 +15,13 @@ import pytest
 from inbox import Inbox
 
 from goid_curriculum import ros
+from goid_curriculum.common.pointcloud import cloud_to_goals, goals_to_cloud
 from goid_curriculum.curriculum_node import CurriculumNode, CurriculumParameters, build_parser
-from goid_curriculum.pointcloud import cloud_to_goals, goals_to_cloud
 
 STAND_IN_SIM = r"""
 import numpy as np
 from goid_curriculum import ros
-from goid_curriculum.pointcloud import cloud_to_goals, goals_to_cloud
+from goid_curriculum.common.pointcloud import cloud_to_goals, goals_to_cloud
 
 ros.init([])
 node = ros.Node("stand_in_sim", namespace="/sim")

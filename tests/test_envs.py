@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_info
 
+from goid_curriculum.common.tasks import TASKS, make_task, reward
 from sim_node.batched_env import FULL_STATE, BatchedEnv
-from sim_node.tasks import TASKS, make_task, reward
 
 
 def far_goal(task):
@@ -43,7 +43,7 @@ def test_reward_is_indicator():
 
 @pytest.mark.parametrize("name, cell, walls", [("point_mass_multipath", 1.0, 44), ("maze_ant", 2.0, 18)])
 def test_walls_cover_exactly_the_wall_cells(name, cell, walls):
-    # Count the wall cells of DESIGN §5's pictures by hand: 44 in the multi-path maze, 18 in the U-maze.
+    # Count the wall cells of docs/design.md §5's pictures by hand: 44 in the multi-path maze, 18 in the U-maze.
     model = mujoco.MjModel.from_xml_string(make_task(name).xml)
     area = sum(4 * model.geom_size[g][0] * model.geom_size[g][1] for g in range(model.ngeom)
                if mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g).startswith("wall_"))
@@ -52,7 +52,7 @@ def test_walls_cover_exactly_the_wall_cells(name, cell, walls):
 
 def test_feasibility_matches_the_maze_pictures():
     pm, maze, free = make_task("point_mass_multipath"), make_task("maze_ant"), make_task("free_ant")
-    # Points read off DESIGN §5 (row 0 is +y, 1 m cells centred): (-2, 2) is row 2 col 2, a wall.
+    # Points read off docs/design.md §5 (row 0 is +y, 1 m cells centred): (-2, 2) is row 2 col 2, a wall.
     assert pm.is_feasible(np.array([[0, 0], [-1, 1], [3, 3], [0, 2.2], [-3.4, 0.0]])).all()
     assert not pm.is_feasible(np.array([[-2, 2], [2, -2], [1, 2], [4, 0], [-3.4, 3.6], [9, 9]])).any()
     # U-maze, 2 m cells: the bar in the middle is a wall; the far end of the U is free.

@@ -33,7 +33,7 @@ from e2e_helpers import (
 
 from goid_curriculum import ros
 from goid_curriculum.bag.reader import open_bag
-from goid_curriculum.pointcloud import cloud_to_goals
+from goid_curriculum.common.pointcloud import cloud_to_goals
 
 LABELS = ["recorder", "curriculum", "sim_0", "sim_1", "learner"]
 # Participants announce a 2 s lease (Cyclone's default is 10 s), so a SIGKILLed sim leaves the graph fast.

@@ -20,6 +20,8 @@ from inbox import Inbox
 from safetensors.torch import load_file
 
 from goid_curriculum import ros
+from goid_curriculum.common.cores import available_cores, torch_threads
+from goid_curriculum.common.policy import GaussianActor, actor_from_bytes
 from learner_node.checkpoint import (
     MANIFEST,
     LearnerState,
@@ -28,8 +30,8 @@ from learner_node.checkpoint import (
     mark_pending_fit_published,
     save_checkpoint,
 )
+from learner_node.critic import ValueFunction
 from learner_node.node import LearnerNode, LearnerParameters, build_parser, collect_seed, split_samples
-from learner_node.policy import GaussianActor, ValueFunction, actor_from_bytes, available_cores, torch_threads
 from learner_node.trpo import (
     RolloutSamples,
     TRPOConfig,

@@ -4,12 +4,13 @@ import numpy as np
 import pytest
 import torch
 
-from learner_node.policy import GaussianActor, ValueFunction
+from goid_curriculum.common.policy import GaussianActor
+from learner_node.critic import ValueFunction
 from learner_node.trpo import TRPOConfig, make_critic_optimizer, trpo_update
 
 runner = pytest.importorskip("sim_node.runner")
+from goid_curriculum.common.tasks import make_task  # noqa: E402
 from sim_node.batched_env import BatchedEnv  # noqa: E402
-from sim_node.tasks import make_task  # noqa: E402
 
 
 def test_trpo_learns_to_reach_goals_near_the_start():

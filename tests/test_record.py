@@ -15,8 +15,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 from mcap.reader import make_reader
+from rosbag2_record import check_final_record, decode_bag_metadata, rosbag2_records
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
@@ -46,7 +48,7 @@ from cyclonedds.idl.types import int32
 from cyclonedds.pub import DataWriter
 from cyclonedds.topic import Topic
 from goid_curriculum import ros
-from goid_curriculum.pointcloud import goals_to_cloud
+from goid_curriculum.common.pointcloud import goals_to_cloud
 
 recipe = json.loads(sys.argv[1])
 ros.init([])
@@ -192,6 +194,10 @@ def test_record_live_graph_and_read_back_with_two_readers(ros_env, tmp_path):
         ]
     info = yaml.safe_load((bag_dir / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert info["version"] == 9 and info["message_count"] == len(raw)
+    # the MCAP `rosbag2` record, alone: a bare BagMetadata as `ros2 bag play` on Jazzy decodes it
+    record = check_final_record(bag_dir / "run_0.mcap")
+    assert record["message_count"] == len(raw)
+    assert {t["topic_metadata"]["name"] for t in record["topics_with_message_count"]} >= set(EXPECTED_TOPICS)
 
 
 KILL_PEER = r"""
@@ -244,6 +250,12 @@ def test_sigkill_recorder_leaves_bag_readable_to_last_chunk(ros_env, tmp_path):
     # every message up to the last chunk: consecutive, none missing in the middle
     assert values == list(range(values[0], values[0] + len(values)))
     assert "Recovered:" in describe_bag(bag)
+    # the killed file keeps the record written when it was opened (as a killed rosbag2 does): a valid
+    # BagMetadata of no messages yet; the final one (counts) is written only by a clean stop
+    (opening,) = rosbag2_records(bag_dir / "killed_0.mcap")
+    opened = decode_bag_metadata(opening)
+    assert opened["version"] == 9 and opened["storage_identifier"] == "mcap" and opened["message_count"] == 0
+    assert opened["relative_file_paths"] == ["killed_0.mcap"]
     result = subprocess.run([*GOID, "info", str(bag_dir)], capture_output=True, text=True, env=ros_env)
     assert (
         result.returncode == 0
@@ -267,3 +279,58 @@ def test_record_refuses_existing_output_and_bad_regex(ros_env, tmp_path):
         result.returncode == 2 and "--include '(unclosed' is not a valid regular expression" in result.stderr
     )
     assert result.stderr.count("\n") == 1 and not Path(tmp_path / "new").exists()
+
+
+@pytest.mark.parametrize(
+    "signals",
+    [("SIGINT", "SIGINT"), ("SIGINT", "SIGINT", "SIGINT"), ("SIGINT", "SIGTERM")],
+    ids=["2xINT", "3xINT", "INT+TERM"],
+)
+def test_repeated_signals_still_finish_the_bag(ros_env, tmp_path, signals):
+    """A Ctrl-C under `ros2 launch` is two SIGINTs (the terminal's, launch's): the bag is finished anyway.
+
+    The recorder_node process also creates its output's missing parents (`bags/launch/` here).
+    """
+    bag_dir = tmp_path / "bags" / "launch" / "run"
+    peer = subprocess.Popen([sys.executable, "-c", KILL_PEER], stdout=subprocess.PIPE, env=ros_env, text=True)
+    recorder = None
+    try:
+        assert peer.stdout.readline().strip() == "ready"
+        recorder = subprocess.Popen(
+            [sys.executable, "-m", "goid_curriculum.bag.recorder_node", "--output", str(bag_dir)],
+            stderr=subprocess.PIPE,
+            env=ros_env,
+            text=True,
+        )
+        log: list[str] = []
+        wait_for_lines(recorder.stderr, {"recording /count "}, 20, log)
+        time.sleep(0.3)  # messages keep arriving while the signals come
+        first, first_ns = time.monotonic(), time.time_ns()
+        for i, name in enumerate(signals):
+            if i:
+                time.sleep(0.02)
+            recorder.send_signal(getattr(signal, name))
+        rest = recorder.communicate(timeout=15)[1]
+        elapsed = time.monotonic() - first
+        log.append(rest)
+    finally:
+        for proc in (peer, recorder):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    text = "".join(log)
+    assert recorder.returncode == 0 and "Traceback" not in text, text
+    assert elapsed < 2.0, f"stopped {elapsed:.2f} s after the first signal"
+    info = yaml.safe_load((bag_dir / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    with AnyReader([bag_dir], default_typestore=JAZZY) as reader:
+        values = [
+            int(reader.deserialize(raw, c.msgtype).data) for c, _, raw in reader.messages() if c.topic == "/count"
+        ]
+    assert len(values) > 10 and values == list(range(values[0], values[0] + len(values)))
+    # The peer was still on the graph: the recorder recorded on after the signal (as it does for the
+    # learner's last checkpoint under a terminal Ctrl-C), then stopped by itself in time.
+    with AnyReader([bag_dir], default_typestore=JAZZY) as reader:
+        last_ns = max(timestamp for c, timestamp, _ in reader.messages() if c.topic == "/count")
+    assert last_ns > first_ns + 0.5e9, "no message recorded after the signal"
+    record = check_final_record(bag_dir / "run_0.mcap")  # summary present, counts agree with metadata.yaml
+    assert record == info and not open_bag(bag_dir).recovered

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from goid_curriculum import ros
-from goid_curriculum.pointcloud import cloud_to_goals, goals_to_cloud
+from goid_curriculum.common.pointcloud import cloud_to_goals, goals_to_cloud
 from goid_curriculum.ros.typesys import typestore
 
 

@@ -246,6 +246,44 @@ def ros_policy_userdata():
     return Policy.Userdata
 
 
+# What rmw_cyclonedds_cpp (Jazzy) puts in the USER_DATA of its ros_discovery_info writer and reader:
+# the RIHS01 hash of rmw_dds_common/msg/ParticipantEntitiesInfo (rmw_dds_common's generated
+# ParticipantEntitiesInfo.json; the same value in rmw_cyclonedds' and rmw_zenoh's sources).
+JAZZY_DISCOVERY_USER_DATA = "typehash=RIHS01_91a0593bacdcc50ea9bdcf849a938b128412cc1ea821245c663bcd26f83c295e;"
+
+
+def test_discovery_type_hash_is_jazzys():
+    from goid_curriculum.ros.context import DISCOVERY_TYPE, discovery_user_data
+
+    assert ros.type_hash(DISCOVERY_TYPE) == JAZZY_DISCOVERY_USER_DATA[len("typehash="):-1]
+    assert discovery_user_data().decode() == JAZZY_DISCOVERY_USER_DATA
+
+
+def test_peer_discovery_endpoints_carry_the_type_hash(peer):
+    """The peer process's ros_discovery_info writer and reader, seen through DCPSPublication /
+    DCPSSubscription, carry Jazzy's typehash USER_DATA (without it rmw_cyclonedds warns "Failed to
+    parse type hash for topic 'ros_discovery_info'" on every ros2 command)."""
+    from cyclonedds.builtin import BuiltinDataReader, BuiltinTopicDcpsPublication, BuiltinTopicDcpsSubscription
+
+    participant = ros.get_context().participant
+    own = ros.get_context().gid
+    found = {}
+    readers = {kind: BuiltinDataReader(participant, builtin) for kind, builtin in
+               (("writer", BuiltinTopicDcpsPublication), ("reader", BuiltinTopicDcpsSubscription))}
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline and len(found) < 2:
+        for kind, reader in readers.items():
+            for endpoint in reader.read(N=1000):
+                if (hasattr(endpoint, "participant_key") and endpoint.topic_name == "ros_discovery_info"
+                        and endpoint.participant_key.bytes != own):
+                    found[kind] = endpoint
+        time.sleep(0.05)
+    assert sorted(found) == ["reader", "writer"], found
+    for endpoint in found.values():
+        assert endpoint.type_name == "rmw_dds_common::msg::dds_::ParticipantEntitiesInfo_"
+        assert endpoint.qos[ros_policy_userdata()].data.decode() == JAZZY_DISCOVERY_USER_DATA
+
+
 def test_sigterm_ends_spin_cleanly_and_invalid_samples_are_skipped(peer):
     string_type = ros.get_type("std_msgs/msg/String")
     node = ros.Node("survivor")

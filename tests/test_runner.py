@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import torch
 
-from learner_node.policy import GaussianActor, NumpyActor
+from goid_curriculum.common.policy import GaussianActor, NumpyActor
+from goid_curriculum.common.tasks import make_task
 from sim_node.batched_env import BatchedEnv, ShardedEnv
 from sim_node.runner import collect, collect_shard, evaluate, shard_streams
-from sim_node.tasks import make_task
 
 # Every behaviour test runs on one BatchedEnv and on a ShardedEnv of three shards (what the node runs).
 SHARDS = pytest.mark.parametrize("shards", [None, 3], ids=["batched", "3 shards"])
@@ -178,3 +178,16 @@ def test_sharded_evaluate_runs_every_queued_episode_once():
     np.testing.assert_array_equal(success, [1.0, 0.0] * 3)
     with pytest.raises(ValueError, match="shards must be"):
         ShardedEnv(task, 4, shards=0)
+
+
+@SHARDS
+def test_outcomes_name_the_goal_row_each_episode_chased(shards):
+    task, env, actor = point_mass_setup(shards=shards)
+    goals = goal_set(task)
+    seen = []
+    for reset in (True, False, False):  # continued episodes keep their goal's row across calls
+        _, outcomes = collect(env, actor, goals, num_samples=60, seed=3, reset=reset)
+        assert outcomes.goal_indices.dtype == np.uint32 and outcomes.goal_indices.shape == outcomes.success.shape
+        np.testing.assert_array_equal(goals[outcomes.goal_indices].astype(np.float32), outcomes.goals)
+        seen.append(outcomes.goal_indices)
+    assert set(np.concatenate(seen)) == {0, 1, 2, 3}  # every row drawn, each reported by its own index

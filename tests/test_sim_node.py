@@ -12,8 +12,8 @@ import torch
 from inbox import Inbox
 
 from goid_curriculum import ros
-from goid_curriculum.pointcloud import cloud_to_goals, goals_to_cloud
-from learner_node.policy import GaussianActor, actor_to_bytes
+from goid_curriculum.common.pointcloud import cloud_to_goals, goals_to_cloud
+from goid_curriculum.common.policy import GaussianActor, actor_to_bytes
 from sim_node.node import SimNode, SimParameters, build_parser
 
 NUM_ENVS, HORIZON = 8, 20

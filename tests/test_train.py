@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 from e2e_helpers import (
-    DESIGN_TOPICS,
+    GRAPH_TOPICS,
     TINY_BUDGET,
     assert_real_png,
     diagnostic_values,
@@ -35,11 +35,11 @@ from e2e_helpers import (
 from goid_curriculum.bag.reader import open_bag
 from goid_curriculum.cli.main import main as goid_main
 from goid_curriculum.cli.train_commands import ProgressBar
-from goid_curriculum.pointcloud import cloud_to_goals
+from goid_curriculum.common.pointcloud import cloud_to_goals
 from goid_curriculum.train import TrainOptions, node_parameters
 
 UPDATES = 2  # K: TRPO updates per outer iteration in these runs
-# Free cells of the multi-path maze (DESIGN §5) times 4 goals per 1 m cell at 0.5 m spacing.
+# Free cells of the multi-path maze (docs/design.md §5) times 4 goals per 1 m cell at 0.5 m spacing.
 COVERAGE_GRID_GOALS = 37 * 4
 
 
@@ -64,16 +64,16 @@ def test_two_iterations_leave_every_topic_a_checkpoint_and_figures(trained_run):
     assert manifest_iteration(run_dir) == 2
     assert (run_dir / "checkpoint" / "iteration_000002").is_dir()
 
-    # Our reader: every DESIGN §3 topic with its type, the bag closed properly.
+    # Our reader: every docs/design.md §3 topic with its type, the bag closed properly.
     bag_dir = run_dir / "bag"
     with open_bag(bag_dir) as bag:
         assert not bag.recovered
-        assert {name: info.type for name, info in bag.topics.items()} == DESIGN_TOPICS
+        assert {name: info.type for name, info in bag.topics.items()} == GRAPH_TOPICS
     counts = topic_counts(bag_dir)
-    assert set(counts) == set(DESIGN_TOPICS) and all(counts[t] > 0 for t in DESIGN_TOPICS)
+    assert set(counts) == set(GRAPH_TOPICS) and all(counts[t] > 0 for t in GRAPH_TOPICS)
 
     # The independent mcap reader: same topics, types and counts.
-    assert mcap_topics(bag_dir) == {topic: (DESIGN_TOPICS[topic], counts[topic]) for topic in DESIGN_TOPICS}
+    assert mcap_topics(bag_dir) == {topic: (GRAPH_TOPICS[topic], counts[topic]) for topic in GRAPH_TOPICS}
     decoded = mcap_decoded(bag_dir, ["/sim/agent_pose", "/curriculum/labels", "/learner/stats", "/rosout"])
     poses = [m for t, m in decoded if t == "/sim/agent_pose"]
     assert poses and all(p.header.frame_id == "map" for p in poses)
@@ -252,7 +252,7 @@ def test_sigkill_mid_iteration_then_resume_completes(ros_env, tmp_path):
         items = list(bag.messages())
         assert len(items) == bag.message_count > 0
         # What was flushed (a chunk at least every second): the start-up log lines surely, nothing of iteration 2.
-        assert "/rosout" in {item.topic for item in items} and {item.topic for item in items} <= set(DESIGN_TOPICS)
+        assert "/rosout" in {item.topic for item in items} and {item.topic for item in items} <= set(GRAPH_TOPICS)
         assert {diagnostic_values(item.message)["iteration"] for item in items if item.topic == "/learner/stats"} \
             <= {"1"}
     assert len(items) == sum(mcap_stream_message_count(f) for f in mcap_files(run_dir / "bag"))

@@ -5,9 +5,10 @@ import pytest
 import torch
 from torch.func import functional_call
 
-from learner_node.batch import ExperienceBatch, as_experience_batch, stack_envs
-from learner_node.mlp_grads import squared_error_grads
-from learner_node.policy import GaussianActor, NumpyActor, ValueFunction
+from goid_curriculum.common.experience import ExperienceBatch, as_experience_batch, stack_envs
+from goid_curriculum.common.policy import GaussianActor, NumpyActor
+from learner_node.critic import ValueFunction
+from learner_node.kernels import make_fisher_vector_product, squared_error_grads, tanh_mlp_linears
 from learner_node.trpo import (
     RolloutSamples,
     TRPOConfig,
@@ -19,9 +20,9 @@ from learner_node.trpo import (
     flat_params,
     gae,
     line_search,
+    make_autograd_fisher_vector_product,
     make_critic_optimizer,
     set_flat_params,
-    tanh_mlp_linears,
     trpo_update,
 )
 
@@ -282,6 +283,48 @@ def test_scripted_value_fit_is_adam_step_by_step_bit_for_bit():
             assert torch.equal(got_state[index][name], want_state[index][name])
     with pytest.raises(TypeError, match="fused"):
         fit_value(critic, torch.optim.SGD(critic.parameters(), lr=0.1), samples, config)
+
+
+def test_fisher_kernel_equals_the_autograd_fisher_vector_product():
+    """kernels.make_fisher_vector_product against trpo's plain one (autograd twice), on the paper's actor."""
+    torch.manual_seed(5)
+    actor = GaussianActor(obs_dim=6, act_dim=3)
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    obs = torch.randn(64, 6)
+    kernel = make_fisher_vector_product(actor, obs, 0.1)
+    reference = make_autograd_fisher_vector_product(actor, obs, 0.1)
+    for seed in range(3):
+        v = torch.randn(sum(p.numel() for p in actor.parameters()), generator=torch.Generator().manual_seed(seed))
+        torch.testing.assert_close(kernel(v), reference(v), atol=1e-5, rtol=1e-4)
+
+
+def test_kernels_and_autograd_give_the_same_trpo_update():
+    """TRPOConfig(kernels=False) runs the plain autograd paths: the same policy and critic within float error."""
+    task_obs, task_act = 5, 2
+    successes = list(range(3, 320, 7))
+    batch = make_batch(40, 8, obs_dim=task_obs, act_dim=task_act, seed=6, reward_rows=successes,
+                       terminated_rows=successes)
+    results = []
+    for kernels in (True, False):
+        torch.manual_seed(7)
+        actor, critic = GaussianActor(task_obs, task_act), ValueFunction(task_obs)
+        initial_actor = {name: value.clone() for name, value in actor.state_dict().items()}
+        config = TRPOConfig(kernels=kernels, value_epochs=2, value_minibatch=64)
+        stats = trpo_update(actor, critic, make_critic_optimizer(critic, config), batch, config,
+                            torch.Generator().manual_seed(8))
+        results.append((actor.state_dict(), critic.state_dict(), stats))
+    (actor_k, critic_k, stats_k), (actor_a, critic_a, stats_a) = results
+    # float32 rounding of the two Fisher products differs (1e-7 relative); ten CG steps amplify it to ~1e-5.
+    for name in actor_k:
+        torch.testing.assert_close(actor_k[name], actor_a[name], atol=1e-4, rtol=1e-3)
+    for name in critic_k:
+        torch.testing.assert_close(critic_k[name], critic_a[name], atol=1e-4, rtol=1e-3)
+    moved = max(float((actor_k[name] - before).abs().max()) for name, before in initial_actor.items())
+    assert moved > 1e-3  # the step is far larger than the tolerance: a real comparison
+    assert stats_k["train/line_search_success"] == stats_a["train/line_search_success"]
+    assert abs(stats_k["train/value_loss"] - stats_a["train/value_loss"]) < 1e-5 * max(1.0, stats_a["train/value_loss"])
 
 
 def test_hand_differentiated_parts_refuse_other_networks():

@@ -140,7 +140,7 @@ class Recorder:
         flush_interval_s: float = 1.0,
         chunk_size: int = 1024 * 1024,
     ) -> None:
-        """Prepare to record into `out_dir` (created by start(); it must not exist)."""
+        """Prepare to record into `out_dir` (created with its parents by start(); it must not exist)."""
         self.node = node
         self.out_dir = Path(out_dir)
         self.filter = TopicFilter(include, exclude)

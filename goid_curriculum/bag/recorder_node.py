@@ -3,8 +3,10 @@
     recorder_node --output bags/run1 --include '^/curriculum/' --ros-args -r __ns:=/lab
     ros2 run goid_curriculum recorder_node --ros-args -p output:=bags/run1
 
-SIGINT / SIGTERM finish the bag (summary, metadata.yaml); after a SIGKILL the bag still reads up to
-its last flushed chunk (`goid info` says it was recovered).
+SIGINT / SIGTERM finish the bag (summary, metadata.yaml); any number of them: a Ctrl-C under
+`ros2 launch` sends two (the terminal's and launch's own), and neither a second nor a SIGTERM after
+it cuts the finishing short. After a SIGKILL the bag still reads up to its last flushed chunk
+(`goid info` says it was recovered).
 """
 
 from __future__ import annotations
@@ -12,7 +14,9 @@ from __future__ import annotations
 import argparse
 import datetime
 import re
+import signal
 import sys
+import threading
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -20,6 +24,7 @@ from typing import Any
 from goid_curriculum import ros
 from goid_curriculum.bag.recorder import Recorder
 from goid_curriculum.bag.writer import BagWriteError
+from goid_curriculum.ros.context import current_context
 
 
 def _regex(value: str) -> bool | str:
@@ -137,8 +142,21 @@ def run(
     return _record(list(ros_args or []), overrides)
 
 
+def _request_shutdown(_signum: int, _frame: Any) -> None:
+    """Every SIGINT / SIGTERM only asks the spin to return; none raises into the bag's finishing."""
+    context = current_context()
+    if context is not None:
+        context.request_shutdown()
+
+
 def _record(ros_args: list[str], overrides: dict[str, Any]) -> int:
-    ros.init(["recorder_node", *ros_args])
+    # Not the runtime's handlers: they raise KeyboardInterrupt on a second signal, which killed the
+    # recorder inside the metadata.yaml write when `ros2 launch` passed on a terminal Ctrl-C. Ours
+    # stay installed until the process exits (a signal after the bag is finished does nothing).
+    ros.init(["recorder_node", *ros_args], install_signal_handlers=False)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, _request_shutdown)
+        signal.signal(signal.SIGTERM, _request_shutdown)
     try:
         node = RecorderNode(parameter_overrides=overrides)
     except (ros.ParameterError, BagWriteError) as exc:
@@ -147,10 +165,22 @@ def _record(ros_args: list[str], overrides: dict[str, Any]) -> int:
         return 2
     try:
         ros.spin(node)
+        # A terminal's Ctrl-C stops every node at once: record on while the others finish (the
+        # learner's last checkpoint and stats), until they have left the graph or LINGER_S passed.
+        ros.spin_after_shutdown(node, LINGER_S, until=lambda: not other_nodes(node))
     finally:
         node.destroy_node()
         ros.shutdown()
     return 0
+
+
+LINGER_S = 1.3  # at most this long after the signal (the learner's checkpoint grace is 1.2 s), stopping within 2 s
+
+
+def other_nodes(node: RecorderNode) -> list[tuple[str, str]]:
+    """The graph's nodes other than this recorder."""
+    own = (node.get_name(), node.get_namespace())
+    return [entry for entry in node.get_node_names_and_namespaces() if entry != own]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,57 +1,25 @@
-"""Message types for bags: rosbags' ROS 2 Jazzy typestore plus goid_interfaces from interfaces/.
+"""Message types for bags: rosbags' ROS 2 Jazzy typestore plus the registered interface packages.
 
 The reader decodes and the writer takes schema text and type hashes from here, so a bag's
-`ros2msg` schemas and its decoded messages come from the same definitions.
+`ros2msg` schemas and its decoded messages come from the same definitions. The packages are the
+application's (`goid_curriculum.interface_packages`); this module names none.
 """
 
 from __future__ import annotations
 
 import functools
-import sys
-from pathlib import Path
 
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.store import Typestore
 
-INTERFACES_PACKAGE = "goid_interfaces"
-
-
-def interfaces_dir() -> Path | None:
-    """Where the goid_interfaces .msg/.srv files are: the source tree, else the installed share/."""
-    candidates = [
-        Path(__file__).resolve().parents[2] / "interfaces",
-        Path(sys.prefix) / "share" / INTERFACES_PACKAGE,
-    ]
-    for candidate in candidates:
-        if (candidate / "msg").is_dir():
-            return candidate
-    return None
-
-
-def goid_interface_definitions(root: Path | None = None) -> dict[str, str]:
-    """`{type name: .msg text}` for every goid_interfaces message and service half."""
-    root = root if root is not None else interfaces_dir()
-    definitions: dict[str, str] = {}
-    if root is None:
-        return definitions
-    for path in sorted((root / "msg").glob("*.msg")):
-        definitions[f"{INTERFACES_PACKAGE}/msg/{path.stem}"] = path.read_text()
-    for path in sorted((root / "srv").glob("*.srv")):
-        request, _, response = path.read_text().partition("\n---")
-        definitions[f"{INTERFACES_PACKAGE}/srv/{path.stem}_Request"] = request
-        definitions[f"{INTERFACES_PACKAGE}/srv/{path.stem}_Response"] = response.lstrip("-\n")
-    return definitions
+from goid_curriculum.interface_packages import interface_packages, on_interface_package, package_types
 
 
 def new_typestore() -> Typestore:
-    """A fresh Jazzy typestore with goid_interfaces registered (callers may register more)."""
+    """A fresh Jazzy typestore with every registered interface package (callers may register more)."""
     store = get_typestore(Stores.ROS2_JAZZY)
-    types = {}
-    for name, text in goid_interface_definitions().items():
-        # rosbags files a `pkg/srv/X` name under `pkg/srv/msg/X`; keep the name we asked for.
-        (definition,) = get_types_from_msg(text, name).values()
-        types[name] = definition
-    store.register(types)
+    for package, root in interface_packages().items():
+        store.register(package_types(package, root))
     return store
 
 
@@ -75,3 +43,7 @@ def msgdef(msgtype: str) -> str:
 def type_hash(msgtype: str) -> str:
     """The RIHS01 type description hash of a known type."""
     return shared_typestore().hash_rihs01(msgtype)
+
+
+# A package registered after the shared store was built is seen from then on.
+on_interface_package(lambda _package, _root: shared_typestore.cache_clear())

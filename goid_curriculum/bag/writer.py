@@ -4,16 +4,24 @@ The MCAP file is what `ros2 bag record -s mcap` writes on Jazzy: profile `ros2`,
 per type (with its dependencies), one `cdr` channel per topic carrying `offered_qos_profiles` and
 `topic_type_hash`, zstd chunks, Statistics and a summary. Chunks are closed by size and by time, so a
 recorder killed with SIGKILL leaves a file readable up to its last flushed chunk.
+
+Like rosbag2's SequentialWriter + MCAP storage plugin, the file holds a Metadata record named
+`rosbag2` whose `serialized_metadata` is the bare BagMetadata YAML (`version: 9`, `storage_identifier`,
+... as rosbag2_storage/yaml.hpp encodes it; no `rosbag2_bagfile_information:` wrapper, which only
+metadata.yaml has): one written when the file is opened (no messages yet) and one at close with the
+same content as metadata.yaml. Jazzy's `ros2 bag play` / `ros2 bag info x.mcap` decode the last one.
 """
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 import yaml
 from mcap.writer import CompressionType
@@ -81,9 +89,12 @@ class BagWriter:
             raise BagWriteError(f"{self.path} already exists; choose a new bag path (never overwritten)")
         if compression not in COMPRESSIONS:
             raise BagWriteError(f"compression {compression!r} is unknown; use one of {sorted(COMPRESSIONS)}")
-        if not self.path.parent.is_dir():
-            raise BagWriteError(f"{self.path.parent} is not a directory; create it first")
-        self.path.mkdir()
+        try:
+            self.path.mkdir(parents=True)  # parents too, as rosbag2 does (fs::create_directories)
+        except FileExistsError:
+            raise BagWriteError(f"{self.path} already exists; choose a new bag path (never overwritten)") from None
+        except OSError as exc:
+            raise BagWriteError(f"cannot create bag directory {self.path}: {exc.strerror}") from None
         self.mcap_path = self.path / f"{self.path.name}_0.mcap"
         self.compression = compression
         self._flush_interval_s = flush_interval_s
@@ -97,10 +108,12 @@ class BagWriter:
             enable_crcs=True,
         )
         self._mcap.start(profile="ros2", library=LIBRARY)
-        self._file.flush()  # the header reaches the disk at once, so even an early kill leaves MCAP
         self._schema_ids: dict[str, int] = {}
         self._topics: dict[str, _Topic] = {}
         self._times = _Times()
+        # rosbag2 writes the opening metadata (no messages yet) at once, so even a killed bag has one.
+        self._add_rosbag2_record(self._bag_metadata())
+        self._file.flush()  # the header reaches the disk at once, so even an early kill leaves MCAP
         self._last_flush = clock()
         self._closed = False
 
@@ -205,18 +218,23 @@ class BagWriter:
             if self._closed:
                 return
             self._closed = True
-            metadata_text = self._metadata_yaml()
-            # Jazzy's MCAP storage keeps a copy of metadata.yaml inside the file as well.
-            self._mcap.add_metadata("rosbag2", {"serialized_metadata": metadata_text})
+            info = self._bag_metadata()
+            # Jazzy's MCAP storage keeps a copy of the metadata inside the file as well (bare, no wrapper).
+            self._add_rosbag2_record(info)
             self._mcap.finish()
             self._file.close()
-            (self.path / "metadata.yaml").write_text(metadata_text)
+            _write_atomically(self.path / "metadata.yaml", metadata_yaml(info))
 
-    def _metadata_yaml(self) -> str:
+    def _add_rosbag2_record(self, info: dict[str, Any]) -> None:
+        """The `rosbag2` Metadata record as rosbag2's MCAPStorage::update_metadata writes it."""
+        self._mcap.add_metadata("rosbag2", {"serialized_metadata": serialized_metadata(info)})
+
+    def _bag_metadata(self) -> dict[str, Any]:
+        """The bag's BagMetadata so far, as rosbag2_storage's YAML converter encodes it (version 9)."""
         start_ns = self._times.start_ns or 0
         duration_ns = (self._times.end_ns or 0) - start_ns
         count = self.message_count
-        info = {
+        info: dict[str, Any] = {
             "version": METADATA_VERSION,
             "storage_identifier": "mcap",
             "duration": {"nanoseconds": duration_ns},
@@ -249,7 +267,7 @@ class BagWriter:
             "custom_data": {},
             "ros_distro": ROS_DISTRO,
         }
-        return yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False)
+        return info
 
     def _check_open(self) -> None:
         if self._closed:
@@ -267,3 +285,25 @@ class BagWriter:
     ) -> None:
         """Finish the bag, also when the block raised (what was written stays readable)."""
         self.close()
+
+
+def serialized_metadata(info: dict[str, Any]) -> str:
+    """`serialized_metadata` of the MCAP `rosbag2` record: the bare BagMetadata YAML, no wrapper."""
+    return yaml.safe_dump(info, sort_keys=False)
+
+
+def metadata_yaml(info: dict[str, Any]) -> str:
+    """metadata.yaml: the BagMetadata under `rosbag2_bagfile_information` (MetadataIo::write_metadata)."""
+    return yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False)
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    """Write `path` whole or not at all: a process killed mid-write leaves no half metadata.yaml."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        with open(tmp, "w") as handle:
+            handle.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise

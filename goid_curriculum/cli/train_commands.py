@@ -207,6 +207,29 @@ def cmd_launch(args: argparse.Namespace) -> int:
         raise CliError(str(error)) from None
 
 
+def params_yaml(env: str, method: str = "perturbation", labeling: str = "training", seed: int = 0,
+                iterations: int = 500) -> str:
+    """config/<env>.yaml's text: a header saying how to use it, then the graph's params document."""
+    import yaml
+
+    from goid_curriculum.train import experiment_params
+
+    document = experiment_params(env, method, labeling, seed, iterations)
+    return (f"# {env}: the paper's experiment (appendix A), made by `goid params --env {env}`.\n"
+            f"# `ros2 launch goid_curriculum goid_launch.py env:={env}` reads it; so does any node with\n"
+            f"# `--ros-args --params-file config/{env}.yaml`. Keys are fully qualified node names.\n"
+            + yaml.safe_dump(document, sort_keys=False))
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    """Print the graph's params file for one experiment."""
+    try:
+        sys.stdout.write(params_yaml(args.env, args.method, args.labeling, args.seed, args.iterations))
+    except TrainError as error:
+        raise CliError(str(error)) from None
+    return 0
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     """The paper's figures from bags alone."""
     from goid_curriculum.bag.reader import BagError
@@ -282,3 +305,14 @@ def register(subparsers) -> None:
     evaluate.add_argument("--env", choices=ENVS, help="override the env recorded in the bag")
     evaluate.add_argument("--figure", type=Path, help="also draw the coverage map to this PNG")
     evaluate.set_defaults(func=cmd_eval)
+
+    params = subparsers.add_parser("params", help="the graph's ROS params file for an experiment",
+                                   description="Print the params file (YAML, every node's parameters) of a "
+                                               "paper-budget run, as config/<env>.yaml holds it: for "
+                                               "`ros2 launch` or `<node> --ros-args --params-file`.")
+    params.add_argument("--env", default="point_mass_multipath", metavar="ENV", help=f"task: {', '.join(ENVS)}")
+    params.add_argument("--method", default="perturbation", metavar="METHOD", help=f"{', '.join(METHODS)}")
+    params.add_argument("--labeling", default="training", metavar="LABELING", help=f"{' or '.join(LABELINGS)}")
+    params.add_argument("--seed", type=int, default=0)
+    params.add_argument("--iterations", type=int, default=500)
+    params.set_defaults(func=cmd_params)

@@ -40,10 +40,11 @@ from goid_curriculum.curriculum.labels import (
     SOURCE_BOOTSTRAP,
     SOURCE_EASY,
     SOURCE_GOID,
-    estimate_success,
+    goal_indices_of,
     label_goals,
-    unmatched_episodes,
+    success_per_goal,
 )
+from goid_curriculum.parameter_fields import non_negative, one_of, parameter, positive, probability
 
 CHECKPOINT_FORMAT = "goid_curriculum.curriculum.v1"
 LABELINGS = ("training", "rollouts")
@@ -85,30 +86,39 @@ class GoalSpace:
 class CurriculumConfig:
     """Appendix A hyperparameters with the paper's defaults, plus the baselines' settings."""
 
-    num_goid: int = 200  # GOID-part goals per iteration
-    num_easy: int = 100  # easy-buffer goals per iteration
-    max_size: int = 300  # GOID buffer capacity
-    max_new: int = 30  # GOID buffer insertions per update
-    min_distance: float | None = None  # distance filter of both buffers; None: the success radius
-    noise_variance: float = 0.5  # Algorithm 2 perturbation variance per component
-    success_min: float = 0.1  # p below: hard
-    success_max: float = 0.9  # p above: easy
-    eviction: str = "uniform"  # uniform (appendix B) | fifo (section 3.1)
-    labeling: str = "training"  # training (rollouts:False) | rollouts (rollouts:True)
-    rollouts_per_goal: int = 4  # rollouts per goal in rollouts labeling
-    bootstrap_goals: int = 200  # visited states subsampled at bootstrap
-    generator: str = "perturbation"  # perturbation | goalgan | trajectory | uniform
-    coverage_rollouts: int = 3  # rollouts per coverage grid goal
-    coverage_spacing: float = 0.5  # coverage grid spacing (m)
-    easy_max_size: int = 0  # easy buffer cap; 0: unbounded (the paper's list)
-    match_tolerance: float = DEFAULT_MATCH_TOLERANCE  # report goal <-> served goal matching
-    gan_noise_dim: int = 4
-    gan_learning_rate: float = 1e-3
-    gan_batch_size: int = 64
-    gan_train_iterations: int = 250
-    gan_sample_noise_std: float = 0.5
-    gan_label_buffer_size: int = 300
-    seed: int = 0
+    # The node serves each request's counts; these two are the defaults of a plain `request_goals` call.
+    num_goid: int = parameter(200, "GOID-generator goals per iteration (paper: 200; each request gives its count)",
+                              non_negative)
+    num_easy: int = parameter(100, "easy-buffer goals per iteration (paper: 100; each request gives its count)",
+                              non_negative)
+    max_size: int = parameter(300, "GOID buffer capacity (Algorithm 1)", positive)
+    max_new: int = parameter(30, "at most this many GOID buffer insertions per iteration (Algorithm 1)", positive)
+    min_distance: float = parameter(0.0, "minimum distance between goals of a buffer; 0: the env's success radius "
+                                         "(paper)", non_negative)
+    noise_variance: float = parameter(0.5, "variance per component of the Gaussian perturbation (Algorithm 2)",
+                                      non_negative)
+    success_min: float = parameter(0.1, "success probability below which a goal is hard (discarded)", probability)
+    success_max: float = parameter(0.9, "success probability above which a goal is easy", probability)
+    eviction: str = parameter("uniform", "GOID buffer eviction: uniform (appendix B) or fifo (section 3.1)",
+                              one_of("uniform", "fifo"))
+    labeling: str = parameter("training", "success estimates from the training episodes (training, the paper's "
+                              "rollouts:False) or from separate /sim/evaluate rollouts (rollouts)", one_of(*LABELINGS))
+    rollouts_per_goal: int = parameter(4, "rollouts per goal for rollouts labeling and the bootstrap", positive)
+    bootstrap_goals: int = parameter(200, "visited states subsampled and labelled at the bootstrap", positive)
+    generator: str = parameter("perturbation", f"goal generator: {', '.join(GENERATORS)}", one_of(*GENERATORS))
+    coverage_rollouts: int = parameter(3, "rollouts per coverage grid goal", positive)
+    coverage_spacing: float = parameter(0.5, "coverage grid spacing in m", positive)
+    easy_max_size: int = parameter(0, "easy buffer cap; 0: unbounded (the paper's list)", non_negative)
+    match_tolerance: float = parameter(DEFAULT_MATCH_TOLERANCE, "max-norm distance within which a reported "
+                                       "episode goal matches a served goal", non_negative)
+    gan_noise_dim: int = parameter(4, "GoalGAN: generator noise dimension", positive)
+    gan_learning_rate: float = parameter(1e-3, "GoalGAN: RMSProp learning rate", positive)
+    gan_batch_size: int = parameter(64, "GoalGAN: batch size", positive)
+    gan_train_iterations: int = parameter(250, "GoalGAN: LSGAN training iterations per curriculum step",
+                                          non_negative)
+    gan_sample_noise_std: float = parameter(0.5, "GoalGAN: std (m) of the Gaussian noise on samples", non_negative)
+    gan_label_buffer_size: int = parameter(300, "GoalGAN: labelled goals kept for its training", positive)
+    seed: int = parameter(0, "seed of the curriculum's random numbers", non_negative)
 
     def __post_init__(self) -> None:
         problems = []
@@ -116,7 +126,7 @@ class CurriculumConfig:
             problems.append(f"num_goid {self.num_goid} / num_easy {self.num_easy}")
         if self.max_size < 1 or self.max_new < 1:
             problems.append(f"max_size {self.max_size} / max_new {self.max_new}")
-        if self.min_distance is not None and self.min_distance < 0:
+        if self.min_distance < 0:
             problems.append(f"min_distance {self.min_distance}")
         if self.noise_variance < 0:
             problems.append(f"noise_variance {self.noise_variance}")
@@ -141,8 +151,11 @@ class CurriculumConfig:
 
     @classmethod
     def from_json(cls, text: str) -> CurriculumConfig:
-        """Inverse of `to_json`."""
-        return cls(**json.loads(text))
+        """Inverse of `to_json` (older checkpoints wrote min_distance null for "the success radius")."""
+        values = json.loads(text)
+        if values.get("min_distance") is None:
+            values["min_distance"] = 0.0
+        return cls(**values)
 
 
 def _empty_goals(goal_dim: int) -> np.ndarray:
@@ -170,31 +183,13 @@ class Curriculum:
         self.config, self.space, self.is_feasible = config, space, is_feasible
         self.goal_dim = space.goal_dim
         self.min_distance = (
-            space.success_radius if config.min_distance is None else float(config.min_distance)
+            float(config.min_distance) if config.min_distance else space.success_radius
         )
         self.rng = np.random.default_rng(config.seed)
-        self.generator = make_generator(
-            config.generator,
-            goal_low=space.low,
-            goal_high=space.high,
-            max_size=config.max_size,
-            max_new=config.max_new,
-            min_distance=self.min_distance,
-            eviction=config.eviction,
-            noise_variance=config.noise_variance,
-            rng=self.rng,
-            is_feasible=is_feasible,
-            noise_dim=config.gan_noise_dim,
-            learning_rate=config.gan_learning_rate,
-            batch_size=config.gan_batch_size,
-            train_iterations=config.gan_train_iterations,
-            sample_noise_std=config.gan_sample_noise_std,
-            label_buffer_size=config.gan_label_buffer_size,
-            seed=config.seed,
-        )
-        self._fallback = make_generator(
-            "uniform", goal_low=space.low, goal_high=space.high, is_feasible=is_feasible
-        )
+        self.generator = make_generator(config.generator, config, space.low, space.high, self.min_distance,
+                                        self.rng, is_feasible)
+        self._fallback = make_generator("uniform", config, space.low, space.high, self.min_distance, self.rng,
+                                        is_feasible)
         self.easy_buffer = EasyBuffer(
             self.goal_dim, self.min_distance, self.rng, config.easy_max_size or None
         )
@@ -203,6 +198,7 @@ class Curriculum:
         self._served_goals = _empty_goals(self.goal_dim)
         self._served_source = np.zeros(0, dtype=np.int8)
         self._report_goals = _empty_goals(self.goal_dim)
+        self._report_index = np.zeros(0, dtype=np.int64)  # the served goal of each reported episode
         self._report_success = np.zeros(0)
         self._last_goals = _empty_goals(self.goal_dim)
         self._last_success = np.zeros(0)
@@ -321,9 +317,7 @@ class Curriculum:
                     success_of(self._served_goals), len(self._served_goals), "success_of"
                 )
             else:
-                success = estimate_success(
-                    self._served_goals, self._report_goals, self._report_success, self.config.match_tolerance
-                )
+                success = success_per_goal(self._served_goals, self._report_index, self._report_success)
             self._close(success, visited)
 
         goid_goals, goid_source = self._sample_goid_part(num_goid, visited)
@@ -335,13 +329,17 @@ class Curriculum:
         self._served_goals = _float32_rounded(np.concatenate([goid_goals, easy_goals]))
         self._served_source = np.concatenate([goid_source, easy_source])
         self._report_goals, self._report_success = _empty_goals(self.goal_dim), np.zeros(0)
+        self._report_index = np.zeros(0, dtype=np.int64)
         self.iteration = iteration
         return self.served
 
-    def add_reports(self, iteration: int, goals: np.ndarray, success: np.ndarray) -> int:
+    def add_reports(self, iteration: int, goals: np.ndarray, success: np.ndarray,
+                    goal_indices: np.ndarray | None = None) -> int:
         """Record episode outcomes (goal (E, D), success (E,) in [0, 1]) of the open iteration.
 
-        Every goal must be one served for `iteration`. Returns the number of episodes recorded.
+        `goal_indices` (E,): the row of the served goal set each episode chased (the sims report it);
+        without them each goal is looked up among the served ones. Every goal must be the served goal
+        of its index (within `match_tolerance`). Returns the number of episodes recorded.
         """
         if self.iteration == 0 or iteration != self.iteration:
             raise CurriculumInputError(
@@ -353,7 +351,11 @@ class Curriculum:
             raise CurriculumInputError(f"report success has shape {success.shape}, expected ({len(goals)},)")
         if not np.all(np.isfinite(success)) or np.any((success < 0) | (success > 1)):
             raise CurriculumInputError("report success must be finite and in [0, 1]")
-        unmatched = unmatched_episodes(self._served_goals, goals, self.config.match_tolerance)
+        if goal_indices is None:
+            indices = goal_indices_of(self._served_goals, goals, self.config.match_tolerance)
+        else:
+            indices = self._checked_indices(goal_indices, goals)
+        unmatched = indices < 0
         if np.any(unmatched):
             first = goals[np.flatnonzero(unmatched)[0]]
             raise CurriculumInputError(
@@ -361,10 +363,24 @@ class Curriculum:
                 f"served in iteration {iteration}"
             )
         self._report_goals = np.concatenate([self._report_goals, goals])
+        self._report_index = np.concatenate([self._report_index, indices])
         self._report_success = np.concatenate([self._report_success, success])
         return len(goals)
 
     # ----- internals -----------------------------------------------------------------------------
+
+    def _checked_indices(self, goal_indices: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """Reported indices as int64; -1 where an index is out of range or its served goal is not the goal."""
+        raw = np.asarray(goal_indices, dtype=np.float64).reshape(-1)
+        if raw.shape != (len(goals),):
+            raise CurriculumInputError(f"report goal indices have shape {raw.shape}, expected ({len(goals)},)")
+        if not np.all(np.isfinite(raw)) or np.any(raw != np.round(raw)):
+            raise CurriculumInputError("report goal indices must be whole numbers")
+        indices = raw.astype(np.int64)
+        valid = (indices >= 0) & (indices < len(self._served_goals))
+        served = self._served_goals[np.where(valid, indices, 0)]
+        same = np.all(np.abs(served - goals) <= self.config.match_tolerance, axis=1)
+        return np.where(valid & same, indices, -1)
 
     def _close(self, success: np.ndarray, visited: np.ndarray | None) -> None:
         goals = self._served_goals
@@ -410,6 +426,7 @@ class Curriculum:
             "served/goals": self._served_goals.copy(),
             "served/source": self._served_source.copy(),
             "reports/goals": self._report_goals.copy(),
+            "reports/index": self._report_index.copy(),
             "reports/success": self._report_success.copy(),
             "last_labeling/goals": self._last_goals.copy(),
             "last_labeling/success": np.asarray(self._last_success, dtype=np.float64).copy(),
@@ -451,6 +468,11 @@ class Curriculum:
             fresh._served_source = np.asarray(tensors["served/source"], dtype=np.int8).copy()
             fresh._report_goals = as_goal_array(tensors["reports/goals"], self.goal_dim).copy()
             fresh._report_success = np.asarray(tensors["reports/success"], dtype=np.float64).copy()
+            if "reports/index" in tensors:
+                fresh._report_index = np.asarray(tensors["reports/index"], dtype=np.int64).copy()
+            else:  # an older checkpoint: the reports by their goals only
+                fresh._report_index = goal_indices_of(fresh._served_goals, fresh._report_goals,
+                                                      self.config.match_tolerance)
             fresh._last_goals = as_goal_array(tensors["last_labeling/goals"], self.goal_dim).copy()
             fresh._last_success = np.asarray(tensors["last_labeling/success"], dtype=np.float64).copy()
             fresh._last_labels = np.asarray(tensors["last_labeling/labels"], dtype=np.int8).copy()

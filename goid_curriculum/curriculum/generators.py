@@ -1,4 +1,4 @@
-"""Goal generators, chosen by name from a registry (`make_generator`).
+"""Goal generators, chosen by name from a registry (`GENERATORS`, `make_generator`).
 
 Every generator proposes GOID-part goals for the next iteration and learns from the last labeling:
 
@@ -10,12 +10,15 @@ Every generator proposes GOID-part goals for the next iteration and learns from 
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from goid_curriculum.curriculum.buffers import GoidBuffer, as_goal_array
+
+if TYPE_CHECKING:
+    from goid_curriculum.curriculum.curriculum import CurriculumConfig
 
 Tensors = dict[str, np.ndarray]
 Metadata = dict[str, str]
@@ -247,29 +250,49 @@ class UniformGenerator(GoalGenerator):
         return 0
 
 
-def _goalgan_class() -> type[GoalGenerator]:
-    # Imported on first use so the numpy-only generators do not load torch.
+def build_perturbation(config: CurriculumConfig, low: np.ndarray, high: np.ndarray, min_distance: float,
+                       rng: np.random.Generator, is_feasible: FeasibilityTest | None) -> GoalGenerator:
+    """The paper's generator from the curriculum's config (Algorithms 1 and 2)."""
+    return PerturbationGenerator(low, high, max_size=config.max_size, max_new=config.max_new,
+                                 min_distance=min_distance, eviction=config.eviction,
+                                 noise_variance=config.noise_variance, rng=rng)
+
+
+def build_goalgan(config: CurriculumConfig, low: np.ndarray, high: np.ndarray, min_distance: float,
+                  rng: np.random.Generator, is_feasible: FeasibilityTest | None) -> GoalGenerator:
+    """Florensa et al. (2018)'s LSGAN from the config's `gan_*` fields (torch is loaded only here)."""
     from goid_curriculum.curriculum.goalgan import GoalGAN
 
-    return GoalGAN
+    return GoalGAN(low, high, noise_dim=config.gan_noise_dim, learning_rate=config.gan_learning_rate,
+                   batch_size=config.gan_batch_size, train_iterations=config.gan_train_iterations,
+                   sample_noise_std=config.gan_sample_noise_std, label_buffer_size=config.gan_label_buffer_size,
+                   seed=config.seed)
 
 
-GENERATORS: dict[str, Callable[[], type[GoalGenerator]]] = {
-    "perturbation": lambda: PerturbationGenerator,
-    "goalgan": _goalgan_class,
-    "trajectory": lambda: TrajectoryGenerator,
-    "uniform": lambda: UniformGenerator,
+def build_trajectory(config: CurriculumConfig, low: np.ndarray, high: np.ndarray, min_distance: float,
+                     rng: np.random.Generator, is_feasible: FeasibilityTest | None) -> GoalGenerator:
+    """Goals from the last iteration's visited states (paper Fig. 5); no settings."""
+    return TrajectoryGenerator(low, high)
+
+
+def build_uniform(config: CurriculumConfig, low: np.ndarray, high: np.ndarray, min_distance: float,
+                  rng: np.random.Generator, is_feasible: FeasibilityTest | None) -> GoalGenerator:
+    """No curriculum: uniform over the feasible region."""
+    return UniformGenerator(low, high, is_feasible=is_feasible)
+
+
+# name -> builder(config, low, high, min_distance, rng, is_feasible): each reads the fields it uses.
+GENERATORS: dict[str, Callable[..., GoalGenerator]] = {
+    "perturbation": build_perturbation,
+    "goalgan": build_goalgan,
+    "trajectory": build_trajectory,
+    "uniform": build_uniform,
 }
 
 
-def make_generator(name: str, **options: object) -> GoalGenerator:
-    """Build the generator registered as `name`.
-
-    `options` is one pool for every generator: each takes the keyword arguments of its constructor
-    (goal_low and goal_high always) and ignores the rest.
-    """
+def make_generator(name: str, config: CurriculumConfig, low: np.ndarray, high: np.ndarray, min_distance: float,
+                   rng: np.random.Generator, is_feasible: FeasibilityTest | None = None) -> GoalGenerator:
+    """Build the generator registered as `name` from the curriculum's config."""
     if name not in GENERATORS:
         raise ValueError(f"unknown goal generator {name!r}; choose one of {sorted(GENERATORS)}")
-    cls = GENERATORS[name]()
-    accepted = inspect.signature(cls.__init__).parameters
-    return cls(**{key: value for key, value in options.items() if key in accepted})
+    return GENERATORS[name](config, low, high, min_distance, rng, is_feasible)

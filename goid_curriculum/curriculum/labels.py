@@ -1,6 +1,9 @@
 """Goal labels (easy / GOID / hard) from success estimates, and success estimates from episodes.
 
-The intervals follow Florensa et al. (2018) as DESIGN §4 states them: p < success_min is hard (the
+Episodes name the served goal they chased by its index in the iteration's goal set (the sims report
+it); success is a count per index. `goal_indices_of` finds the index of a goal given by coordinates.
+
+The intervals follow Florensa et al. (2018) as docs/design.md §4 states them: p < success_min is hard (the
 goals the curriculum discards), p > success_max is easy, and the closed interval in between is a
 goal of intermediate difficulty (GOID). A goal without episodes is unlabeled, never guessed.
 """
@@ -72,32 +75,60 @@ def unmatched_episodes(
     return unmatched
 
 
+def goal_indices_of(
+    goals_served: np.ndarray, episode_goals: np.ndarray, tolerance: float = DEFAULT_MATCH_TOLERANCE
+) -> np.ndarray:
+    """Index (E,) int64 of the served goal each episode's goal is, -1 for none (for reports without indices).
+
+    Equal in float32 (the precision goals travel in) first, else the first served goal within
+    `tolerance` (max-norm).
+    """
+    goals_served, episode_goals = _checked_pair(goals_served, episode_goals)
+    served_ids, episode_ids, exact = _float32_ids(goals_served, episode_goals)
+    first_of_id = np.full(len(goals_served) + len(episode_goals), -1, dtype=np.int64)
+    first_of_id[served_ids[::-1]] = np.arange(len(goals_served))[::-1]  # the lowest index wins
+    indices = np.where(exact, first_of_id[episode_ids], -1)
+    if not np.all(exact):
+        near = match_episodes(goals_served, episode_goals[~exact], tolerance)
+        indices[~exact] = np.where(near.any(axis=0), near.argmax(axis=0), -1)
+    return indices
+
+
+def success_per_goal(goals_served: np.ndarray, goal_indices: np.ndarray, episode_success: np.ndarray) -> np.ndarray:
+    """Mean success (N,) of the episodes of each served goal (a count per index); NaN where there were none.
+
+    Served goals equal in float32 (the easy buffer is sampled with replacement) pool their episodes,
+    so duplicates share one estimate.
+    """
+    goals_served = np.asarray(goals_served, dtype=np.float64)
+    goal_indices = np.asarray(goal_indices, dtype=np.int64)
+    episode_success = np.asarray(episode_success, dtype=np.float64)
+    if episode_success.shape != goal_indices.shape or goal_indices.ndim != 1:
+        raise ValueError(f"goal_indices {goal_indices.shape} and episode_success {episode_success.shape} must be "
+                         "two (E,) arrays")
+    if goal_indices.size and (goal_indices.min() < 0 or goal_indices.max() >= len(goals_served)):
+        raise ValueError(f"goal indices must lie in [0, {len(goals_served)})")
+    served_ids, _, _ = _float32_ids(goals_served, goals_served[:0])
+    groups = served_ids[goal_indices]
+    counts = np.bincount(groups, minlength=len(goals_served)).astype(np.float64)[served_ids]
+    totals = np.bincount(groups, weights=episode_success, minlength=len(goals_served)).astype(np.float64)[served_ids]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(counts > 0, totals / np.maximum(counts, 1), np.nan)
+
+
 def estimate_success(
     goals_served: np.ndarray,
     episode_goals: np.ndarray,
     episode_success: np.ndarray,
     tolerance: float = DEFAULT_MATCH_TOLERANCE,
 ) -> np.ndarray:
-    """Mean success (N,) of the episodes conditioned on each served goal; NaN where there were none.
-
-    An episode counts for the served goals equal to its goal in float32 (the precision goals travel
-    in); one that equals none counts for the served goals within `tolerance` (max-norm).
-    """
-    goals_served, episode_goals = _checked_pair(goals_served, episode_goals)
+    """Mean success (N,) per served goal from episodes given by their goals (`goal_indices_of`, then a count)."""
+    indices = goal_indices_of(goals_served, episode_goals, tolerance)
     episode_success = np.asarray(episode_success, dtype=np.float64)
-    if episode_success.shape != (len(episode_goals),):
-        raise ValueError(f"episode_success must be ({len(episode_goals)},), got {episode_success.shape}")
-    served_ids, episode_ids, exact = _float32_ids(goals_served, episode_goals)
-    size = len(goals_served) + len(episode_goals)
-    counts = np.bincount(episode_ids[exact], minlength=size)[served_ids].astype(np.float64)
-    totals = np.bincount(episode_ids[exact], weights=episode_success[exact], minlength=size)[served_ids]
-    totals = totals.astype(np.float64)  # bincount of nothing is int64
-    if not np.all(exact):
-        near = match_episodes(goals_served, episode_goals[~exact], tolerance)
-        counts += near.sum(axis=1)
-        totals += near.astype(np.float64) @ episode_success[~exact]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(counts > 0, totals / np.maximum(counts, 1), np.nan)
+    if episode_success.shape != indices.shape:
+        raise ValueError(f"episode_success must be ({len(indices)},), got {episode_success.shape}")
+    known = indices >= 0
+    return success_per_goal(goals_served, indices[known], episode_success[known])
 
 
 def _checked_pair(goals_served: np.ndarray, episode_goals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,7 +1,7 @@
 """A small rclpy-like ROS 2 runtime that speaks ROS 2 Jazzy's wire protocol over Cyclone DDS.
 
 rclpy cannot be installed here, so nodes talk to the DDS directly, exactly as rmw_cyclonedds_cpp
-does (see ``../shared/ros2-wire.md``): ``rt/`` topics, ``rq/…Request`` / ``rr/…Reply`` services with
+does (docs/design.md §2): ``rt/`` topics, ``rq/…Request`` / ``rr/…Reply`` services with
 the 16-byte guid+seq header, XCDR1 final keyless types named ``pkg::msg::dds_::Type_``, participant
 USER_DATA ``enclave=/;``, endpoint ``typehash=RIHS01_…;`` and ``ros_discovery_info`` so ROS 2 tools
 list our nodes. Usage::
@@ -53,6 +53,7 @@ from goid_curriculum.ros.executors import (
     SingleThreadedExecutor,
     get_global_executor,
     spin,
+    spin_after_shutdown,
     spin_once,
     spin_until_future_complete,
 )
@@ -123,6 +124,7 @@ __all__ = [
     "serialize",
     "shutdown",
     "spin",
+    "spin_after_shutdown",
     "spin_once",
     "spin_until_future_complete",
     "type_hash",

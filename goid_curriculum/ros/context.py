@@ -15,6 +15,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -43,13 +44,30 @@ from cyclonedds.topic import Topic
 from goid_curriculum.ros import cdr, config, idl
 from goid_curriculum.ros.arguments import RosArguments, parse_ros_args
 from goid_curriculum.ros.qos import QoSProfile
-from goid_curriculum.ros.typesys import get_type
+from goid_curriculum.ros.typesys import get_type, type_hash
 
 ANY_STATE = SampleState.Any | ViewState.Any | InstanceState.Any
 _TAKE_BATCH = 64
 DISCOVERY_TOPIC = "ros_discovery_info"
 DISCOVERY_TYPE = "rmw_dds_common/msg/ParticipantEntitiesInfo"
 DISCOVERY_QOS = QoSProfile(depth=1, durability="transient_local")
+# How long after a first SIGINT / SIGTERM a repeated one counts as the same stop request: a terminal's
+# Ctrl-C reaches every process of the group at once and a launcher then sends its own signal.
+REPEATED_SIGNAL_WINDOW_S = 3.0
+
+
+def discovery_user_data() -> bytes:
+    """USER_DATA of the ``ros_discovery_info`` writer and reader, as rmw_cyclonedds_cpp sets it.
+
+    ``typehash=RIHS01_<hash of rmw_dds_common/msg/ParticipantEntitiesInfo>;``: without it every
+    rmw_cyclonedds peer warns "Failed to parse type hash for topic 'ros_discovery_info'".
+    """
+    return f"typehash={type_hash(DISCOVERY_TYPE)};".encode()
+
+
+def discovery_qos(depth: int = 1) -> Qos:
+    """QoS of the ``ros_discovery_info`` endpoints: transient local, reliable, with the type hash."""
+    return Qos(*DISCOVERY_QOS.with_depth(depth).to_dds(), Policy.Userdata(discovery_user_data()))
 
 
 class NotInitialized(RuntimeError):
@@ -82,6 +100,7 @@ class Context:
         # Executors wait on this condition; nodes notify it when work arrives or shuts down.
         self.work_available = threading.Condition(self.lock)
         self.shutdown_requested = False
+        self.shutdown_requested_at: float | None = None  # time.monotonic() of the first request
         self.invalid_samples_skipped = 0  # no-data samples (a writer left), counted for tests
         self.nodes: list[Any] = []
         self._topics: dict[tuple[str, str], Topic] = {}
@@ -164,8 +183,8 @@ class Context:
 
     def _start_discovery(self) -> None:
         topic = self.topic(DISCOVERY_TOPIC, DISCOVERY_TYPE)
-        self._discovery_writer = DataWriter(self.participant, topic, DISCOVERY_QOS.to_dds())
-        self._discovery_reader = DataReader(self.participant, topic, DISCOVERY_QOS.with_depth(100).to_dds())
+        self._discovery_writer = DataWriter(self.participant, topic, discovery_qos())
+        self._discovery_reader = DataReader(self.participant, topic, discovery_qos(depth=100))
         self.add_reader(self._discovery_reader, self._on_discovery)
         for name, builtin in (
             ("participants", BuiltinTopicDcpsParticipant),
@@ -227,8 +246,16 @@ class Context:
     def request_shutdown(self) -> None:
         """Make spinning executors return (signal handlers call this)."""
         with self.work_available:
+            if not self.shutdown_requested:
+                self.shutdown_requested_at = time.monotonic()
             self.shutdown_requested = True
             self.work_available.notify_all()
+
+    def seconds_since_shutdown(self) -> float:
+        """Seconds since shutdown was first requested; 0.0 while it was not."""
+        if self.shutdown_requested_at is None:
+            return 0.0
+        return time.monotonic() - self.shutdown_requested_at
 
     def close(self) -> None:
         """Destroy every node, stop the receive thread and delete the participant."""
@@ -295,14 +322,17 @@ def current_context() -> Context | None:
 def init(args: list[str] | None = None, *, install_signal_handlers: bool = True) -> list[str]:
     """Start ROS: parse ``--ros-args … --`` out of ``args`` (sys.argv by default), return the rest.
 
-    SIGINT / SIGTERM then make every spin return so the program can shut down cleanly.
+    SIGINT / SIGTERM then make every spin return so the program can shut down cleanly. Repeats within
+    ``REPEATED_SIGNAL_WINDOW_S`` of the first are the same request (a terminal's Ctrl-C and the
+    launcher's own SIGINT); a later one raises KeyboardInterrupt and restores the default handler.
     """
-    global _context
+    global _context, _first_signal_at
     argv = list(sys.argv if args is None else args)
     ros_args, rest = parse_ros_args(argv)
     with _context_lock:
         if _context is None:
             _context = Context(ros_args)
+            _first_signal_at = None
         else:
             _context.ros_args.extend(ros_args)
     if install_signal_handlers and threading.current_thread() is threading.main_thread():
@@ -310,13 +340,23 @@ def init(args: list[str] | None = None, *, install_signal_handlers: bool = True)
     return rest
 
 
+_first_signal_at: float | None = None
+
+
 def _install_signal_handlers() -> None:
     def handler(signum: int, _frame: Any) -> None:
+        global _first_signal_at
+        now = time.monotonic()
+        if _first_signal_at is not None and now - _first_signal_at < REPEATED_SIGNAL_WINDOW_S:
+            # The same stop again (the terminal's Ctrl-C reached the whole process group and the
+            # launcher sent its own): the shutdown under way goes on undisturbed.
+            return
         context = _context
         if context is None or context.shutdown_requested:
-            # Second signal while already shutting down: fall back to the default behaviour.
+            # A later signal while already shutting down: fall back to the default behaviour.
             signal.signal(signum, signal.SIG_DFL)
             raise KeyboardInterrupt
+        _first_signal_at = now
         context.request_shutdown()
 
     signal.signal(signal.SIGINT, handler)

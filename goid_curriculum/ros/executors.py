@@ -30,6 +30,7 @@ class Executor:
         self._nodes: list[Any] = []
         self._rotation = 0
         self._stopped = False
+        self._serving_after_shutdown = False  # spin_after_shutdown: a shutdown request does not stop us
 
     def add_node(self, node: Any) -> bool:
         """Spin this node too; False if it was already added."""
@@ -62,7 +63,8 @@ class Executor:
         condition = self.context.work_available
         with condition:
             while True:
-                if self.context.shutdown_requested or self._stopped or (until is not None and until()):
+                shutting_down = self.context.shutdown_requested and not self._serving_after_shutdown
+                if shutting_down or self._stopped or (until is not None and until()):
                     return None
                 self._nodes = [node for node in self._nodes if not node._destroyed]
                 now = time.monotonic()
@@ -108,6 +110,23 @@ class Executor:
     def _wake(self) -> None:
         with self.context.work_available:
             self.context.work_available.notify_all()
+
+    def spin_after_shutdown(self, timeout_sec: float, until: Callable[[], bool] | None = None) -> None:
+        """Go on running callbacks although shutdown was requested, for ``timeout_sec`` or until ``until()``.
+
+        For a node that others still need while they stop: the curriculum answers the learner's last
+        checkpoint request after a Ctrl-C that reached both. ``until`` is polled every 20 ms.
+        """
+        deadline = time.monotonic() + timeout_sec
+        self._serving_after_shutdown = True
+        try:
+            while not self._stopped and not (until is not None and until()):
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return
+                self._spin_once_until(min(remaining, _AFTER_SHUTDOWN_POLL_S), until)
+        finally:
+            self._serving_after_shutdown = False
 
     def shutdown(self, timeout_sec: float | None = None) -> bool:
         """Stop spinning."""
@@ -196,6 +215,7 @@ class MultiThreadedExecutor(Executor):
         return True
 
 
+_AFTER_SHUTDOWN_POLL_S = 0.02
 _default_executors: dict[int, SingleThreadedExecutor] = {}
 _default_lock = threading.Lock()
 
@@ -216,6 +236,18 @@ def spin(node: Any, executor: Executor | None = None) -> None:
     added = executor.add_node(node)
     try:
         executor.spin()
+    finally:
+        if added:
+            executor.remove_node(node)
+
+
+def spin_after_shutdown(node: Any, timeout_sec: float, until: Callable[[], bool] | None = None,
+                        executor: Executor | None = None) -> None:
+    """Run ``node``'s callbacks after a shutdown request for ``timeout_sec`` or until ``until()`` is true."""
+    executor = executor or get_global_executor()
+    added = executor.add_node(node)
+    try:
+        executor.spin_after_shutdown(timeout_sec, until)
     finally:
         if added:
             executor.remove_node(node)

@@ -32,6 +32,7 @@ _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _U64 = (1 << 64) - 1
 # How long a server waits for a client's reply reader to be matched (rmw_cyclonedds waits 100 ms).
 REPLY_READER_WAIT_S = 1.0
+_CALL_POLL_S = 0.05  # how often a blocking Client.call looks for a shutdown request
 
 
 @dataclass
@@ -257,6 +258,10 @@ class Service(_Entity):
                     return
             time.sleep(0.005)
 
+    def get_client_count(self) -> int:
+        """Number of matched clients (their request writers)."""
+        return len(self._request_reader.get_matched_publications())
+
     def _gids(self):
         return [self._request_reader.guid.bytes], [self._reply_writer.guid.bytes]
 
@@ -354,10 +359,24 @@ class Client(_Entity):
             self._pending.pop(sequence, None)
 
     def call(self, request: Message, timeout_sec: float | None = None) -> Message:
-        """Send a request and wait for its response; raises :class:`ServiceTimeout` after ``timeout_sec``."""
+        """Send a request and wait for its response; raises :class:`ServiceTimeout` after ``timeout_sec``.
+
+        A shutdown request (SIGINT / SIGTERM) ends the wait too, with :class:`ServiceTimeout`: a server
+        that stops at the same moment would never answer.
+        """
         future = self.call_async(request)
+        deadline = None if timeout_sec is None else time.monotonic() + timeout_sec
+        while not future.done():
+            if self.node.context.shutdown_requested:
+                future.cancel()
+                raise ServiceTimeout(f"service {self.srv_name} ({self.srv_type.__srvtype__}): shut down "
+                                     "while waiting for the reply")
+            remaining = None if deadline is None else deadline - time.monotonic()
+            if remaining is not None and remaining <= 0:
+                break
+            future.wait(_CALL_POLL_S if remaining is None else min(remaining, _CALL_POLL_S))
         try:
-            return future.result(timeout=timeout_sec)
+            return future.result(timeout=0)
         except ServiceTimeout:
             future.cancel()
             available = "a server is matched" if self.service_is_ready() else "no server is available"

@@ -10,36 +10,20 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import sys
 from collections.abc import Callable
 from typing import Any
 
+from goid_curriculum.parameter_fields import Validator, non_negative, parameter, positive, probability
 from goid_curriculum.ros.arguments import RosArgumentError, parse_ros_args
 from goid_curriculum.ros.context import init, shutdown
-from goid_curriculum.ros.executors import spin
+from goid_curriculum.ros.executors import spin, spin_after_shutdown
 from goid_curriculum.ros.parameters import ParameterError
 
-Validator = Callable[[Any], "bool | str"]
-
-
-def parameter(default: Any, description: str, validator: Validator | None = None) -> Any:
-    """A dataclass field that is also a ROS parameter with a description and a validator."""
-    return dataclasses.field(default=default, metadata={"description": description, "validator": validator})
-
-
-def positive(value: float) -> bool | str:
-    """Validator: > 0."""
-    return value > 0 or "must be > 0"
-
-
-def non_negative(value: float) -> bool | str:
-    """Validator: >= 0."""
-    return value >= 0 or "must be >= 0"
-
-
-def probability(value: float) -> bool | str:
-    """Validator: in [0, 1]."""
-    return 0.0 <= value <= 1.0 or "must be in [0, 1]"
+# The field helpers live beside the pure configs that use them; re-exported for the nodes.
+__all__ = ["Validator", "declare_all", "non_negative", "parameter", "parameter_parser", "positive", "probability",
+           "run_node_main"]
 
 
 def declare_all(cls: type, node: Any) -> Any:
@@ -87,12 +71,40 @@ def parameter_parser(cls: type, prog: str, description: str) -> argparse.Argumen
 
 def run_node_main(prog: str, parser: argparse.ArgumentParser, make_node: Callable[[dict[str, Any]], Any],
                   argv: list[str] | None = None, run: Callable[[Any], int] | None = None,
-                  setup_errors: tuple[type[BaseException], ...] = ()) -> int:
+                  setup_errors: tuple[type[BaseException], ...] = (),
+                  linger_while: Callable[[Any], bool] | None = None, linger_s: float = 0.0,
+                  exit_process: bool | None = None) -> int:
     """Parse flags (ROS arguments left to the runtime), start ROS, build the node, spin or `run` it.
 
     Returns the exit status: 2 with one line on stderr for bad arguments or parameters, else what
     `run(node)` returns (0 after a plain spin ends by SIGINT / SIGTERM).
+
+    `linger_while(node)`: after the plain spin ends by SIGINT / SIGTERM, the node goes on serving
+    while this is true, at most `linger_s` seconds after the signal (a node the others still need
+    while they stop, as the curriculum answering the learner's last checkpoint request).
+
+    `exit_process` (default: when `argv` is None, i.e. run as the program): once the node is destroyed
+    and ROS is shut down, the process ends at once with that status (`os._exit`, stdout and stderr
+    flushed) instead of returning: the interpreter's teardown of torch and MuJoCo alone takes over a
+    second, and every node must stop within 2 s of SIGINT.
     """
+    if exit_process is None:
+        exit_process = argv is None
+    status = _run_node(prog, parser, make_node, argv, run, setup_errors, linger_while, linger_s)
+    if exit_process:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(status)
+    return status
+
+
+def _run_node(prog: str, parser: argparse.ArgumentParser, make_node: Callable[[dict[str, Any]], Any],
+              argv: list[str] | None, run: Callable[[Any], int] | None,
+              setup_errors: tuple[type[BaseException], ...], linger_while: Callable[[Any], bool] | None,
+              linger_s: float) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         _ros_args, own_args = parse_ros_args(argv)
@@ -112,6 +124,10 @@ def run_node_main(prog: str, parser: argparse.ArgumentParser, make_node: Callabl
         if run is not None:
             return run(node)
         spin(node)
+        if linger_while is not None and node.context.shutdown_requested:
+            remaining = linger_s - node.context.seconds_since_shutdown()
+            if remaining > 0:
+                spin_after_shutdown(node, remaining, until=lambda: not linger_while(node))
         return 0
     except KeyboardInterrupt:
         return 0

@@ -1,7 +1,8 @@
 """ROS 2 message and service types generated from definitions, never written by hand.
 
 Definitions come from the rosbags typestore for ROS 2 Jazzy (all of common_interfaces) and from the
-project's own ``interfaces/`` (``goid_interfaces``), parsed by rosbags' ``.msg`` parser. From one
+interface packages the application registers (``goid_curriculum.interface_packages``: a package
+name and its ``msg/`` / ``srv/`` folder), parsed by rosbags' ``.msg`` parser. From one
 definition this module builds:
 
 - a plain Python message class (keyword construction, a default for every field, numpy arrays for
@@ -13,15 +14,22 @@ definition this module builds:
 
 from __future__ import annotations
 
-import re
 import threading
 from functools import cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.base import Nodetype
+
+from goid_curriculum.interface_packages import (
+    interface_packages,
+    on_interface_package,
+    package_types,
+    split_srv,
+    srv_half,
+)
 
 # ROS primitive name -> (numpy dtype, struct format, size in bytes).
 PRIMITIVES: dict[str, tuple[str, str, int]] = {
@@ -46,60 +54,25 @@ _classes: dict[str, type] = {}
 
 
 class TypeNotFound(LookupError):
-    """Raised for a type name that neither Jazzy's common_interfaces nor goid_interfaces define."""
-
-
-def interfaces_dirs() -> list[Path]:
-    """Directories that may hold goid_interfaces' ``msg/`` and ``srv/`` (source tree, then install)."""
-    here = Path(__file__).resolve()
-    candidates = [here.parents[2] / "interfaces"]
-    for parent in here.parents:
-        candidates.append(parent / "share" / "goid_interfaces")
-    return [path for path in candidates if (path / "msg").is_dir() or (path / "srv").is_dir()]
+    """Raised for a type name that neither Jazzy's common_interfaces nor a registered package defines."""
 
 
 def typestore():
-    """The process-wide rosbags typestore: ROS 2 Jazzy plus goid_interfaces (services as halves)."""
+    """The process-wide rosbags typestore: ROS 2 Jazzy plus every registered interface package."""
     global _typestore
     with _lock:
         if _typestore is None:
             store = get_typestore(Stores.ROS2_JAZZY)
-            dirs = interfaces_dirs()
-            if dirs:
-                store.register(_package_types(dirs[0], "goid_interfaces"))
+            for package, root in interface_packages().items():
+                store.register(package_types(package, root))
             _typestore = store
+            on_interface_package(_add_package)
         return _typestore
 
 
-def _package_types(root: Path, package: str) -> dict:
-    """Parse trees of every ``.msg`` and of both halves of every ``.srv`` of one package directory."""
-    types: dict = {}
-    for path in sorted((root / "msg").glob("*.msg")):
-        types.update(get_types_from_msg(path.read_text(), f"{package}/msg/{path.stem}"))
-    for path in sorted((root / "srv").glob("*.srv")):
-        request_text, response_text = _split_srv(path.read_text())
-        for half, text in (("Request", request_text), ("Response", response_text)):
-            types.update(_srv_half(text, f"{package}/srv/{path.stem}_{half}"))
-    return types
-
-
-def _srv_half(text: str, name: str) -> dict:
-    """Parse one half of a service under its rosidl name ``pkg/srv/X_Request``.
-
-    rosbags' parser forces a ``msg`` path component into every name; parse under a ``msg`` name and
-    rename the result so the hash and the DDS name use the real one.
-    """
-    package, _srv, base = name.split("/")
-    parsed = get_types_from_msg(text, f"{package}/msg/{base}")
-    return {name: parsed[f"{package}/msg/{base}"]}
-
-
-def _split_srv(text: str) -> tuple[str, str]:
-    """Split a ``.srv`` text at its ``---`` line into request and response definitions."""
-    parts = re.split(r"^---[ \t]*$", text, maxsplit=1, flags=re.MULTILINE)
-    if len(parts) != 2:
-        raise ValueError("a .srv definition needs exactly one '---' line")
-    return parts[0], parts[1]
+def _add_package(package: str, root: Path) -> None:
+    """A package registered after the typestore was built: add its types, forget cached hashes."""
+    _register(package_types(package, root))
 
 
 def normalize_name(name: str) -> str:
@@ -123,7 +96,8 @@ def fields_of(name: str) -> list[tuple[str, tuple]]:
     store = typestore()
     if name not in store.fielddefs:
         raise TypeNotFound(
-            f"unknown ROS type {name!r}: not in ROS 2 Jazzy's typestore nor in goid_interfaces"
+            f"unknown ROS type {name!r}: not in ROS 2 Jazzy's typestore nor in "
+            f"the registered interface packages ({', '.join(interface_packages()) or 'none'})"
         )
     return list(store.fielddefs[name][1])
 
@@ -295,8 +269,12 @@ def msgdef(name: str) -> str:
 
 def register_service_definition(name: str, text: str) -> None:
     """Add a ``.srv`` definition (e.g. ``std_srvs/srv/Trigger``) that neither typestore holds."""
-    request_text, response_text = _split_srv(text)
-    types = {**_srv_half(request_text, f"{name}_Request"), **_srv_half(response_text, f"{name}_Response")}
+    request_text, response_text = split_srv(text)
+    _register({**srv_half(request_text, f"{name}_Request"), **srv_half(response_text, f"{name}_Response")})
+
+
+def _register(types: dict) -> None:
+    """Add definitions to the typestore and to the hash store's extras."""
     with _lock:
         typestore().register(types)
         _extra_types.update(types)
@@ -327,8 +305,9 @@ def _hash_store():
     with _lock:
         if not _hash_store_cache:
             store = get_typestore(Stores.ROS2_JAZZY)
-            dirs = interfaces_dirs()
-            types = dict(_package_types(dirs[0], "goid_interfaces")) if dirs else {}
+            types: dict = {}
+            for package, root in interface_packages().items():
+                types.update(package_types(package, root))
             types.update(_extra_types)
             store.register(types)
             store.fielddefs = {

@@ -1,11 +1,11 @@
-"""The three goal-reaching tasks of the GOID paper (DESIGN §5), as MJCF models plus their task facts.
+"""The three goal-reaching tasks of the GOID paper (docs/design.md §5), as MJCF models plus their task facts.
 
 A task knows its model (MJCF generated from the maze grid, walls are real box geoms with contacts),
 its start, its goal space (bounds, feasibility, the coverage grid over free space), its success radius,
 horizon and samples per update, how its agent's state is read from MuJoCo's qpos/qvel, and when its
 agent is unhealthy. Nothing here steps physics; `batched_env.BatchedEnv` does.
 
-Integrators and timesteps (DESIGN §5 asks us to say which and why):
+Integrators and timesteps (docs/design.md §5 asks us to say which and why):
 
 - point mass: Euler, timestep 0.02 s, frame skip 5 (control at 10 Hz). The only forces are the motor,
   joint damping (which MuJoCo's Euler integrates implicitly) and wall contacts, so nothing needs more.
@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# DESIGN §5 multi-path maze: 1 wall, 0 free, S start; row 0 is +y.
+# docs/design.md §5 multi-path maze: 1 wall, 0 free, S start; row 0 is +y.
 MULTIPATH_MAZE = (
     "111111111",
     "100000001",
@@ -38,7 +38,7 @@ MULTIPATH_MAZE = (
     "111111111",
 )
 
-# DESIGN §5 U-maze; the far end of the U (bottom-left) is the hardest region.
+# docs/design.md §5 U-maze; the far end of the U (bottom-left) is the hardest region.
 U_MAZE = (
     "11111",
     "1S001",

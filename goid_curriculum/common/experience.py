@@ -1,8 +1,9 @@
-"""The experience batch the learner trains on, field for field `goid_interfaces/ExperienceBatch`.
+"""The experience batch and episode outcomes, field for field `goid_interfaces/ExperienceBatch` / `EpisodeOutcomes`.
 
-Rows are time-major: row r = t * num_envs + b holds step t of environment b. The sim node's runner
-produces these; the learner node converts `ExperienceBatch` messages into them. Any object with the
-same attribute names works with the learner (duck typing), so the sim's own type can be passed as is.
+Rows are time-major: row r = t * num_envs + b holds step t of environment b. The sim's runner makes
+them with the message's dtypes (uint8 flags, uint32 bootstrap rows); `as_experience_batch` checks
+any object with these fields (a batch, a decoded message) and returns the learner's view of it
+(bool flags, int64 rows). The learner and the sim use this one type.
 """
 
 from __future__ import annotations
@@ -21,14 +22,24 @@ class ExperienceBatch(NamedTuple):
     act_dim: int
     goal_dim: int
     observations: np.ndarray  # (rows, obs_dim) float32: agent state followed by the goal
-    actions: np.ndarray  # (rows, act_dim) float32
+    actions: np.ndarray  # (rows, act_dim) float32, as sampled (before clipping)
     log_probs: np.ndarray  # (rows,) float32, log pi(a|s,g) of the acting policy
     rewards: np.ndarray  # (rows,) float32
-    terminated: np.ndarray  # (rows,) bool: success or unhealthy state, no bootstrap
-    truncated: np.ndarray  # (rows,) bool: horizon reached, bootstrap from V(s')
-    achieved_goals: np.ndarray  # (rows, goal_dim) float32
-    bootstrap_rows: np.ndarray  # (k,) int64: rows whose successor is not the env's next row
+    terminated: np.ndarray  # (rows,) uint8 or bool: success or unhealthy state, no bootstrap
+    truncated: np.ndarray  # (rows,) uint8 or bool: horizon reached, bootstrap from V(s')
+    achieved_goals: np.ndarray  # (rows, goal_dim) float32, after the step: the visited goals
+    bootstrap_rows: np.ndarray  # (k,) uint32 or int64, increasing: rows whose successor is not the env's next row
     bootstrap_observations: np.ndarray  # (k, obs_dim) float32: the observation that followed
+
+
+class Outcomes(NamedTuple):
+    """Per finished episode: its goal, whether it was reached, its length (EpisodeOutcomes.msg)."""
+
+    goal_dim: int
+    goals: np.ndarray    # (episodes, goal_dim) float32
+    success: np.ndarray  # (episodes,) uint8
+    lengths: np.ndarray  # (episodes,) uint32
+    goal_indices: np.ndarray  # (episodes,) uint32: row of the collect's goal set the episode chased
 
 
 def as_experience_batch(batch: Any) -> ExperienceBatch:

@@ -1,4 +1,4 @@
-"""Goal sets <-> ``sensor_msgs/PointCloud2``: the one place this conversion lives (DESIGN §3).
+"""Goal sets <-> ``sensor_msgs/PointCloud2``: the one place this conversion lives (docs/design.md §3).
 
 One point per goal; float32 fields named after the goal dimensions (``x``, ``y``, ``z``, then
 ``g3``, ``g4``, … or the given ``dim_names``), then one float32 field per attribute (``source``,
@@ -109,7 +109,7 @@ def cloud_to_goals(
     return goals, attributes
 
 
-KNOWN_ATTRIBUTES = frozenset({"source", "success", "label", "iteration", "coverage"})
+KNOWN_ATTRIBUTES = frozenset({"source", "success", "label", "iteration", "coverage", "goal_index"})
 
 
 def _column(rows: np.ndarray, field: Any) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Actor and critic networks, and the one weight format the sim and the learner share.
+"""The actor network and the one weight format the sim and the learner share.
 
 The actor is the Gaussian MLP policy of TRPO (Schulman et al. 2015, appendix A of the GOID paper):
 two hidden layers of 32 tanh units and a state-independent log standard deviation. Weights travel
@@ -8,12 +8,8 @@ and version in the safetensors metadata, so a reader needs nothing else to rebui
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import os
-import threading
-from collections.abc import Iterator
 
 import numpy as np
 import torch
@@ -23,39 +19,6 @@ from torch import nn
 
 HIDDEN_SIZES = (32, 32)
 FORMAT = "goid_curriculum.actor.v1"
-
-
-# torch's thread count is per process: blocks running at once in one process (`goid train`) share
-# one saved value, restored when the last of them finishes.
-_torch_threads_lock = threading.Lock()
-_torch_threads_users = 0
-_torch_threads_saved = 0
-
-
-def available_cores() -> int:
-    """Every core this process may use (its CPU affinity where the OS has one)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        return os.cpu_count() or 1
-
-
-@contextlib.contextmanager
-def torch_threads(count: int) -> Iterator[None]:
-    """Run the block with `count` torch threads (a second thread only slows small batches down)."""
-    global _torch_threads_users, _torch_threads_saved
-    with _torch_threads_lock:
-        if _torch_threads_users == 0:
-            _torch_threads_saved = torch.get_num_threads()
-            torch.set_num_threads(count)
-        _torch_threads_users += 1
-    try:
-        yield
-    finally:
-        with _torch_threads_lock:
-            _torch_threads_users -= 1
-            if _torch_threads_users == 0:
-                torch.set_num_threads(_torch_threads_saved)
 
 
 class PolicyFormatError(ValueError):
@@ -144,18 +107,6 @@ class NumpyActor:
         noise = rng.standard_normal(mean.shape, dtype=np.float32)
         log_prob = -0.5 * np.einsum("ij,ij->i", noise, noise) - self.log_normaliser
         return mean + self.std * noise, log_prob.astype(np.float32)
-
-
-class ValueFunction(nn.Module):
-    """V(s, g): a separate tanh MLP, fitted by regression each update."""
-
-    def __init__(self, obs_dim: int, hidden_sizes: tuple[int, ...] = (64, 64)):
-        super().__init__()
-        self.net = mlp(obs_dim, 1, tuple(hidden_sizes))
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        """Values, shape (batch,)."""
-        return self.net(obs).squeeze(-1)
 
 
 def actor_to_bytes(actor: GaussianActor, version: int = 0) -> bytes:

@@ -1,0 +1,132 @@
+#!/usr/bin/env bash
+# The user's own ROS 2 commands against this project, with a real ROS 2 Jazzy (not part of CI).
+#
+#   bench/ros2_interop.sh [ROS_SETUP]      # default: $ROS2_SETUP, /opt/ros/jazzy/setup.bash, ~/ros2/install/setup.bash
+#
+# Builds the packages the way the README tells a ROS 2 user to (a venv over the sourced ROS 2 with
+# --system-site-packages, the requirements in it, colcon run from it), then: ros2 run, ros2 node/param,
+# ros2 launch with a Ctrl-C (SIGINT to the process group, as a terminal sends it), ros2 bag info and
+# ros2 bag play of a bag we wrote with a typed ros2 topic echo receiving it, and no rmw warnings.
+# All DDS traffic stays on loopback (multicast off, the lo interface, peer 127.0.0.1, its own domain).
+# Prints PASS/FAIL per check and exits non-zero if any failed; exits 2 when no ROS 2 is found.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$PWD
+
+SETUP=${1:-${ROS2_SETUP:-}}
+for candidate in "$SETUP" /opt/ros/jazzy/setup.bash "$HOME/ros2/install/setup.bash"; do
+    if [ -n "$candidate" ] && [ -f "$candidate" ]; then SETUP=$candidate; break; fi
+    SETUP=""
+done
+if [ -z "$SETUP" ]; then
+    echo "no ROS 2 found: give its setup.bash as the first argument or in ROS2_SETUP (checked /opt/ros/jazzy," \
+         "~/ros2/install); nothing was run" >&2
+    exit 2
+fi
+
+WORK=$(mktemp -d /tmp/goid_ros2_interop.XXXXXX)
+LOGS=$WORK/logs
+mkdir -p "$LOGS"
+VENV=${ROS_VENV:-$ROOT/.venv-ros}
+FAILED=0
+pass() { echo "PASS $*"; }
+fail() { echo "FAIL $*"; FAILED=1; }
+
+# A clean shell for ROS 2: no project venv on PATH, then ROS 2 and the loopback DDS settings.
+export PATH=$(echo "$PATH" | tr ':' '\n' | grep -v -e '/\.venv' | paste -sd:)
+unset VIRTUAL_ENV PYTHONPATH
+# shellcheck disable=SC1090
+source "$SETUP"
+export RMW_IMPLEMENTATION=rmw_cyclonedds_cpp ROS_DISTRO=${ROS_DISTRO:-jazzy}
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-231}
+export CYCLONEDDS_URI='<CycloneDDS><Domain Id="any"><General><Interfaces><NetworkInterface name="lo"/></Interfaces><AllowMulticast>false</AllowMulticast></General><Discovery><ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>64</MaxAutoParticipantIndex><Peers><Peer address="127.0.0.1"/></Peers></Discovery></Domain></CycloneDDS>'
+echo "ROS 2 from $SETUP, domain $ROS_DOMAIN_ID, logs in $LOGS"
+
+# --- build as the README says -------------------------------------------------------------------
+if [ ! -x "$VENV/bin/python" ]; then
+    python3 -m venv --system-site-packages "$VENV" || { echo "cannot make $VENV"; exit 1; }
+fi
+"$VENV/bin/python" -m pip install -q -r requirements.txt > "$LOGS/pip.log" 2>&1 || { cat "$LOGS/pip.log"; exit 1; }
+if "$VENV/bin/python" -m colcon build --base-paths . interfaces > "$LOGS/colcon.log" 2>&1; then
+    pass "colcon build from the venv ($(tail -1 "$LOGS/colcon.log"))"
+else
+    fail "colcon build: $(tail -3 "$LOGS/colcon.log")"; exit 1
+fi
+# shellcheck disable=SC1091
+source install/setup.bash
+SHEBANG=$(head -1 install/lib/goid_curriculum/curriculum_node)
+[[ $SHEBANG == "#!$VENV/bin/python"* ]] && pass "installed scripts run the venv's python ($SHEBANG)" \
+    || fail "installed scripts' shebang is $SHEBANG, not the venv's python"
+
+# --- ros2 run ------------------------------------------------------------------------------------
+ros2 run goid_curriculum curriculum_node --ros-args -p generator:=goalgan > "$LOGS/run.log" 2>&1 &
+RUN_PID=$!
+NODES=""
+for _ in $(seq 30); do NODES=$(ros2 node list 2> "$LOGS/node_list.err"); [[ $NODES == *"/curriculum"* ]] && break; sleep 1; done
+[[ $NODES == *"/curriculum"* ]] && pass "ros2 run curriculum_node: ros2 node list shows /curriculum" \
+    || fail "ros2 run: /curriculum not in ros2 node list ($(tail -2 "$LOGS/run.log"))"
+GENERATOR=$(ros2 param get /curriculum generator 2>&1)
+[[ $GENERATOR == *goalgan* ]] && pass "ros2 param get /curriculum generator: $GENERATOR" || fail "ros2 param get: $GENERATOR"
+kill -INT $RUN_PID; START=$(date +%s.%N)
+wait $RUN_PID; STOPPED=$(awk "BEGIN{printf \"%.2f\", $(date +%s.%N) - $START}")
+awk "BEGIN{exit !($STOPPED < 2.5)}" && pass "curriculum_node stopped ${STOPPED}s after SIGINT" \
+    || fail "curriculum_node took ${STOPPED}s to stop"
+
+# --- ros2 launch, Ctrl-C after the first complete iteration ----------------------------------------
+OUT=$WORK/launch_run
+setsid ros2 launch goid_curriculum goid_launch.py env:=point_mass_multipath iterations:=50 out:="$OUT" \
+    > "$LOGS/launch.log" 2>&1 &
+LAUNCH_PID=$!
+for _ in $(seq 240); do
+    [ -f "$OUT/checkpoint/manifest.json" ] && break
+    sleep 1
+done
+if [ -f "$OUT/checkpoint/manifest.json" ]; then
+    pass "ros2 launch: a checkpoint after the first iteration"
+    sleep 3
+    kill -INT -- -"$LAUNCH_PID"; sleep 0.05; kill -INT "$LAUNCH_PID"  # the tty's SIGINT, then launch's own
+    START=$(date +%s.%N)
+    wait $LAUNCH_PID; STOPPED=$(awk "BEGIN{printf \"%.2f\", $(date +%s.%N) - $START}")
+    awk "BEGIN{exit !($STOPPED < 4)}" && pass "ros2 launch ended ${STOPPED}s after Ctrl-C" \
+        || fail "ros2 launch took ${STOPPED}s after Ctrl-C"
+    grep -q "SIGTERM\|SIGKILL" "$LOGS/launch.log" && fail "a node was escalated: $(grep -m2 'SIGTERM\|SIGKILL' "$LOGS/launch.log")" \
+        || pass "no node needed SIGTERM or SIGKILL"
+    ls "$OUT"/checkpoint/*.tmp > /dev/null 2>&1 && fail "a .tmp checkpoint was left" || pass "no .tmp left in the checkpoint"
+    grep -q "not written" "$LOGS/launch.log" && fail "$(grep -m1 'not written' "$LOGS/launch.log")" \
+        || pass "the last complete iteration's checkpoint was written"
+    BAG=$(dirname "$(find "$OUT" -name metadata.yaml | head -1)")
+    [ -f "$BAG/metadata.yaml" ] && pass "the recorder finished its bag ($BAG)" || fail "no metadata.yaml under $OUT"
+else
+    fail "ros2 launch wrote no checkpoint in 240 s: $(tail -5 "$LOGS/launch.log")"
+    kill -INT -- -"$LAUNCH_PID" 2> /dev/null; wait $LAUNCH_PID
+    BAG=""
+fi
+
+# --- ros2 bag info / play of a bag we wrote -----------------------------------------------------------
+if [ -n "$BAG" ] && [ -d "$BAG" ]; then
+    ros2 bag info "$BAG" > "$LOGS/bag_info.log" 2>&1 && pass "ros2 bag info: $(grep -m1 'Messages' "$LOGS/bag_info.log")" \
+        || fail "ros2 bag info: $(tail -2 "$LOGS/bag_info.log")"
+    MCAP=$(ls "$BAG"/*.mcap | head -1)
+    ros2 bag info "$MCAP" > "$LOGS/bag_info_mcap.log" 2>&1 && pass "ros2 bag info of the bare .mcap" \
+        || fail "ros2 bag info $MCAP: $(tail -2 "$LOGS/bag_info_mcap.log")"
+    timeout 60 ros2 topic echo --once /curriculum/stats diagnostic_msgs/msg/DiagnosticArray > "$LOGS/echo.log" 2>&1 &
+    ECHO_PID=$!
+    sleep 2
+    timeout 120 ros2 bag play "$BAG" > "$LOGS/play.log" 2>&1
+    PLAY=$?
+    wait $ECHO_PID; ECHO=$?
+    [ $PLAY -eq 0 ] && pass "ros2 bag play" || fail "ros2 bag play exited $PLAY: $(tail -2 "$LOGS/play.log")"
+    [ $ECHO -eq 0 ] && grep -q "coverage\|iteration" "$LOGS/echo.log" \
+        && pass "ros2 topic echo received /curriculum/stats from the played bag" \
+        || fail "ros2 topic echo got nothing from the played bag: $(tail -2 "$LOGS/echo.log")"
+fi
+
+# --- no rmw warnings anywhere ---------------------------------------------------------------------
+if grep -rh "rmw_cyclonedds_cpp\]\|Failed to parse type hash" "$LOGS" > "$WORK/rmw_warnings.txt"; then
+    fail "rmw warnings: $(sort -u "$WORK/rmw_warnings.txt" | head -3)"
+else
+    pass "no rmw_cyclonedds warnings in any log"
+fi
+
+echo "logs: $LOGS"
+exit $FAILED

@@ -1,0 +1,45 @@
+"""config/*.yaml is the graph's one spec (`goid params`), and every key in it is a parameter a node declares."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+import yaml
+
+from goid_curriculum.bag.recorder_node import RecorderParams
+from goid_curriculum.cli.main import main as goid_main
+from goid_curriculum.cli.train_commands import params_yaml
+from goid_curriculum.curriculum_node import CurriculumParameters
+from goid_curriculum.train import ENVS
+from learner_node.node import LearnerParameters
+from sim_node.node import SimParameters
+
+CONFIG = Path(__file__).resolve().parents[1] / "config"
+DECLARED = {"/curriculum": CurriculumParameters, "/learner": LearnerParameters, "/recorder": RecorderParams,
+            "/sim/sim_node": SimParameters}
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_config_file_is_what_goid_params_makes(env):
+    assert (CONFIG / f"{env}.yaml").read_text() == params_yaml(env), f"regenerate: goid params --env {env}"
+
+
+@pytest.mark.parametrize("env", ENVS)
+def test_every_key_is_a_declared_parameter_of_its_node(env):
+    document = yaml.safe_load((CONFIG / f"{env}.yaml").read_text())
+    assert set(document) == set(DECLARED)
+    for node, params in document.items():
+        names = {field.name for field in dataclasses.fields(DECLARED[node])}
+        values = params["ros__parameters"]
+        assert set(values) <= names, f"{node}: {sorted(set(values) - names)} are not parameters of the node"
+        if "env" in values:
+            assert values["env"] == env
+    assert document["/learner"]["ros__parameters"]["iterations"] == 500  # the paper's budget
+
+
+def test_goid_params_names_a_bad_value(capsys):
+    assert goid_main(["params", "--env", "moon_ant"]) == 2
+    err = capsys.readouterr().err
+    assert "moon_ant" in err and "point_mass_multipath" in err and len(err.strip().splitlines()) == 1
