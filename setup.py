@@ -22,5 +22,8 @@ setup(
         ("share/goid_interfaces/msg", glob("interfaces/msg/*.msg")),
         ("share/goid_interfaces/srv", glob("interfaces/srv/*.srv")),
     ],
+    # Here, not as requires-python in pyproject.toml: setuptools turns that into an object colcon
+    # cannot read back from its `setup.py` introspection (ast.literal_eval), and the build fails.
+    python_requires=">=3.10",
     zip_safe=False,
 )

@@ -29,22 +29,36 @@ LOGS=$WORK/logs
 mkdir -p "$LOGS"
 VENV=${ROS_VENV:-$ROOT/.venv-ros}
 FAILED=0
+GROUPS_STARTED=()
+# Each command under test in a process group of its own (setsid), signalled as a terminal does:
+# SIGINT to the whole group. A script has no job control, so `&` alone would share our group.
+start_group() { setsid "$@" & GROUPS_STARTED+=($!); }
+cleanup() {
+    for group in "${GROUPS_STARTED[@]}"; do kill -KILL -- -"$group" 2> /dev/null; done
+    ros2 daemon stop > /dev/null 2>&1
+}
+trap cleanup EXIT
 pass() { echo "PASS $*"; }
 fail() { echo "FAIL $*"; FAILED=1; }
 
 # A clean shell for ROS 2: no project venv on PATH, then ROS 2 and the loopback DDS settings.
-export PATH=$(echo "$PATH" | tr ':' '\n' | grep -v -e '/\.venv' | paste -sd:)
+export PATH=$(echo "$PATH" | tr ':' '\n' | grep -v -e '/\.venv' -e '/\.pyenv/' | paste -sd:)
 unset VIRTUAL_ENV PYTHONPATH
+set +u  # ROS 2's setup scripts read unset variables
 # shellcheck disable=SC1090
 source "$SETUP"
+set -u
 export RMW_IMPLEMENTATION=rmw_cyclonedds_cpp ROS_DISTRO=${ROS_DISTRO:-jazzy}
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST ROS_DOMAIN_ID=${ROS_DOMAIN_ID:-231}
 export CYCLONEDDS_URI='<CycloneDDS><Domain Id="any"><General><Interfaces><NetworkInterface name="lo"/></Interfaces><AllowMulticast>false</AllowMulticast></General><Discovery><ParticipantIndex>auto</ParticipantIndex><MaxAutoParticipantIndex>64</MaxAutoParticipantIndex><Peers><Peer address="127.0.0.1"/></Peers></Discovery></Domain></CycloneDDS>'
 echo "ROS 2 from $SETUP, domain $ROS_DOMAIN_ID, logs in $LOGS"
 
 # --- build as the README says -------------------------------------------------------------------
+# The venv's Python must be the one ROS 2 runs on (its rclpy, colcon and launch live there).
+ROS_PYTHON=$(head -1 "$(command -v ros2)" | sed 's/^#! *//; s/ .*//')
+echo "ROS 2's Python: $ROS_PYTHON"
 if [ ! -x "$VENV/bin/python" ]; then
-    python3 -m venv --system-site-packages "$VENV" || { echo "cannot make $VENV"; exit 1; }
+    "$ROS_PYTHON" -m venv --system-site-packages "$VENV" || { echo "cannot make $VENV"; exit 1; }
 fi
 "$VENV/bin/python" -m pip install -q -r requirements.txt > "$LOGS/pip.log" 2>&1 || { cat "$LOGS/pip.log"; exit 1; }
 if "$VENV/bin/python" -m colcon build --base-paths . interfaces > "$LOGS/colcon.log" 2>&1; then
@@ -52,14 +66,16 @@ if "$VENV/bin/python" -m colcon build --base-paths . interfaces > "$LOGS/colcon.
 else
     fail "colcon build: $(tail -3 "$LOGS/colcon.log")"; exit 1
 fi
+set +u
 # shellcheck disable=SC1091
 source install/setup.bash
-SHEBANG=$(head -1 install/lib/goid_curriculum/curriculum_node)
+set -u
+SHEBANG=$(head -1 "$(ros2 pkg prefix goid_curriculum)/lib/goid_curriculum/curriculum_node")
 [[ $SHEBANG == "#!$VENV/bin/python"* ]] && pass "installed scripts run the venv's python ($SHEBANG)" \
     || fail "installed scripts' shebang is $SHEBANG, not the venv's python"
 
 # --- ros2 run ------------------------------------------------------------------------------------
-ros2 run goid_curriculum curriculum_node --ros-args -p generator:=goalgan > "$LOGS/run.log" 2>&1 &
+start_group ros2 run goid_curriculum curriculum_node --ros-args -p generator:=goalgan > "$LOGS/run.log" 2>&1
 RUN_PID=$!
 NODES=""
 for _ in $(seq 30); do NODES=$(ros2 node list 2> "$LOGS/node_list.err"); [[ $NODES == *"/curriculum"* ]] && break; sleep 1; done
@@ -67,15 +83,16 @@ for _ in $(seq 30); do NODES=$(ros2 node list 2> "$LOGS/node_list.err"); [[ $NOD
     || fail "ros2 run: /curriculum not in ros2 node list ($(tail -2 "$LOGS/run.log"))"
 GENERATOR=$(ros2 param get /curriculum generator 2>&1)
 [[ $GENERATOR == *goalgan* ]] && pass "ros2 param get /curriculum generator: $GENERATOR" || fail "ros2 param get: $GENERATOR"
-kill -INT $RUN_PID; START=$(date +%s.%N)
+kill -INT -- -"$RUN_PID"; START=$(date +%s.%N)  # the terminal's Ctrl-C: the whole process group
+for _ in $(seq 100); do pgrep -g "$RUN_PID" > /dev/null || break; sleep 0.05; done  # the node too, not just ros2 run
 wait $RUN_PID; STOPPED=$(awk "BEGIN{printf \"%.2f\", $(date +%s.%N) - $START}")
 awk "BEGIN{exit !($STOPPED < 2.5)}" && pass "curriculum_node stopped ${STOPPED}s after SIGINT" \
     || fail "curriculum_node took ${STOPPED}s to stop"
 
 # --- ros2 launch, Ctrl-C after the first complete iteration ----------------------------------------
 OUT=$WORK/launch_run
-setsid ros2 launch goid_curriculum goid_launch.py env:=point_mass_multipath iterations:=50 out:="$OUT" \
-    > "$LOGS/launch.log" 2>&1 &
+start_group ros2 launch goid_curriculum goid_launch.py env:=point_mass_multipath iterations:=50 out:="$OUT" \
+    > "$LOGS/launch.log" 2>&1
 LAUNCH_PID=$!
 for _ in $(seq 240); do
     [ -f "$OUT/checkpoint/manifest.json" ] && break
@@ -86,6 +103,7 @@ if [ -f "$OUT/checkpoint/manifest.json" ]; then
     sleep 3
     kill -INT -- -"$LAUNCH_PID"; sleep 0.05; kill -INT "$LAUNCH_PID"  # the tty's SIGINT, then launch's own
     START=$(date +%s.%N)
+    for _ in $(seq 200); do pgrep -g "$LAUNCH_PID" > /dev/null || break; sleep 0.05; done
     wait $LAUNCH_PID; STOPPED=$(awk "BEGIN{printf \"%.2f\", $(date +%s.%N) - $START}")
     awk "BEGIN{exit !($STOPPED < 4)}" && pass "ros2 launch ended ${STOPPED}s after Ctrl-C" \
         || fail "ros2 launch took ${STOPPED}s after Ctrl-C"

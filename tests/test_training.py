@@ -52,7 +52,8 @@ def fake_batch(task, num_samples, rng, num_envs=10):
         bootstrap_observations=rng.normal(size=(len(bootstrap_rows), task.obs_dim)).astype(np.float32),
     ), Outcomes(goal_dim=task.goal_dim, goals=np.zeros((int(terminated.sum()), task.goal_dim), np.float32),
                 success=np.ones(int(terminated.sum()), np.uint8),
-                lengths=np.full(int(terminated.sum()), 10, np.uint32))
+                lengths=np.full(int(terminated.sum()), 10, np.uint32),
+                goal_indices=np.zeros(int(terminated.sum()), np.uint32))
 
 
 class Recorder:

@@ -11,10 +11,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
@@ -230,48 +231,40 @@ def get_global_executor() -> SingleThreadedExecutor:
         return executor
 
 
-def spin(node: Any, executor: Executor | None = None) -> None:
-    """Spin one node until shutdown (SIGINT/SIGTERM make it return)."""
+@contextlib.contextmanager
+def _spinning(node: Any, executor: Executor | None) -> Iterator[Executor]:
+    """The executor to use (the global one by default) with `node` added for the block, then removed."""
     executor = executor or get_global_executor()
     added = executor.add_node(node)
     try:
-        executor.spin()
+        yield executor
     finally:
         if added:
             executor.remove_node(node)
+
+
+def spin(node: Any, executor: Executor | None = None) -> None:
+    """Spin one node until shutdown (SIGINT/SIGTERM make it return)."""
+    with _spinning(node, executor) as running:
+        running.spin()
 
 
 def spin_after_shutdown(node: Any, timeout_sec: float, until: Callable[[], bool] | None = None,
                         executor: Executor | None = None) -> None:
     """Run ``node``'s callbacks after a shutdown request for ``timeout_sec`` or until ``until()`` is true."""
-    executor = executor or get_global_executor()
-    added = executor.add_node(node)
-    try:
-        executor.spin_after_shutdown(timeout_sec, until)
-    finally:
-        if added:
-            executor.remove_node(node)
+    with _spinning(node, executor) as running:
+        running.spin_after_shutdown(timeout_sec, until)
 
 
 def spin_once(node: Any, *, executor: Executor | None = None, timeout_sec: float | None = None) -> bool:
     """Run at most one callback of ``node``; True if one ran."""
-    executor = executor or get_global_executor()
-    added = executor.add_node(node)
-    try:
-        return executor.spin_once(timeout_sec=timeout_sec)
-    finally:
-        if added:
-            executor.remove_node(node)
+    with _spinning(node, executor) as running:
+        return running.spin_once(timeout_sec=timeout_sec)
 
 
 def spin_until_future_complete(
     node: Any, future: Future, executor: Executor | None = None, timeout_sec: float | None = None
 ) -> None:
     """Spin ``node`` until ``future`` is done or ``timeout_sec`` passed."""
-    executor = executor or get_global_executor()
-    added = executor.add_node(node)
-    try:
-        executor.spin_until_future_complete(future, timeout_sec)
-    finally:
-        if added:
-            executor.remove_node(node)
+    with _spinning(node, executor) as running:
+        running.spin_until_future_complete(future, timeout_sec)
