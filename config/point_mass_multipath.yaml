@@ -10,6 +10,7 @@
     coverage_every: 5
     coverage_rollouts: 3
     sim_namespace: /sim
+    checkpoint_dir: bags/point_mass_multipath/checkpoint
 /learner:
   ros__parameters:
     env: point_mass_multipath

@@ -79,6 +79,8 @@ class CurriculumParameters(CurriculumConfig):
         lambda v: v.startswith("/") or "must be an absolute namespace",
     )
     evaluate_timeout: float = parameter(600.0, "seconds to wait for one /sim/evaluate call", positive)
+    checkpoint_dir: str = parameter("", "the only directory /curriculum/checkpoint may write or read in (the "
+                                        "learner's checkpoint_dir); empty: checkpoints are refused")
     max_goals: int = parameter(
         MAX_GOALS_PER_REQUEST,
         "largest num_goid + num_easy a request may ask for",
@@ -240,15 +242,34 @@ class CurriculumNode(ros.Node):
         response.ok, response.error = True, ""
         return response
 
+    def checkpoint_file(self, requested: str) -> str:
+        """The file a checkpoint request may touch, inside `checkpoint_dir`; CurriculumInputError otherwise.
+
+        A directory gets our file name; any other path must be a `.safetensors` file in an existing
+        directory. Relative paths are taken under the root; symlinks are followed before the check, so
+        nothing outside the root (a peer's `../`, an absolute path, a link) is ever written.
+        """
+        if not self.params.checkpoint_dir:
+            raise CurriculumInputError("checkpoint_dir is not set; start the curriculum with "
+                                       "-p checkpoint_dir:=<the learner's checkpoint_dir>")
+        if not requested:
+            raise CurriculumInputError("empty path")
+        root = os.path.realpath(self.params.checkpoint_dir)
+        target = os.path.realpath(os.path.join(root, requested))
+        if os.path.commonpath([root, target]) != root:
+            raise CurriculumInputError(f"path {requested!r} is outside checkpoint_dir {self.params.checkpoint_dir}")
+        if os.path.isdir(target):
+            target = os.path.join(target, CHECKPOINT_FILE)
+        elif not target.endswith(".safetensors") or not os.path.isdir(os.path.dirname(target)):
+            raise CurriculumInputError(f"path {requested!r} is neither a directory nor a .safetensors file in one")
+        if os.path.lexists(target) and not os.path.isfile(target):
+            raise CurriculumInputError(f"path {requested!r}: {target} exists and is not a regular file")
+        return target
+
     def on_checkpoint(self, request: Any, response: Any) -> Any:
-        """Save (restore=false) or restore the curriculum state at `path` (a directory gets our file name)."""
-        path = str(request.path)
-        if not path:
-            response.ok, response.error = False, "checkpoint: empty path"
-            return response
-        if os.path.isdir(path):
-            path = os.path.join(path, CHECKPOINT_FILE)
+        """Save (restore=false) or restore the curriculum state at `path`, inside `checkpoint_dir`."""
         try:
+            path = self.checkpoint_file(str(request.path))
             with self.lock:
                 if request.restore:
                     extra = self.curriculum.load_checkpoint(path)

@@ -85,6 +85,7 @@ def node_parameters(options: TrainOptions, run_dir: Path, resume: bool) -> dict[
         "env": options.env, "generator": options.method, "labeling": options.labeling,
         "seed": options.seed, "coverage_every": options.coverage_every,
         "coverage_rollouts": options.coverage_rollouts, "sim_namespace": namespaces[0],
+        "checkpoint_dir": str(run_dir / "checkpoint"),  # the learner's: the only place it may write
     }
     sim = {"env": options.env, "seed": options.seed}
     if options.num_envs:

@@ -80,7 +80,8 @@ def nodes(context):
     actions = {
         "recorder": node("recorder_node", "recorder", {"output": os.path.join(out, "bag")}),
         "curriculum": node("curriculum_node", "curriculum", {"generator": method, "labeling": labeling,
-                                                             "seed": seed}),
+                                                             "seed": seed,
+                                                             "checkpoint_dir": os.path.join(out, "checkpoint")}),
         "sim_node": node("sim_node", "sim_node", {"seed": seed}, namespace="sim"),
         "learner": node("learner_node", "learner", {"seed": seed, "iterations": iterations,
                                                     "checkpoint_dir": os.path.join(out, "checkpoint")}),

@@ -26,7 +26,7 @@ import numpy as np
 from goid_curriculum import ros
 from goid_curriculum.common.experience import ExperienceBatch, Outcomes
 from goid_curriculum.common.pointcloud import KNOWN_ATTRIBUTES, cloud_to_goals, goals_to_cloud
-from goid_curriculum.common.policy import GaussianActor, PolicyFormatError, actor_from_bytes
+from goid_curriculum.common.policy import GaussianActor, PolicyFormatError, actor_architecture, actor_from_bytes
 from goid_curriculum.common.tasks import TASKS, Task, make_task
 from goid_curriculum.ros.shell import declare_all, parameter, parameter_parser, run_node_main
 from sim_node.batched_env import DEFAULT_SHARDS, BatchedEnv, ShardedEnv
@@ -219,15 +219,15 @@ class SimNode(ros.Node):
 
     def parse_policy(self, data: bytes) -> tuple[GaussianActor, int]:
         """An actor from safetensors bytes that fits this env, or RequestError."""
+        task = self.task
         try:
-            actor, version = actor_from_bytes(data)
+            obs_dim, act_dim, _hidden, _version = actor_architecture(bytes(data))  # before building anything
+            if (obs_dim, act_dim) != (task.obs_dim, task.act_dim):
+                raise RequestError(f"policy has obs_dim {obs_dim}, act_dim {act_dim}; "
+                                   f"{task.name} needs obs_dim {task.obs_dim}, act_dim {task.act_dim}")
+            return actor_from_bytes(data)
         except PolicyFormatError as error:
             raise RequestError(f"policy: {error}") from None
-        if (actor.obs_dim, actor.act_dim) != (self.task.obs_dim, self.task.act_dim):
-            task = self.task
-            raise RequestError(f"policy has obs_dim {actor.obs_dim}, act_dim {actor.act_dim}; "
-                               f"{task.name} needs obs_dim {task.obs_dim}, act_dim {task.act_dim}")
-        return actor, version
 
     def parse_goals(self, cloud: Any) -> np.ndarray:
         """(G, goal_dim) goals from a PointCloud2: finite, inside the goal space, or RequestError."""

@@ -134,7 +134,8 @@ def test_one_iteration_across_two_network_namespaces(veth_pair, ros_env, tmp_pat
     checkpoints, bag_dir = tmp_path / "checkpoint", tmp_path / "bag"
     params = {
         "/curriculum": {"ros__parameters": {"coverage_every": 1, "coverage_rollouts": 1, "rollouts_per_goal": 1,
-                                            "coverage_spacing": 1.0, "bootstrap_goals": 50}},
+                                            "coverage_spacing": 1.0, "bootstrap_goals": 50,
+                                            "checkpoint_dir": str(checkpoints)}},
         "/learner": {"ros__parameters": {"iterations": 1, "updates_per_iteration": 1, "samples_per_update": 500,
                                          "num_goid": 10, "num_easy": 5, "checkpoint_dir": str(checkpoints),
                                          "discovery_timeout": 30.0, "collect_timeout": 60.0,

@@ -117,7 +117,8 @@ def test_request_report_request_cycle_over_dds(ros_env, tmp_path):
     RequestGoals = ros.get_type("goid_interfaces/srv/RequestGoals")
     Checkpoint = ros.get_type("goid_interfaces/srv/Checkpoint")
     with stand_in_sim(ros_env):
-        curriculum = CurriculumNode(parameter_overrides={"coverage_every": 1, "coverage_rollouts": 1})
+        curriculum = CurriculumNode(parameter_overrides={"coverage_every": 1, "coverage_rollouts": 1,
+                                                         "checkpoint_dir": str(tmp_path)})
         client = ros.Node("curriculum_test_client")
         inboxes = {
             name: Inbox() for name in ("goals", "labels", "goid_buffer", "easy_buffer", "coverage_map")
@@ -253,6 +254,20 @@ def test_request_report_request_cycle_over_dds(ros_env, tmp_path):
                 Checkpoint.Request(path=str(tmp_path / "none"), restore=True), timeout_sec=10
             )
             assert not missing.ok and missing.error
+            # Only inside checkpoint_dir, only .safetensors or a directory, never through a link out.
+            outside = tmp_path.parent / f"{tmp_path.name}_outside"
+            outside.mkdir()
+            victim = tmp_path / "notes.txt"
+            victim.write_text("keep me")
+            (tmp_path / "link").symlink_to(outside)
+            for bad, says in ((str(outside), "outside checkpoint_dir"), ("../x.safetensors", "outside"),
+                              (str(victim), "neither a directory"), ("link", "outside checkpoint_dir"),
+                              ("link/c.safetensors", "outside checkpoint_dir")):
+                refused = checkpoints.call(Checkpoint.Request(path=bad, restore=False, iteration=2), timeout_sec=10)
+                assert not refused.ok and says in refused.error, (bad, refused.error)
+            assert victim.read_text() == "keep me" and not any(outside.iterdir())
+            assert checkpoints.call(Checkpoint.Request(path="curriculum.safetensors", restore=True),
+                                    timeout_sec=10).ok  # relative to the root, and the node still serves
         finally:
             executor.shutdown()
             curriculum.destroy_node()

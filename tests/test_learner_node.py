@@ -240,7 +240,7 @@ def manifest_iteration(checkpoint_dir):
 
 def test_two_iterations_over_dds_then_kill_and_resume(ros_env, tmp_path):
     checkpoints = tmp_path / "checkpoint"
-    with peer(ros_env, curriculum=CURRICULUM, sims=["/sim"], sim=SIM):
+    with peer(ros_env, curriculum={**CURRICULUM, "checkpoint_dir": str(checkpoints)}, sims=["/sim"], sim=SIM):
         ros.init([], install_signal_handlers=False)
         probe = ros.Node("learner_probe")
         policies, stats, curriculum_stats = Inbox(), Inbox(), Inbox()
@@ -367,7 +367,8 @@ def test_two_iterations_over_dds_then_kill_and_resume(ros_env, tmp_path):
 
 def test_sim_killed_mid_collect_does_not_lose_the_iteration(ros_env, tmp_path):
     marker = tmp_path / "hanging"
-    with peer(ros_env, curriculum={**CURRICULUM, "sim_namespace": "/sim_0"}, sims=["/sim_0"], sim=SIM), \
+    with peer(ros_env, curriculum={**CURRICULUM, "sim_namespace": "/sim_0", "checkpoint_dir": str(tmp_path)},
+              sims=["/sim_0"], sim=SIM), \
             peer(ros_env, sims=["/sim_1"], sim=SIM, hang_marker=str(marker)) as doomed:
         ros.init([], install_signal_handlers=False)
         learner = LearnerNode(parameter_overrides=learner_parameters(

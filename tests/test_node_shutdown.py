@@ -115,7 +115,8 @@ def test_curriculum_answers_a_checkpoint_request_after_sigint_while_the_learner_
     """SIGINT reached the curriculum and the learner together: the learner's checkpoint request that
     arrives after it is still answered; the curriculum exits as soon as the learner's client is gone."""
     checkpoint_type = ros.get_type("goid_interfaces/srv/Checkpoint")
-    curriculum = NodeProcess(ros_env, "goid_curriculum.curriculum_node")
+    curriculum = NodeProcess(ros_env, "goid_curriculum.curriculum_node", "--ros-args", "-p",
+                             f"checkpoint_dir:={tmp_path}")
     node, client = checkpoint_client("learner_stand_in")
     try:
         assert client.wait_for_service(timeout_sec=60.0), curriculum.text()
@@ -137,11 +138,12 @@ def test_curriculum_answers_a_checkpoint_request_after_sigint_while_the_learner_
     assert "Traceback" not in curriculum.text()
 
 
-def test_curriculum_grace_is_bounded(ros_env):
+def test_curriculum_grace_is_bounded(ros_env, tmp_path):
     """A checkpoint client that never leaves (a learner that hangs) keeps the curriculum 1.5 s at most."""
     from goid_curriculum.curriculum_node import SHUTDOWN_GRACE_S
 
-    curriculum = NodeProcess(ros_env, "goid_curriculum.curriculum_node")
+    curriculum = NodeProcess(ros_env, "goid_curriculum.curriculum_node", "--ros-args", "-p",
+                             f"checkpoint_dir:={tmp_path}")
     node, client = checkpoint_client("hanging_learner")
     try:
         assert client.wait_for_service(timeout_sec=60.0), curriculum.text()

@@ -139,13 +139,56 @@ def actor_metadata(data: bytes) -> dict[str, str]:
     return metadata
 
 
-def actor_from_bytes(data: bytes) -> tuple[GaussianActor, int]:
-    """Rebuild an actor from `actor_to_bytes` output; returns (actor, version)."""
-    metadata = actor_metadata(bytes(data))
-    actor = GaussianActor(int(metadata["obs_dim"]), int(metadata["act_dim"]),
-                          tuple(json.loads(metadata["hidden_sizes"])))
+# The largest network a policy's bytes may ask for: checked before anything is built (a 6 KB header
+# claiming two 16,384-unit layers would otherwise cost a gigabyte).
+MAX_POLICY_DIM = 1024  # obs_dim, act_dim and each hidden layer
+MAX_POLICY_LAYERS = 8
+
+
+def actor_architecture(data: bytes) -> tuple[int, int, tuple[int, ...], int]:
+    """(obs_dim, act_dim, hidden_sizes, version) of policy bytes, checked without building anything.
+
+    The sizes must be within the limits and equal the tensor shapes in the header; PolicyFormatError otherwise.
+    """
+    metadata = actor_metadata(data)
     try:
-        actor.load_state_dict(load_safetensors(bytes(data)))
+        obs_dim, act_dim, version = int(metadata["obs_dim"]), int(metadata["act_dim"]), int(metadata["version"])
+        hidden = json.loads(metadata["hidden_sizes"])
+        if not isinstance(hidden, list) or not all(isinstance(h, int) and not isinstance(h, bool) for h in hidden):
+            raise ValueError(f"hidden_sizes {metadata['hidden_sizes']!r} is not a list of integers")
+    except (KeyError, ValueError) as exc:
+        raise PolicyFormatError(f"policy metadata is incomplete or malformed ({exc})") from None
+    sizes = [obs_dim, act_dim, *hidden]
+    if not 1 <= len(hidden) <= MAX_POLICY_LAYERS or not all(1 <= size <= MAX_POLICY_DIM for size in sizes):
+        raise PolicyFormatError(f"policy architecture obs_dim {obs_dim}, act_dim {act_dim}, hidden_sizes {hidden} "
+                                f"is outside the limits (1..{MAX_POLICY_LAYERS} hidden layers, every size "
+                                f"1..{MAX_POLICY_DIM})")
+    header = json.loads(data[8: 8 + int.from_bytes(data[:8], "little")])
+    widths = [obs_dim, *hidden, act_dim]
+    expected = {"log_std": [act_dim]}
+    for layer, (fan_in, fan_out) in enumerate(zip(widths[:-1], widths[1:])):
+        expected[f"mean.{2 * layer}.weight"] = [fan_out, fan_in]
+        expected[f"mean.{2 * layer}.bias"] = [fan_out]
+    found = {name: entry.get("shape") for name, entry in header.items() if name != "__metadata__"}
+    if found != expected:
+        raise PolicyFormatError(f"policy tensors {sorted(found)} do not have the shapes its metadata describes")
+    return obs_dim, act_dim, tuple(hidden), version
+
+
+def actor_from_bytes(data: bytes) -> tuple[GaussianActor, int]:
+    """Rebuild an actor from `actor_to_bytes` output; returns (actor, version).
+
+    Refuses (PolicyFormatError) an architecture beyond the limits or unlike its tensors, before
+    building it, and weights that are not finite.
+    """
+    data = bytes(data)
+    obs_dim, act_dim, hidden, version = actor_architecture(data)
+    actor = GaussianActor(obs_dim, act_dim, hidden)
+    try:
+        actor.load_state_dict(load_safetensors(data))
     except Exception as exc:  # safetensors and torch raise several types for corrupt data
         raise PolicyFormatError(f"policy weights do not load: {exc}") from None
-    return actor, int(metadata["version"])
+    bad = [name for name, tensor in actor.state_dict().items() if not torch.isfinite(tensor).all()]
+    if bad:
+        raise PolicyFormatError(f"policy weights are not finite (NaN or inf in {', '.join(bad)})")
+    return actor, version

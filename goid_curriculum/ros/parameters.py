@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
@@ -90,9 +91,29 @@ class Parameter:
         return self.value
 
 
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+
+
+def check_wire_range(value: Any, name: str, source: str) -> None:
+    """Refuse what rcl_interfaces/ParameterValue cannot carry (integers beyond int64) and non-finite doubles.
+
+    A 2**70 seed killed the node at the next `ros2 param get`; NaN passes every `v > 0` style check.
+    """
+    items = value if isinstance(value, list) else [value]
+    for item in items:
+        if isinstance(item, bool):
+            continue
+        if isinstance(item, int) and not INT64_MIN <= item <= INT64_MAX:
+            raise ParameterError(f"parameter {name!r} = {item} (from {source}) is outside int64 "
+                                 f"[{INT64_MIN}, {INT64_MAX}]")
+        if isinstance(item, float) and not math.isfinite(item):
+            raise ParameterError(f"parameter {name!r} = {item} (from {source}) is not a finite number")
+
+
 def validate(parameter: Parameter, value: Any, source: str) -> Any:
     """Type-check and validate a candidate value; return it (coerced) or raise ParameterError."""
     value = coerce(value, parameter.type_, parameter.name, source)
+    check_wire_range(value, parameter.name, source)
     if parameter.validator is not None:
         verdict = parameter.validator(value)
         if verdict is False or isinstance(verdict, str):

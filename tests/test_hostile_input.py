@@ -1,0 +1,108 @@
+"""Hostile values at the boundaries: parameters beyond their wire type, policies the sim must refuse.
+
+Each case is the exact bad value; each asserts the one-line refusal that names it and, for a node,
+that it goes on serving a good request.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import save as save_safetensors
+
+from goid_curriculum import ros
+from goid_curriculum.common.pointcloud import goals_to_cloud
+from goid_curriculum.common.policy import GaussianActor, PolicyFormatError, actor_from_bytes, actor_to_bytes
+from sim_node.node import SimNode
+
+SEED_2_POW_70 = 1180591620717411303424
+
+
+def policy_bytes(obs_dim=6, act_dim=2, fill=None):
+    torch.manual_seed(0)
+    actor = GaussianActor(obs_dim, act_dim)
+    if fill is not None:
+        with torch.no_grad():
+            actor.mean[0].weight.fill_(fill)
+    return actor_to_bytes(actor, version=1)
+
+
+def claiming(hidden_sizes):
+    """Tiny tensors whose metadata claims a network of `hidden_sizes` (a 6 KB request for a huge actor)."""
+    metadata = {"format": "goid_curriculum.actor.v1", "obs_dim": "6", "act_dim": "2",
+                "hidden_sizes": json.dumps(hidden_sizes), "version": "0"}
+    return save_safetensors({"log_std": torch.zeros(2), "mean.0.weight": torch.zeros(4, 6)}, metadata=metadata)
+
+
+@pytest.mark.parametrize("data, reason", [
+    (policy_bytes(fill=float("nan")), "not finite"),
+    (policy_bytes(fill=float("inf")), "not finite"),
+    (claiming([16384, 16384]), "outside the limits"),
+    (claiming([32]), "do not have the shapes"),
+    (claiming("[32, 32"), "malformed"),
+    (claiming([32, True]), "malformed"),
+], ids=["nan", "inf", "huge", "shapes", "bad-json", "bool-size"])
+def test_bad_policies_are_refused_before_anything_big_is_built(data, reason):
+    start = time.monotonic()
+    with pytest.raises(PolicyFormatError, match=reason):
+        actor_from_bytes(data)
+    assert time.monotonic() - start < 0.5  # no gigabyte allocated first
+    actor, version = actor_from_bytes(policy_bytes())
+    assert version == 1 and actor.hidden_sizes == (32, 32)
+
+
+@pytest.mark.parametrize("name, value, says", [
+    ("seed", SEED_2_POW_70, "outside int64"),
+    ("init_log_std", float("nan"), "not a finite number"),
+    ("collect_timeout", float("inf"), "not a finite number"),
+])
+def test_parameters_beyond_their_wire_type_are_refused_at_start(ros_env, name, value, says):
+    from learner_node.node import LearnerNode
+
+    with pytest.raises(ros.ParameterError, match=f"'{name}'.*{says}"):
+        LearnerNode(parameter_overrides={name: value})
+
+
+def test_a_node_process_names_a_seed_beyond_int64_in_one_line(ros_env):
+    result = subprocess.run([sys.executable, "-m", "sim_node.node", "--ros-args", "-p", f"seed:={SEED_2_POW_70}"],
+                            env=ros_env, capture_output=True, text=True, timeout=60)
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1, result.stderr
+    assert "seed" in lines[0] and str(SEED_2_POW_70) in lines[0] and "int64" in lines[0]
+
+
+def test_the_sim_refuses_a_nan_policy_and_serves_the_next_request(ros_env):
+    Collect = ros.get_type("goid_interfaces/srv/Collect")
+    sim = SimNode(parameter_overrides={"env": "point_mass_multipath", "num_envs": 4, "nthread": 1, "horizon": 10})
+    client_node = ros.Node("hostile_client")
+    executor = ros.MultiThreadedExecutor()
+    for node in (sim, client_node):
+        executor.add_node(node)
+    threading.Thread(target=executor.spin, daemon=True).start()
+    try:
+        client = client_node.create_client(Collect, "/sim/collect")
+        assert client.wait_for_service(timeout_sec=20.0)
+        goals = goals_to_cloud(np.array([[0.0, 0.0]], dtype=np.float32))
+
+        def collect(policy):
+            request = Collect.Request(policy=np.frombuffer(policy, np.uint8), iteration=1, goals=goals,
+                                      num_samples=40, seed=0)
+            return client.call(request, timeout_sec=30.0)
+
+        refused = collect(policy_bytes(fill=float("nan")))
+        assert not refused.ok and "not finite" in refused.error and "mean.0.weight" in refused.error
+        assert not collect(bytes(claiming([16384, 16384]))).ok
+        good = collect(policy_bytes())
+        assert good.ok, good.error
+        assert good.batch.num_steps * good.batch.num_envs >= 40
+    finally:
+        executor.shutdown()
+        sim.destroy_node()
+        client_node.destroy_node()
