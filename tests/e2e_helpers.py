@@ -12,6 +12,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -201,3 +202,23 @@ def alive(pids: Iterable[int]) -> list[int]:
         if state != "Z":
             living.append(pid)
     return living
+
+
+class ProcessOutput:
+    """Lines of a process's merged stdout/stderr, read in a thread."""
+
+    def __init__(self, process: subprocess.Popen) -> None:
+        self.lines: list[str] = []
+        self.thread = threading.Thread(target=self._read, args=(process,), daemon=True)
+        self.thread.start()
+
+    def _read(self, process: subprocess.Popen) -> None:
+        for line in process.stdout:
+            self.lines.append(line)
+
+    def has(self, text: str) -> bool:
+        return any(text in line for line in list(self.lines))
+
+    def text(self) -> str:
+        self.thread.join(timeout=5)
+        return "".join(self.lines)

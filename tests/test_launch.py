@@ -21,6 +21,7 @@ import time
 
 import pytest
 from e2e_helpers import (
+    ProcessOutput,
     alive,
     children_of,
     finish,
@@ -46,26 +47,6 @@ def launch_args(run_dir, *extra: str) -> list[str]:
             "--coverage-every", "1", "--coverage-rollouts", "1", "--out", str(run_dir), *extra]
 
 
-class Output:
-    """Lines of a process's merged stdout/stderr, read in a thread."""
-
-    def __init__(self, process: subprocess.Popen) -> None:
-        self.lines: list[str] = []
-        self.thread = threading.Thread(target=self._read, args=(process,), daemon=True)
-        self.thread.start()
-
-    def _read(self, process: subprocess.Popen) -> None:
-        for line in process.stdout:
-            self.lines.append(line)
-
-    def has(self, text: str) -> bool:
-        return any(text in line for line in list(self.lines))
-
-    def text(self) -> str:
-        self.thread.join(timeout=5)
-        return "".join(self.lines)
-
-
 def node_processes(launcher: subprocess.Popen) -> dict[str, int]:
     """label -> pid of the launcher's node processes, by the module and namespace in each command line."""
     found = {}
@@ -78,9 +59,9 @@ def node_processes(launcher: subprocess.Popen) -> dict[str, int]:
     return found
 
 
-def start_launch(env, *args) -> tuple[subprocess.Popen, Output]:
+def start_launch(env, *args) -> tuple[subprocess.Popen, ProcessOutput]:
     process = start_goid(env, *args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-    return process, Output(process)
+    return process, ProcessOutput(process)
 
 
 def wait_for_nodes(process: subprocess.Popen) -> dict[str, int]:
@@ -156,7 +137,7 @@ class KillOnPose:
         self.killed_stamp_ns = stamp_ns
 
 
-def log_time_ns(output: Output, text: str) -> int | None:
+def log_time_ns(output: ProcessOutput, text: str) -> int | None:
     """The rcutils timestamp of the first output line containing `text`, in ns."""
     for line in list(output.lines):
         match = re.match(r"\[\w+\] \[(\d+)\.(\d{9})\]", line)

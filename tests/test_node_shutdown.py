@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from e2e_helpers import TINY_BUDGET, alive, children_of, manifest_iteration, start_goid, wait_for
+from e2e_helpers import TINY_BUDGET, ProcessOutput, alive, children_of, manifest_iteration, start_goid, wait_for
 
 from goid_curriculum import ros
 from goid_curriculum.common.pointcloud import goals_to_cloud
@@ -193,7 +193,7 @@ def test_ctrl_c_on_goid_launch_keeps_the_last_checkpoint(ros_env, tmp_path):
     launcher = start_goid(ros_env, "launch", "--iterations", "50", *TINY_BUDGET, "--out", str(run_dir),
                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     try:
-        output = NodeProcessOutput(launcher)
+        output = ProcessOutput(launcher)
         wait_for(lambda: set(launch_processes(launcher)) == set(LAUNCH_LABELS), 60, "the node processes", launcher)
         pids = launch_processes(launcher)
         wait_for(lambda: manifest_iteration(run_dir) >= 1, 120, "the first checkpoint", launcher)
@@ -237,23 +237,6 @@ def test_ctrl_c_on_goid_launch_keeps_the_last_checkpoint(ros_env, tmp_path):
     assert state.iteration == max(checkpointed)
     assert load_file(str(directory / "curriculum.safetensors"))
     assert (run_dir / "bag" / "metadata.yaml").is_file()
-
-
-class NodeProcessOutput:
-    """The launcher's merged output, read in a thread."""
-
-    def __init__(self, process: subprocess.Popen) -> None:
-        self.lines: list[str] = []
-        self.thread = threading.Thread(target=self._read, args=(process,), daemon=True)
-        self.thread.start()
-
-    def _read(self, process: subprocess.Popen) -> None:
-        for line in process.stdout:
-            self.lines.append(line)
-
-    def text(self) -> str:
-        self.thread.join(timeout=5)
-        return "".join(self.lines)
 
 
 def load_ros2_launch_file():
