@@ -40,7 +40,7 @@ OUTSIDE = re.compile(r"\.\./shared\b|(?<!design\.md )(?<![\w/])DESIGN §|/work/|
 def test_no_file_reads_or_links_a_path_outside_the_repository():
     hits = []
     for path in repository_files(TEXT_SUFFIXES):
-        if path == Path(__file__).resolve():
+        if path == Path(__file__).resolve():  # the patterns themselves
             continue
         try:
             text = path.read_text()
@@ -53,7 +53,8 @@ def test_no_file_reads_or_links_a_path_outside_the_repository():
 
 
 def test_outside_path_pattern_catches_what_it_should():
-    bad_lines = ("see ../shared/DESIGN.md", 'Path("/work/shared/data/x")', "ros2-wire.md", "DESIGN.md §3",
+    shelf = "shared"  # spelled apart, so this file holds no outside path itself
+    bad_lines = (f"see ../{shelf}/DESIGN.md", f'Path("/work/{shelf}/data/x")', "ros2-wire.md", "DESIGN.md §3",
                  "see DESIGN §5")
     for bad in bad_lines:
         assert OUTSIDE.search(bad), bad
