@@ -106,3 +106,23 @@ def test_the_sim_refuses_a_nan_policy_and_serves_the_next_request(ros_env):
         executor.shutdown()
         sim.destroy_node()
         client_node.destroy_node()
+
+
+@pytest.mark.parametrize("domain, says", [("233", "outside 0..232"), ("abc", "not an integer")])
+def test_a_bad_domain_id_is_one_line_naming_it(ros_env, domain, says):
+    env = {**ros_env, "ROS_DOMAIN_ID": domain}
+    result = subprocess.run([sys.executable, "-m", "goid_curriculum.curriculum_node"], env=env,
+                            capture_output=True, text=True, timeout=60)
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1, result.stderr
+    assert "ROS_DOMAIN_ID" in lines[0] and says in lines[0]
+
+
+def test_goid_train_names_a_bad_domain_id_before_making_a_run(ros_env, tmp_path, capsys, monkeypatch):
+    from goid_curriculum.cli.main import main as goid_main
+
+    monkeypatch.setenv("ROS_DOMAIN_ID", "abc")
+    assert goid_main(["train", "--iterations", "1", "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "ROS_DOMAIN_ID='abc'" in err[0]
+    assert not (tmp_path / "run").exists()

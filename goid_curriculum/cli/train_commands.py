@@ -162,10 +162,21 @@ def default_out(options: TrainOptions) -> Path:
     return path
 
 
+def check_ros_environment() -> None:
+    """The ROS variables the graph will use, checked before a run directory is made (CliError naming one)."""
+    from goid_curriculum.ros.config import domain_id
+
+    try:
+        domain_id()
+    except ValueError as error:
+        raise CliError(str(error)) from None
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     """Run the whole graph in this process."""
     from goid_curriculum.train import prepare_run_dir, train
 
+    check_ros_environment()
     options, given = options_from_args(args)
     out = None if args.resume else (args.out or default_out(options))
     try:
@@ -196,6 +207,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
     """Every node as its own OS process, shut down together."""
     from goid_curriculum.launch import launch
 
+    check_ros_environment()
     options, given = options_from_args(args)
     if args.sim_nodes < 1:
         raise CliError(f"--sim-nodes {args.sim_nodes} must be at least 1")

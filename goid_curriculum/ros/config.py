@@ -50,9 +50,12 @@ def domain_id(env: Mapping[str, str] | None = None) -> int:
     text = env.get("ROS_DOMAIN_ID", "").strip()
     if not text:
         return 0
-    value = int(text)
+    try:
+        value = int(text)
+    except ValueError:
+        raise ValueError(f"ROS_DOMAIN_ID={text!r} is not an integer; set it to one in 0..{MAX_DOMAIN_ID}") from None
     if not 0 <= value <= MAX_DOMAIN_ID:
-        raise ValueError(f"ROS_DOMAIN_ID={value} is outside 0..{MAX_DOMAIN_ID}")
+        raise ValueError(f"ROS_DOMAIN_ID={value} is outside 0..{MAX_DOMAIN_ID}; set it to one in that range")
     return value
 
 

@@ -113,8 +113,8 @@ def _run_node(prog: str, parser: argparse.ArgumentParser, make_node: Callable[[d
         return 2
     args = parser.parse_args(own_args)
     overrides = {name: value for name, value in vars(args).items() if value is not None}
-    init(args=argv)
     try:
+        init(args=argv)
         node = make_node(overrides)
     except (ParameterError, ValueError, *setup_errors) as error:
         print(f"{prog}: error: {error}", file=sys.stderr)
