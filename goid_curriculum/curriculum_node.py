@@ -97,6 +97,25 @@ class CurriculumParameters(CurriculumConfig):
         return CurriculumConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(CurriculumConfig)})
 
 
+MAX_COVERAGE_GOALS = 100_000  # a coverage grid this large already takes minutes of rollouts per measurement
+
+
+def check_coverage_spacing(task: Any, spacing: float) -> None:
+    """ParameterError when the coverage grid of `spacing` over the task's goal bounds would be too large.
+
+    Counted from the bounds before any array is made (1e-9 m would have asked for 52 GiB).
+    """
+    count = 1.0
+    for low, high in zip(task.goal_low, task.goal_high):
+        count *= max(1.0, (high - low) / spacing)
+    if count > MAX_COVERAGE_GOALS:
+        smallest = max(high - low for low, high in zip(task.goal_low, task.goal_high)) / MAX_COVERAGE_GOALS ** (
+            1 / len(task.goal_low))
+        raise ros.ParameterError(f"parameter 'coverage_spacing' = {spacing:g} makes a coverage grid of about "
+                                 f"{count:.3g} goals over {task.name}'s goal space; at most {MAX_COVERAGE_GOALS:,} "
+                                 f"(a spacing of at least {smallest:.3g} m)")
+
+
 class EvaluateError(RuntimeError):
     """/sim/evaluate did not give success values (absent, timed out, or ok=false)."""
 
@@ -128,10 +147,11 @@ class CurriculumNode(ros.Node):
                 raise ValueError(
                     f"success_min {self.params.success_min} > success_max {self.params.success_max}"
                 )
+            self.task = make_task(self.params.env)
+            check_coverage_spacing(self.task, self.params.coverage_spacing)
         except Exception:
             super().destroy_node()  # a bad parameter must not leave a half-built node in the graph
             raise
-        self.task = make_task(self.params.env)
         self.space = GoalSpace(self.task.goal_low, self.task.goal_high, self.task.success_radius)
         self.curriculum = Curriculum(self.params.curriculum_config(), self.space, self.task.is_feasible)
         self.coverage_grid = self.task.coverage_grid(self.params.coverage_spacing)

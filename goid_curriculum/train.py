@@ -20,8 +20,8 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from goid_curriculum.common.tasks import TASKS
-from goid_curriculum.curriculum.curriculum import LABELINGS
+from goid_curriculum.common.tasks import MAX_NUM_ENVS, TASKS
+from goid_curriculum.curriculum.curriculum import LABELINGS, MAX_GOALS_PER_REQUEST
 from goid_curriculum.curriculum.generators import GENERATORS
 
 # The registries' names (tasks, generators, labelings), in their order.
@@ -67,6 +67,11 @@ class TrainOptions:
                 raise TrainError(f"--{name.replace('_', '-')} {getattr(self, name)} must not be negative")
         if self.num_goid + self.num_easy < 1:
             raise TrainError("--num-goid and --num-easy are both 0; ask for at least one goal")
+        if self.num_goid + self.num_easy > MAX_GOALS_PER_REQUEST:
+            raise TrainError(f"--num-goid {self.num_goid} + --num-easy {self.num_easy} is more than the "
+                             f"{MAX_GOALS_PER_REQUEST:,} goals a request may ask for")
+        if self.num_envs > MAX_NUM_ENVS:
+            raise TrainError(f"--num-envs {self.num_envs} is more than a sim node steps ({MAX_NUM_ENVS:,})")
         return self
 
 
@@ -146,10 +151,18 @@ def prepare_run_dir(out: Path | None, resume: Path | None, options: TrainOptions
             raise TrainError(f"--resume {run_dir}: no checkpoint/ yet (the run ended before iteration 1)")
     else:
         run_dir = Path(out)
+        if run_dir.exists() and not run_dir.is_dir():
+            raise TrainError(f"--out {run_dir} is a file; give a new directory")
         if run_dir.exists() and any(run_dir.iterdir()):
             raise TrainError(f"--out {run_dir} already holds a run; use --resume {run_dir} or a new --out")
-        run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / RUN_FILE).write_text(json.dumps(asdict(options), indent=2) + "\n")
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            raise TrainError(f"--out {run_dir}: cannot create it ({error.strerror or error})") from None
+    try:
+        (run_dir / RUN_FILE).write_text(json.dumps(asdict(options), indent=2) + "\n")
+    except OSError as error:
+        raise TrainError(f"--out {run_dir}: cannot write {RUN_FILE} ({error.strerror or error})") from None
     session = 0
     while (run_dir / bag_name(session)).exists():
         session += 1

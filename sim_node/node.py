@@ -27,7 +27,7 @@ from goid_curriculum import ros
 from goid_curriculum.common.experience import ExperienceBatch, Outcomes
 from goid_curriculum.common.pointcloud import KNOWN_ATTRIBUTES, cloud_to_goals, goals_to_cloud
 from goid_curriculum.common.policy import GaussianActor, PolicyFormatError, actor_architecture, actor_from_bytes
-from goid_curriculum.common.tasks import TASKS, Task, make_task
+from goid_curriculum.common.tasks import MAX_NUM_ENVS, TASKS, Task, make_task
 from goid_curriculum.ros.shell import declare_all, parameter, parameter_parser, run_node_main
 from sim_node.batched_env import DEFAULT_SHARDS, BatchedEnv, ShardedEnv
 from sim_node.runner import collect, evaluate
@@ -49,7 +49,7 @@ class SimParameters:
                       lambda v: v in TASKS or f"unknown env; known: {', '.join(sorted(TASKS))}")
     num_envs: int = parameter(0, "environments stepped together; 0: samples_per_update / horizon of the env "
                               "(50 point mass, 200 ant), so one collect spans a whole episode",
-                           lambda v: 0 <= v <= 65536 or "must be in 0..65536")
+                           lambda v: 0 <= v <= MAX_NUM_ENVS or f"must be in 0..{MAX_NUM_ENVS}")
     nthread: int = parameter(0, "threads stepping the envs in all; 0: every core this process may use. The "
                               "shards run on min(shards, nthread) threads, each shard with a pool of "
                               "nthread / shards threads when that is 2 or more",

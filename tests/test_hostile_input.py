@@ -126,3 +126,46 @@ def test_goid_train_names_a_bad_domain_id_before_making_a_run(ros_env, tmp_path,
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "ROS_DOMAIN_ID='abc'" in err[0]
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("out, says", [("file", "is a file"), ("file/run", "cannot create it"),
+                                       ("/proc/goid_run", "cannot create it")])
+def test_goid_train_names_an_unusable_out_directory(ros_env, tmp_path, capsys, out, says):
+    from goid_curriculum.cli.main import main as goid_main
+
+    (tmp_path / "file").write_text("not a directory")
+    target = out if out.startswith("/") else str(tmp_path / out)
+    assert goid_main(["train", "--iterations", "1", "--out", target]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and target in err[0] and says in err[0], err
+    assert (tmp_path / "file").read_text() == "not a directory"
+
+
+@pytest.mark.parametrize("flags, says", [(["--num-envs", "100000"], "--num-envs 100000"),
+                                         (["--num-goid", "10000000"], "--num-goid 10000000")])
+def test_goid_train_refuses_absurd_sizes_before_starting(ros_env, tmp_path, capsys, flags, says):
+    from goid_curriculum.cli.main import main as goid_main
+
+    assert goid_main(["train", "--iterations", "1", "--out", str(tmp_path / "run"), *flags]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0], err
+    assert not (tmp_path / "run").exists()  # refused before any run directory or graph
+
+
+def test_a_coverage_grid_too_large_is_refused_before_it_is_made(ros_env):
+    from goid_curriculum.curriculum_node import CurriculumNode
+
+    start = time.monotonic()
+    with pytest.raises(ros.ParameterError, match=r"'coverage_spacing' = 1e-09 .* at most 100,000"):
+        CurriculumNode(parameter_overrides={"coverage_spacing": 1e-9})
+    assert time.monotonic() - start < 5.0
+
+
+def test_a_broken_params_file_is_one_line(ros_env, tmp_path):
+    broken = tmp_path / "params.yaml"
+    broken.write_text("/curriculum:\n  ros__parameters:\n    seed: [1, 2\n")
+    result = subprocess.run([sys.executable, "-m", "goid_curriculum.curriculum_node", "--ros-args", "--params-file",
+                             str(broken)], env=ros_env, capture_output=True, text=True, timeout=60)
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1, result.stderr
+    assert str(broken) in lines[0] and "not valid YAML at line" in lines[0]

@@ -48,6 +48,7 @@ U_MAZE = (
 )
 
 FREE_CELLS = "0S"
+MAX_NUM_ENVS = 65_536  # the most copies one sim node steps (its num_envs parameter, goid train --num-envs)
 
 
 def reward(achieved: np.ndarray, desired: np.ndarray, success_radius: float) -> np.ndarray:

@@ -131,7 +131,15 @@ def _flatten(values: dict, prefix: str = "") -> dict[str, Any]:
 
 def params_file_values(path: Path, fully_qualified_name: str) -> dict[str, Any]:
     """Parameters a ``/node: ros__parameters:`` YAML file gives one node (later keys win)."""
-    document = yaml.safe_load(Path(path).read_text()) or {}
+    try:
+        document = yaml.safe_load(Path(path).read_text()) or {}
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        problem = getattr(error, "problem", None) or type(error).__name__
+        raise RosArgumentError(f"--params-file {path}: not valid YAML{where} ({problem})") from None
+    except OSError as error:
+        raise RosArgumentError(f"--params-file {path}: {error.strerror or error}") from None
     if not isinstance(document, dict):
         raise RosArgumentError(f"{path}: expected a mapping of node names")
     values: dict[str, Any] = {}
