@@ -10,6 +10,8 @@
     coverage_every: 5
     coverage_rollouts: 3
     sim_namespace: /sim
+    sim_namespaces:
+    - /sim
     checkpoint_dir: bags/free_ant/checkpoint
 /learner:
   ros__parameters:

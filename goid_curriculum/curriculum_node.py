@@ -78,6 +78,10 @@ class CurriculumParameters(CurriculumConfig):
         "namespace of the sim node whose evaluate service labels goals",
         lambda v: v.startswith("/") or "must be an absolute namespace",
     )
+    sim_namespaces: tuple[str, ...] = parameter(
+        (), "sim nodes whose evaluate service labels goals and measures coverage, tried in order (one that "
+            "is gone or fails is skipped); empty: sim_namespace alone",
+        lambda v: all(ns.startswith("/") for ns in v) or "every namespace must be absolute (start with /)")
     evaluate_timeout: float = parameter(600.0, "seconds to wait for one /sim/evaluate call", positive)
     checkpoint_dir: str = parameter("", "the only directory /curriculum/checkpoint may write or read in (the "
                                         "learner's checkpoint_dir); empty: checkpoints are refused")
@@ -185,7 +189,10 @@ class CurriculumNode(ros.Node):
             depth=1, reliability=ros.ReliabilityPolicy.RELIABLE, history=ros.HistoryPolicy.KEEP_ALL
         )
         self.create_subscription(cloud_type, "/curriculum/reports", self.on_reports, reports_qos)
-        self.evaluate_client = self.create_client(self.evaluate_type, f"{self.params.sim_namespace}/evaluate")
+        namespaces = self.params.sim_namespaces or (self.params.sim_namespace,)
+        self.evaluate_clients = {f"{ns.rstrip('/')}/evaluate": self.create_client(self.evaluate_type,
+                                                                                  f"{ns.rstrip('/')}/evaluate")
+                                 for ns in namespaces}
         self.create_service(
             ros.get_type("goid_interfaces/srv/RequestGoals"),
             "/curriculum/request_goals",
@@ -317,11 +324,12 @@ class CurriculumNode(ros.Node):
     # -- the sim -----------------------------------------------------------------------------------
 
     def evaluate_success(self, goals: np.ndarray, rollouts: int | None = None) -> np.ndarray:
-        """Success per goal from /sim/evaluate with the latest policy; EvaluateError if it fails."""
+        """Success per goal from the first sim whose /evaluate answers; EvaluateError naming every failure.
+
+        A sim that is gone, leaves during the call, times out or refuses is skipped for the next one,
+        so coverage and rollout labels survive the loss of any sim.
+        """
         rollouts = self.params.rollouts_per_goal if rollouts is None else rollouts
-        name = f"{self.params.sim_namespace}/evaluate"
-        if not self.evaluate_client.wait_for_service(timeout_sec=5.0):
-            raise EvaluateError(f"{name} is not available")
         # A seed per call, not from the curriculum's RNG: a failed call must leave its state as it was.
         self.evaluate_calls += 1
         request = self.evaluate_type.Request(
@@ -329,16 +337,39 @@ class CurriculumNode(ros.Node):
             rollouts_per_goal=rollouts,
             seed=(self.params.seed * 1_000_003 + self.evaluate_calls) % 2**32,
         )
+        failures = []
+        for name, client in self.evaluate_clients.items():
+            try:
+                success = self.evaluate_with(name, client, request)
+            except EvaluateError as error:
+                failures.append(str(error))
+                continue
+            if success.shape == (len(goals),):
+                return success
+            failures.append(f"{name} returned {success.size} values for {len(goals)} goals")
+        raise EvaluateError("; ".join(failures))
+
+    def evaluate_with(self, name: str, client: Any, request: Any) -> np.ndarray:
+        """One sim's answer, or EvaluateError (not there, gone during the call, timed out, refused)."""
+        if not client.wait_for_service(timeout_sec=5.0 if len(self.evaluate_clients) == 1 else 1.0):
+            raise EvaluateError(f"{name} is not available")
+        future = client.call_async(request)
+        deadline = time.monotonic() + self.params.evaluate_timeout
+        while not future.done():
+            if not client.service_is_ready():
+                future.cancel()
+                raise EvaluateError(f"{name} left the graph during the call")
+            if time.monotonic() > deadline or not ros.ok():
+                future.cancel()
+                raise EvaluateError(f"{name}: no reply within {self.params.evaluate_timeout:g} s")
+            future.wait(0.05)
         try:
-            response = self.evaluate_client.call(request, timeout_sec=self.params.evaluate_timeout)
-        except ros.ServiceTimeout as error:
-            raise EvaluateError(f"{name}: {error}") from None
+            response = future.result(timeout=0)
+        except Exception as error:  # noqa: BLE001 - cancelled or undecodable: one more failed sim
+            raise EvaluateError(f"{name}: no usable reply ({error})") from None
         if not response.ok:
             raise EvaluateError(f"{name} refused: {response.error}")
-        success = np.asarray(response.success, dtype=np.float64)
-        if success.shape != (len(goals),):
-            raise EvaluateError(f"{name} returned {success.size} values for {len(goals)} goals")
-        return success
+        return np.asarray(response.success, dtype=np.float64)
 
     def evaluate_coverage(self, iteration: int) -> None:
         """Coverage over the env's grid (coverage_rollouts each); publish the map; warn on failure."""

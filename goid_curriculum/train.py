@@ -90,6 +90,7 @@ def node_parameters(options: TrainOptions, run_dir: Path, resume: bool) -> dict[
         "env": options.env, "generator": options.method, "labeling": options.labeling,
         "seed": options.seed, "coverage_every": options.coverage_every,
         "coverage_rollouts": options.coverage_rollouts, "sim_namespace": namespaces[0],
+        "sim_namespaces": list(namespaces),  # evaluation goes on while any sim is alive (a copy: no YAML alias)
         "checkpoint_dir": str(run_dir / "checkpoint"),  # the learner's: the only place it may write
     }
     sim = {"env": options.env, "seed": options.seed}
@@ -101,7 +102,7 @@ def node_parameters(options: TrainOptions, run_dir: Path, resume: bool) -> dict[
         "env": options.env, "iterations": options.iterations, "seed": options.seed,
         "updates_per_iteration": options.updates_per_iteration,
         "samples_per_update": options.samples_per_update, "num_goid": options.num_goid,
-        "num_easy": options.num_easy, "sim_namespaces": namespaces,
+        "num_easy": options.num_easy, "sim_namespaces": list(namespaces),
         "checkpoint_dir": str(run_dir / "checkpoint"), "resume": resume,
     }
     if options.threads:
@@ -122,7 +123,7 @@ def params_document(options: TrainOptions, run_dir: Path, resume: bool, bag_path
         "/recorder": {"ros__parameters": {"output": str(bag_path)}},
     }
     for namespace in sim_namespaces(options.sim_nodes):
-        document[f"{namespace}/sim_node"] = {"ros__parameters": params["sim"]}
+        document[f"{namespace}/sim_node"] = {"ros__parameters": dict(params["sim"])}  # copies: no YAML aliases
     return document
 
 

@@ -43,3 +43,14 @@ def test_goid_params_names_a_bad_value(capsys):
     assert goid_main(["params", "--env", "moon_ant"]) == 2
     err = capsys.readouterr().err
     assert "moon_ant" in err and "point_mass_multipath" in err and len(err.strip().splitlines()) == 1
+
+
+def test_params_files_have_no_yaml_aliases_ros_cannot_read():
+    """rcl's YAML parameter parser knows no anchors; one list shared by two nodes must be written twice."""
+    from goid_curriculum.train import TrainOptions, params_document
+
+    document = params_document(TrainOptions(sim_nodes=3), Path("bags/x"), resume=False, bag_path=Path("bags/x/bag"))
+    text = yaml.safe_dump(document, sort_keys=False)
+    assert "&id" not in text and "*id" not in text
+    for env in ENVS:
+        assert "&id" not in (CONFIG / f"{env}.yaml").read_text()

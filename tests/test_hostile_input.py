@@ -169,3 +169,44 @@ def test_a_broken_params_file_is_one_line(ros_env, tmp_path):
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1, result.stderr
     assert str(broken) in lines[0] and "not valid YAML at line" in lines[0]
+
+
+def test_a_cloud_field_of_unknown_datatype_or_offset_is_refused_by_name():
+    from goid_curriculum.common.pointcloud import cloud_to_goals
+
+    cloud = goals_to_cloud(np.array([[1.0, 2.0]], dtype=np.float32))
+    cloud.fields[1].datatype = 42
+    with pytest.raises(ValueError, match="field 'y' has datatype 42"):
+        cloud_to_goals(cloud)
+    cloud = goals_to_cloud(np.array([[1.0, 2.0]], dtype=np.float32))
+    cloud.fields[1].offset = 1000
+    with pytest.raises(ValueError, match="field 'y' at offset 1000 does not fit"):
+        cloud_to_goals(cloud)
+
+
+def test_coverage_goes_on_when_the_first_sim_is_gone(ros_env):
+    """The curriculum evaluates on the first sim of sim_namespaces that answers (issue: a dead /sim_0 lost coverage)."""
+    from goid_curriculum.curriculum_node import CurriculumNode, EvaluateError
+
+    Evaluate = ros.get_type("goid_interfaces/srv/Evaluate")
+    server = ros.Node("evaluate_stand_in", namespace="/sim_1")
+
+    def answer(request, response):
+        response.ok, response.success = True, np.full(request.goals.width, 0.75, dtype=np.float32)
+        return response
+
+    server.create_service(Evaluate, "/sim_1/evaluate", answer)
+    curriculum = CurriculumNode(parameter_overrides={"sim_namespaces": ["/sim_0", "/sim_1"]})
+    executor = ros.MultiThreadedExecutor()
+    for node in (server, curriculum):
+        executor.add_node(node)
+    threading.Thread(target=executor.spin, daemon=True).start()
+    try:
+        goals = np.array([[0.0, 0.0], [1.0, 1.0]])
+        np.testing.assert_array_equal(curriculum.evaluate_success(goals, rollouts=1), [0.75, 0.75])
+        server.destroy_node()
+        with pytest.raises(EvaluateError, match=r"/sim_0/evaluate is not available; /sim_1/evaluate is not available"):
+            curriculum.evaluate_success(goals, rollouts=1)
+    finally:
+        executor.shutdown()
+        curriculum.destroy_node()

@@ -113,7 +113,17 @@ KNOWN_ATTRIBUTES = frozenset({"source", "success", "label", "iteration", "covera
 
 
 def _column(rows: np.ndarray, field: Any) -> np.ndarray:
-    dtype = np.dtype(_DATATYPE_DTYPES.get(int(field.datatype), "<f4"))
+    """One field's values as float32.
+
+    ValueError for a datatype PointField does not define, or a field that does not fit in the point.
+    """
+    datatype = int(field.datatype)
+    if datatype not in _DATATYPE_DTYPES:
+        raise ValueError(f"PointCloud2 field {field.name!r} has datatype {datatype}; PointField defines 1..8")
+    dtype = np.dtype(_DATATYPE_DTYPES[datatype])
     start = int(field.offset)
+    if start + dtype.itemsize > rows.shape[1]:
+        raise ValueError(f"PointCloud2 field {field.name!r} at offset {start} does not fit in a point of "
+                         f"{rows.shape[1]} bytes")
     raw = np.ascontiguousarray(rows[:, start : start + dtype.itemsize])
     return raw.view(dtype).reshape(-1).astype(np.float32)
