@@ -146,11 +146,7 @@ class CurriculumNode(ros.Node):
             name, namespace=namespace, cli_args=cli_args, parameter_overrides=parameter_overrides
         )
         try:
-            self.params = CurriculumParameters.declare(self)
-            if self.params.success_min > self.params.success_max:
-                raise ValueError(
-                    f"success_min {self.params.success_min} > success_max {self.params.success_max}"
-                )
+            self.params = CurriculumParameters.declare(self)  # CurriculumConfig checks how the values combine
             self.task = make_task(self.params.env)
             check_coverage_spacing(self.task, self.params.coverage_spacing)
         except Exception:
@@ -353,20 +349,10 @@ class CurriculumNode(ros.Node):
         """One sim's answer, or EvaluateError (not there, gone during the call, timed out, refused)."""
         if not client.wait_for_service(timeout_sec=5.0 if len(self.evaluate_clients) == 1 else 1.0):
             raise EvaluateError(f"{name} is not available")
-        future = client.call_async(request)
-        deadline = time.monotonic() + self.params.evaluate_timeout
-        while not future.done():
-            if not client.service_is_ready():
-                future.cancel()
-                raise EvaluateError(f"{name} left the graph during the call")
-            if time.monotonic() > deadline or not ros.ok():
-                future.cancel()
-                raise EvaluateError(f"{name}: no reply within {self.params.evaluate_timeout:g} s")
-            future.wait(0.05)
         try:
-            response = future.result(timeout=0)
-        except Exception as error:  # noqa: BLE001 - cancelled or undecodable: one more failed sim
-            raise EvaluateError(f"{name}: no usable reply ({error})") from None
+            response = client.call(request, timeout_sec=self.params.evaluate_timeout)
+        except ros.ServiceTimeout as error:
+            raise EvaluateError(f"{name}: {error}") from None
         if not response.ok:
             raise EvaluateError(f"{name} refused: {response.error}")
         return np.asarray(response.success, dtype=np.float64)

@@ -30,7 +30,7 @@ from goid_curriculum.common.policy import GaussianActor, PolicyFormatError, acto
 from goid_curriculum.common.tasks import MAX_NUM_ENVS, TASKS, Task, make_task
 from goid_curriculum.ros.shell import declare_all, parameter, parameter_parser, run_node_main
 from sim_node.batched_env import DEFAULT_SHARDS, BatchedEnv, ShardedEnv
-from sim_node.runner import collect, evaluate
+from sim_node.runner import RolloutsAborted, collect, evaluate
 
 NODE_NAME = "sim_node"
 DEFAULT_NAMESPACE = "/sim"
@@ -89,10 +89,6 @@ class RequestError(ValueError):
     """A bad request: its message is the one-line reason in the response."""
 
 
-class RolloutsAborted(RuntimeError):
-    """ROS shut down (SIGINT / SIGTERM) during a collect or an evaluation: its rollouts stopped."""
-
-
 class SimNode(ros.Node):
     """The sim node: owns one ShardedEnv and serves collect / evaluate with it."""
 
@@ -114,7 +110,6 @@ class SimNode(ros.Node):
         env_seed = int(np.random.SeedSequence([self.params.seed, self.name_stream]).generate_state(1)[0])
         self.env = ShardedEnv(self.task, num_envs, nthread=self.params.nthread or None, seed=env_seed,
                               horizon=horizon, shards=self.params.shards)
-        self.abort_rollouts_on_shutdown()
         self.control_dt = self.task.frame_skip * self.env.model.opt.timestep
         # Which (iteration, goals) the copies' running episodes belong to; None: restart next collect.
         self.episodes_key: tuple[int, bytes] | None = None
@@ -166,7 +161,7 @@ class SimNode(ros.Node):
         start = time.perf_counter()
         try:
             experience, outcomes = collect(self.env, actor, goals, num_samples, seed, reset=reset,
-                                           on_step=self.publish_pose)
+                                           on_step=self.publish_pose, should_stop=self.shutting_down)
         except RolloutsAborted as error:
             self.episodes_key = None
             return self.refuse(response, f"collect: {error}")
@@ -200,7 +195,8 @@ class SimNode(ros.Node):
             return self.refuse(response, f"evaluate: {error}")
         try:
             success = evaluate(self.env, actor, goals, rollouts, self.request_seed(int(request.seed)),
-                               deterministic=self.params.deterministic_evaluation, on_step=self.publish_pose)
+                               deterministic=self.params.deterministic_evaluation, on_step=self.publish_pose,
+                               should_stop=self.shutting_down)
         except RolloutsAborted as error:
             self.episodes_key = None
             return self.refuse(response, f"evaluate: {error}")
@@ -216,6 +212,10 @@ class SimNode(ros.Node):
         self.get_logger().warning(reason)
         response.ok, response.error = False, reason
         return response
+
+    def shutting_down(self) -> bool:
+        """True once SIGINT / SIGTERM asked the process to stop: a running collect or evaluation ends."""
+        return self.context.shutdown_requested
 
     def parse_policy(self, data: bytes) -> tuple[GaussianActor, int]:
         """An actor from safetensors bytes that fits this env, or RequestError."""
@@ -303,22 +303,6 @@ class SimNode(ros.Node):
         goal.header = pose.header
         goal.point.x, goal.point.y = float(env.goals[0, 0]), float(env.goals[0, 1])
         self.goal_pub.publish(goal)
-
-    def abort_rollouts_on_shutdown(self) -> None:
-        """Make every shard's step raise RolloutsAborted once ROS shuts down (SIGINT / SIGTERM).
-
-        A collect or an evaluation then ends within one control step of every shard (each shard steps
-        in its own thread) instead of running to its end, so the node stops within a fraction of a
-        second of the signal; the request gets ok=false.
-        """
-        context = self.context
-        for shard in self.env.shards:
-            def step(actions: np.ndarray, _step: Any = shard.step) -> Any:
-                if context.shutdown_requested:
-                    raise RolloutsAborted("aborted: the node is shutting down")
-                return _step(actions)
-
-            shard.step = step
 
     def destroy_node(self) -> None:
         """Stop the shards' threads and rollout pools, then the node."""

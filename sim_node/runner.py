@@ -20,6 +20,16 @@ from goid_curriculum.common.policy import GaussianActor, NumpyActor
 from sim_node.batched_env import BatchedEnv, ShardedEnv
 
 
+class RolloutsAborted(RuntimeError):
+    """`should_stop()` said so (the node is shutting down) during a collect or an evaluation."""
+
+
+def stop_if_asked(should_stop: Callable[[], bool] | None) -> None:
+    """RolloutsAborted if `should_stop()` is true: every shard's loop asks before each step."""
+    if should_stop is not None and should_stop():
+        raise RolloutsAborted("aborted: the node is shutting down")
+
+
 def check_goals(env: BatchedEnv | ShardedEnv, goals: np.ndarray) -> np.ndarray:
     """Goals as a (G, goal_dim) float64 array; raises ValueError for an empty or misshapen set."""
     goals = np.asarray(goals, dtype=np.float64)
@@ -35,14 +45,15 @@ def shard_streams(seed: int, shard: int) -> tuple[np.random.Generator, np.random
 
 def collect(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarray, num_samples: int, seed: int,
             reset: bool = True, on_step: Callable[[BatchedEnv], None] | None = None,
-            ) -> tuple[ExperienceBatch, Outcomes]:
+            should_stop: Callable[[], bool] | None = None) -> tuple[ExperienceBatch, Outcomes]:
     """Act with `actor` on all copies for ceil(num_samples / num_envs) steps.
 
     With reset=True (or a never-reset env) every copy starts a new episode first; with reset=False the
     copies' current episodes go on (their goals came from an earlier call). `on_step(shard)` runs after
     every step of the first shard (which holds copy 0), before its finished copies restart (the node
-    publishes the watched env's pose there). Returns the experience, rows time-major over all copies,
-    and the outcomes of the episodes that finished during this call.
+    publishes the watched env's pose there). `should_stop()`, asked before every step, ends the call
+    with RolloutsAborted (a node shutting down). Returns the experience, rows time-major over all
+    copies, and the outcomes of the episodes that finished during this call.
     """
     goals = check_goals(env, goals)
     if num_samples < 1:
@@ -53,7 +64,7 @@ def collect(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarra
     def run(index: int, shard: BatchedEnv) -> tuple[ExperienceBatch, Outcomes]:
         goal_rng, action_rng = shard_streams(seed, index)
         return collect_shard(shard, policy, goals, num_steps, goal_rng, action_rng, reset,
-                             on_step if index == 0 else None)
+                             on_step if index == 0 else None, should_stop)
 
     parts = env.map(run)
     return parts[0] if len(parts) == 1 else merge_shards(parts)
@@ -61,7 +72,8 @@ def collect(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarra
 
 def collect_shard(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, num_steps: int,
                   rng: np.random.Generator, action_rng: np.random.Generator, reset: bool,
-                  on_step: Callable[[BatchedEnv], None] | None) -> tuple[ExperienceBatch, Outcomes]:
+                  on_step: Callable[[BatchedEnv], None] | None,
+                  should_stop: Callable[[], bool] | None = None) -> tuple[ExperienceBatch, Outcomes]:
     """`collect` on one BatchedEnv for num_steps steps, goals drawn from `rng`, actions from `action_rng`."""
     task, num_envs = env.task, env.num_envs
     rows = num_steps * num_envs
@@ -89,6 +101,7 @@ def collect_shard(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, num_st
         rows_t = slice(t * num_envs, (t + 1) * num_envs)
         observations[rows_t] = obs
         actions[rows_t], log_probs[rows_t] = policy.act(obs, action_rng)
+        stop_if_asked(should_stop)
         next_obs, reward, term, trunc, achieved = env.step(actions[rows_t])
         rewards[rows_t] = reward
         terminated[rows_t] = term
@@ -161,13 +174,14 @@ def merge_shards(parts: list[tuple[ExperienceBatch, Outcomes]]) -> tuple[Experie
 
 def evaluate(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarray, rollouts_per_goal: int,
              seed: int, deterministic: bool = False, on_step: Callable[[BatchedEnv], None] | None = None,
-             ) -> np.ndarray:
+             should_stop: Callable[[], bool] | None = None) -> np.ndarray:
     """Mean success per goal, (G,) float32, over rollouts_per_goal fresh episodes each.
 
     The G * rollouts_per_goal episodes are shuffled into one queue, dealt round-robin to the shards;
     within a shard a copy that finishes takes the next queued episode, and copies left without one
     keep stepping idle until the shard's last episode ends. The policy samples its actions unless
-    deterministic=True (then it acts with its mean). `on_step(shard)` runs as in `collect`.
+    deterministic=True (then it acts with its mean). `on_step(shard)` and `should_stop()` work as in
+    `collect`.
     """
     goals = check_goals(env, goals)
     if rollouts_per_goal < 1:
@@ -180,7 +194,7 @@ def evaluate(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarr
     def run(index: int, shard: BatchedEnv) -> np.ndarray:
         _, action_rng = shard_streams(seed, index)
         return evaluate_queue(shard, policy, goals, episode_goal[index::num_shards], action_rng, deterministic,
-                              on_step if index == 0 else None)
+                              on_step if index == 0 else None, should_stop)
 
     successes = np.sum(env.map(run), axis=0)
     return (successes / rollouts_per_goal).astype(np.float32)
@@ -188,7 +202,8 @@ def evaluate(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarr
 
 def evaluate_queue(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, episode_goal: np.ndarray,
                    action_rng: np.random.Generator, deterministic: bool,
-                   on_step: Callable[[BatchedEnv], None] | None) -> np.ndarray:
+                   on_step: Callable[[BatchedEnv], None] | None,
+                   should_stop: Callable[[], bool] | None = None) -> np.ndarray:
     """Successes per goal, (G,) int64, of the queued episodes (episode e chases goals[episode_goal[e]])."""
     num_envs = env.num_envs
     successes = np.zeros(len(goals), dtype=np.int64)
@@ -202,6 +217,7 @@ def evaluate_queue(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, episo
     obs = env.reset(goals[np.where(episode_of_env >= 0, episode_goal[episode_of_env], 0)])
     while np.any(episode_of_env >= 0):
         action, _ = policy.act(obs, action_rng, deterministic=deterministic)
+        stop_if_asked(should_stop)
         next_obs, reward, term, trunc, _ = env.step(action)
         if on_step is not None:
             on_step(env)

@@ -362,8 +362,10 @@ class Client(_Entity):
         """Send a request and wait for its response; raises :class:`ServiceTimeout` after ``timeout_sec``.
 
         A shutdown request (SIGINT / SIGTERM) ends the wait too, with :class:`ServiceTimeout`: a server
-        that stops at the same moment would never answer.
+        that stops at the same moment would never answer; so does the server leaving the graph while
+        the request is out.
         """
+        server_was_there = self.service_is_ready()
         future = self.call_async(request)
         deadline = None if timeout_sec is None else time.monotonic() + timeout_sec
         while not future.done():
@@ -371,6 +373,10 @@ class Client(_Entity):
                 future.cancel()
                 raise ServiceTimeout(f"service {self.srv_name} ({self.srv_type.__srvtype__}): shut down "
                                      "while waiting for the reply")
+            if server_was_there and not self.service_is_ready() and not future.done():
+                future.cancel()
+                raise ServiceTimeout(f"service {self.srv_name} ({self.srv_type.__srvtype__}): the server left "
+                                     "the graph while the request was out")
             remaining = None if deadline is None else deadline - time.monotonic()
             if remaining is not None and remaining <= 0:
                 break
