@@ -38,6 +38,14 @@ from goid_curriculum.ros import loopback_env
 from goid_curriculum.train import ENVS, LABELINGS, METHODS
 from learner_node import VALUE_BASELINES
 
+
+def paper_env(env: str) -> str:
+    """The Table 1 row of an env: its variants (the ants' RK4 and 20 Hz ones) share their base task's."""
+    for suffix in ("_rk4", "_20hz"):
+        env = env.removesuffix(suffix)
+    return env
+
+
 CELL_FILE = "reproduce.json"  # sessions of this cell, written by this script next to run.json
 PAPER_TABLE_1 = {  # paper Table 1: (GoalGAN rollout, GoalGAN, Perturbation rollout, Perturbation)
     "maze_ant": {("goalgan", "rollouts"): 0.59, ("goalgan", "training"): 0.55,
@@ -305,7 +313,7 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
         wall = f"{np.mean(walls):.1f}" if walls else "–"
         rates = [r["s_per_iteration"] for r in rows if r["s_per_iteration"] == r["s_per_iteration"]]
         rate = f"{np.median(rates):.1f}" if rates else "–"
-        paper = PAPER_TABLE_1.get(args.env, {}).get((method, labeling))
+        paper = PAPER_TABLE_1.get(paper_env(args.env), {}).get((method, labeling))
         lines.append(f"| {method} | {labeling} | {mean_std([r['coverage'] for r in complete])} | {seeds} | "
                      f"{per_seed} | {first} | {wall} | {rate} | {paper if paper is not None else '–'} |")
     for row in summary["rows"]:

@@ -44,10 +44,10 @@ from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from goid_curriculum.common.cores import available_cores, torch_threads
 from goid_curriculum.common.policy import GaussianActor
 from goid_curriculum.common.tasks import Task, make_task, reward
-from sim_node.batched_env import FULL_STATE, BatchedEnv, ShardedEnv
+from sim_node.batched_env import FULL_STATE, BatchedEnv, ShardedEnv, reset_to_start
 from sim_node.runner import collect
 
-TARGETS = {"point_mass_multipath": (0.5, 4.0), "free_ant": (0.8, 2.0), "maze_ant": (0.8, 2.0)}
+TARGETS = {"point_mass": (0.5, 4.0), "ant": (0.8, 2.0)}  # by agent: every point-mass maze, every ant
 
 
 def raw_rollout(env: BatchedEnv, steps: int) -> float:
@@ -103,8 +103,8 @@ class SingleEnv:
         self.steps = 0
 
     def reset(self, goal: np.ndarray) -> np.ndarray:
-        """Gymnasium-style reset: qpos0 + noise, zero time; returns the observation."""
-        mujoco.mj_resetData(self.model, self.data)
+        """Gymnasium-style reset: the start pose + noise, zero time; returns the observation."""
+        reset_to_start(self.model, self.data)
         self.data.qpos[:] += self.rng.uniform(-self.task.qpos_noise, self.task.qpos_noise, self.model.nq)
         self.data.qvel[:] += self.task.qvel_noise * self.rng.standard_normal(self.model.nv)
         self.goal[:] = goal
@@ -143,6 +143,8 @@ class GymGoalEnv(MujocoEnv):
         self.goal = np.zeros(task.goal_dim)
         space = gym.spaces.Box(-np.inf, np.inf, (task.obs_dim,), np.float32)
         MujocoEnv.__init__(self, xml_path, task.frame_skip, observation_space=space)
+        if self.model.nkey:  # the task's start pose (keyframe 0), not qpos0
+            self.init_qpos = self.model.key_qpos[0].copy()
 
     def observation(self) -> np.ndarray:
         """Agent state followed by the goal."""
@@ -238,7 +240,7 @@ def bench_env(name: str, num_envs: int, num_envs_gym: int, nthread: int, rounds:
     ratio_ba1 = float(np.median(np.divide(results["b"], results["a1"])))
     ratio_bc = float(np.median(np.divide(results["b"], results["c"])))
     ratio_bc0 = float(np.median(np.divide(results["b"], results["c0"])))
-    target_ba, target_bc = TARGETS[name]
+    target_ba, target_bc = TARGETS["point_mass" if name.startswith("point_mass") else "ant"]
     verdict_ba = "ok" if ratio_ba >= target_ba else "MISSED"
     verdict_bc = "ok" if ratio_bc >= target_bc else "MISSED"
     load = os.getloadavg()[0]

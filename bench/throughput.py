@@ -74,7 +74,7 @@ from learner_node.checkpoint import LEARNER_TENSORS, latest_checkpoint
 from sim_node.batched_env import BatchedEnv, ShardedEnv
 from sim_node.runner import collect
 
-TARGETS = {"point_mass_multipath": 0.5, "free_ant": 0.8, "maze_ant": 0.8}
+TARGETS = {"point_mass": 0.5, "ant": 0.8}  # by agent: every point-mass maze, every ant
 
 
 def raw_rate(env: BatchedEnv | ShardedEnv, seconds: float) -> float:
@@ -295,7 +295,7 @@ def bench_env(name: str, value_baseline: str, args: argparse.Namespace, work: Pa
     updates = median_run("update_count")
     sim_s = samples / median("direct_collect")  # what the same samples cost in-process (fresh policy)
     physics_s = samples / median("raw_replay")  # at the rate of the run's last batch, stepped raw
-    target = TARGETS[name]
+    target = TARGETS["point_mass" if name.startswith("point_mass") else "ant"]
     ratio = median("ratio")
     load = os.getloadavg()
     print(f"{name}, value_baseline {value_baseline}: num_envs {num_envs} in {len(sharded.shards)} shards, "

@@ -55,14 +55,10 @@ class EvolutionPanel:
 
 def arena_for_env(env: str) -> Arena:
     """The arena of a registered environment, walls included."""
-    from goid_curriculum.common.tasks import arena_boxes, make_task, wall_boxes
+    from goid_curriculum.common.tasks import make_task
 
     task = make_task(env)
-    if task.maze is not None:
-        walls = wall_boxes(task.maze, task.cell_size)
-    else:
-        walls = arena_boxes(max(abs(v) for v in (*task.goal_low, *task.goal_high)) + 1.0, 0.5)
-    return Arena(low=tuple(task.goal_low), high=tuple(task.goal_high), walls=tuple(walls),
+    return Arena(low=tuple(task.goal_low), high=tuple(task.goal_high), walls=task.walls,
                  start=tuple(task.start))
 
 

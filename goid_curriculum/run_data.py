@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from goid_curriculum.bag.reader import open_bag
+from goid_curriculum.bag.reader import BagError, open_bag
 from goid_curriculum.common.pointcloud import cloud_to_goals
 from goid_curriculum.common.tasks import logged_task_name
 
@@ -86,6 +86,22 @@ def numeric_values(values: dict[str, str]) -> dict[str, float]:
         except ValueError:
             continue
     return numbers
+
+
+def logged_env(path: str | Path) -> str | None:
+    """The task a run's first bag says it trained on (its logged env and revision), or None if no bag tells."""
+    for bag_path in bag_paths(path):
+        try:
+            with open_bag(bag_path) as bag:
+                if CURRICULUM_STATS_TOPIC not in bag.topics:
+                    continue
+                for item in bag.messages([CURRICULUM_STATS_TOPIC]):
+                    values = diagnostic_values(item.message)
+                    if values.get("hardware_id"):
+                        return logged_task_name(values["hardware_id"], values.get("env_revision"))
+        except BagError:
+            continue
+    return None
 
 
 def load_run(path: str | Path) -> RunData:

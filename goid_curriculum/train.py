@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from goid_curriculum.common.tasks import MAX_NUM_ENVS, TASKS
+from goid_curriculum.common.tasks import MAX_NUM_ENVS, TASKS, logged_task_name, make_task
 from goid_curriculum.curriculum.curriculum import LABELINGS, MAX_GOALS_PER_REQUEST
 from goid_curriculum.curriculum.generators import GENERATORS
 from learner_node import VALUE_BASELINES
@@ -139,6 +139,24 @@ def experiment_params(env: str, method: str = "perturbation", labeling: str = "t
     return params_document(options, run_dir, resume=False, bag_path=run_dir / "bag")
 
 
+def env_revision(env: str) -> int | None:
+    """The revision of a registered task (None for a name the registry lacks; check() names it)."""
+    return make_task(env).revision if env in ENVS else None
+
+
+def resumed_env(run_dir: Path, stored: dict[str, Any]) -> str:
+    """The task a stored run trained on: its env at the revision it ran, renamed where the name moved on.
+
+    run.json records `env_revision`; older ones do not, and then the run's bag says which revision ran.
+    """
+    revision = stored.get("env_revision")
+    if revision is None:
+        from goid_curriculum.run_data import logged_env
+
+        return logged_env(run_dir) or str(stored["env"])
+    return logged_task_name(str(stored["env"]), revision)
+
+
 def prepare_run_dir(out: Path | None, resume: Path | None, options: TrainOptions,
                     overrides: dict[str, Any]) -> tuple[Path, TrainOptions, Path]:
     """Create or reopen the run directory; returns (run_dir, options, new bag path)."""
@@ -149,6 +167,8 @@ def prepare_run_dir(out: Path | None, resume: Path | None, options: TrainOptions
             raise TrainError(f"--resume {run_dir}: no {RUN_FILE} there; give the directory a run wrote")
         stored = json.loads(run_file.read_text())
         stored.setdefault("value_baseline", "mlp")  # runs from before the option had the MLP critic
+        if "env" in stored:
+            stored["env"] = resumed_env(run_dir, stored)
         known = {f.name for f in fields(TrainOptions)}
         options = TrainOptions(**{k: v for k, v in stored.items() if k in known})
         # Only the budget and the machine's threads may change on resume; the rest defines the run.
@@ -166,7 +186,8 @@ def prepare_run_dir(out: Path | None, resume: Path | None, options: TrainOptions
         except OSError as error:
             raise TrainError(f"--out {run_dir}: cannot create it ({error.strerror or error})") from None
     try:
-        (run_dir / RUN_FILE).write_text(json.dumps(asdict(options), indent=2) + "\n")
+        record = {**asdict(options), "env_revision": env_revision(options.env)}
+        (run_dir / RUN_FILE).write_text(json.dumps(record, indent=2) + "\n")
     except OSError as error:
         raise TrainError(f"--out {run_dir}: cannot write {RUN_FILE} ({error.strerror or error})") from None
     session = 0

@@ -32,6 +32,14 @@ DEFAULT_SHARDS = 2
 Result = TypeVar("Result")
 
 
+def reset_to_start(model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    """Reset `data` to the task's start pose: keyframe 0 where the model has one (the anchor's ants), else qpos0."""
+    if model.nkey:
+        mujoco.mj_resetDataKeyframe(model, data, 0)
+    else:
+        mujoco.mj_resetData(model, data)
+
+
 def single_threaded_numpy_blas() -> None:
     """Limit numpy's BLAS (OpenBLAS) to one thread for the whole process.
 
@@ -74,6 +82,7 @@ class BatchedEnv:
         self.free_quat_adr = [int(model.jnt_qposadr[j]) + 3 for j in free_joints]
 
         data = mujoco.MjData(model)
+        reset_to_start(model, data)
         self.initial_state = np.empty(self.nstate)
         mujoco.mj_getState(model, data, self.initial_state, FULL_STATE)
 

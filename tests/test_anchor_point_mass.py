@@ -110,7 +110,7 @@ def test_old_bags_of_the_cross_maze_keep_their_task():
     assert logged_task_name("point_mass_multipath", None) == "point_mass_cross"
     assert logged_task_name("point_mass_multipath", "1") == "point_mass_cross"
     assert logged_task_name("point_mass_multipath", "2") == "point_mass_multipath"
-    assert logged_task_name("free_ant", None) == "free_ant"
+    assert logged_task_name("point_mass_cross", None) == "point_mass_cross"
     assert make_task("point_mass_multipath").revision == 2
 
 

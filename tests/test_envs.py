@@ -18,20 +18,25 @@ def far_goal(task):
 
 
 def test_registry_facts():
-    assert set(TASKS) == {"point_mass_multipath", "point_mass_cross", "free_ant", "maze_ant"}
+    assert set(TASKS) == {"point_mass_multipath", "point_mass_cross", "free_ant", "maze_ant", "free_ant_rk4",
+                          "maze_ant_rk4", "free_ant_20hz", "maze_ant_20hz"}
     pm, free, maze = make_task("point_mass_multipath"), make_task("free_ant"), make_task("maze_ant")
     cross = make_task("point_mass_cross")
     for point in (pm, cross):
         assert (point.obs_dim, point.act_dim, point.success_radius, point.horizon) == (6, 2, 0.3, 400)
         assert point.samples_per_update == 20_000
-    for ant in (free, maze):
+    integrators = {"free_ant": "IMPLICITFAST", "maze_ant": "IMPLICITFAST", "free_ant_rk4": "RK4",
+                   "maze_ant_rk4": "RK4", "free_ant_20hz": "IMPLICITFAST", "maze_ant_20hz": "IMPLICITFAST"}
+    for name, integrator in integrators.items():
+        ant = make_task(name)
         assert (ant.obs_dim, ant.act_dim, ant.success_radius, ant.horizon) == (43, 8, 1.0, 500)
         assert ant.samples_per_update == 100_000
         assert ant.goal_low == (-5.0, -5.0) and ant.goal_high == (5.0, 5.0)
         model = mujoco.MjModel.from_xml_string(ant.xml)
         assert model.nu == 8 and model.nq == 15 and model.nv == 14
-        assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    assert pm.start == (0.0, 0.0) and free.start == (0.0, 0.0) and maze.start == (-2.0, 2.0)
+        assert model.opt.integrator == getattr(mujoco.mjtIntegrator, f"mjINT_{integrator}")
+    assert pm.start == (0.0, 0.0) and free.start == (0.0, 0.0) and maze.start == (-2.0, -2.0)
+    assert make_task("maze_ant_20hz").start == (-2.0, 2.0)
     assert cross.start == (0.0, 0.0)
     # maze_gan.py: goal_range 7 around goal_center (0, 0).
     assert pm.goal_low == (-7.0, -7.0) and pm.goal_high == (7.0, 7.0)
@@ -62,9 +67,11 @@ def test_feasibility_matches_the_maze_pictures():
     # Points read off docs/design.md §5 (row 0 is +y, 1 m cells centred): (-2, 2) is row 2 col 2, a wall.
     assert pm.is_feasible(np.array([[0, 0], [-1, 1], [3, 3], [0, 2.2], [-3.4, 0.0]])).all()
     assert not pm.is_feasible(np.array([[-2, 2], [2, -2], [1, 2], [4, 0], [-3.4, 3.6], [9, 9]])).any()
-    # U-maze, 2 m cells: the bar in the middle is a wall; the far end of the U is free.
-    assert maze.is_feasible(np.array([[-2, 2], [0, 2], [2, 0], [-2, -2], [2.9, -2.9]])).all()
-    assert not maze.is_feasible(np.array([[0, 0], [-2, 0], [-4.5, 0], [0, 4.5], [5.5, 0]])).any()
+    # U-maze, 2 m cells, start bottom-left: the bar in the middle is a wall; the far end of the U is free.
+    assert maze.is_feasible(np.array([[-2, -2], [0, -2], [2, 0], [-2, 2], [2.9, 2.9]])).all()
+    assert not maze.is_feasible(np.array([[0, 0], [-2, 0], [-4.5, 0], [0, -4.5], [5.5, 0]])).any()
+    old_maze = make_task("maze_ant_20hz")  # the same U mirrored in y
+    assert old_maze.is_feasible(np.array([[-2, 2], [0, 2], [2, 0], [-2, -2], [2.9, -2.9]])).all()
     assert free.is_feasible(np.array([[-5, -5], [5, 5], [0.3, -4.9]])).all()
     assert not free.is_feasible(np.array([[5.01, 0], [0, -6], [np.nan, 0]])).any()
 

@@ -79,10 +79,10 @@ def test_scene_walls_are_the_task_walls(env):
     cubes = [m for m in markers if m.type == scene.CUBE]
     assert all(m.ns == "walls" for m in cubes) and [m.id for m in cubes] == list(range(len(cubes)))
 
-    # The walls tasks.py builds the model from (wall_boxes of the maze, or the free ant's arena_boxes),
-    # as the figures draw them: same count, centres and sizes, in the same order.
+    # The walls tasks.py builds the model from (Task.walls), as the figures draw them: same count,
+    # centres and sizes, in the same order. The anchor's free ant has none.
     boxes = arena_for_env(env).walls
-    assert len(cubes) == len(boxes) > 0
+    assert len(cubes) == len(boxes) and (len(boxes) > 0) == (env not in ("free_ant", "free_ant_rk4"))
     for marker, (cx, cy, hx, hy) in zip(cubes, boxes):
         np.testing.assert_allclose(marker.position[:2], (cx, cy), atol=1e-9)
         np.testing.assert_allclose(marker.scale[:2], (2 * hx, 2 * hy), atol=1e-9)
@@ -106,7 +106,7 @@ def test_scene_start_goal_space_and_success_radius(env):
     for marker in markers[1:]:
         assert marker.action == scene.ADD
         by_ns.setdefault(marker.ns, []).append(marker)
-    assert set(by_ns) == NAMESPACES
+    assert set(by_ns) == (set(NAMESPACES) if task.walls else set(NAMESPACES) - {"walls"})
     assert len({(m.ns, m.id) for m in markers[1:]}) == len(markers) - 1  # ids are unique per namespace
 
     (start,), (bounds,), (radius,) = by_ns["start"], by_ns["goal_space"], by_ns["success_radius"]

@@ -6,6 +6,7 @@ Each run is a `goid` subprocess on loopback DDS in its own domain (point mass, t
 from __future__ import annotations
 
 import io
+import json
 import re
 import shutil
 import signal
@@ -36,7 +37,7 @@ from goid_curriculum.bag.reader import open_bag
 from goid_curriculum.cli.main import main as goid_main
 from goid_curriculum.cli.train_commands import ProgressBar
 from goid_curriculum.common.pointcloud import cloud_to_goals
-from goid_curriculum.train import TrainOptions, node_parameters
+from goid_curriculum.train import TrainOptions, node_parameters, resumed_env
 
 UPDATES = 2  # K: TRPO updates per outer iteration in these runs
 # Free cells of maze_id 11 (docs/design.md §5) times 16 goals per 2 m cell at 0.5 m spacing: the anchor's 272.
@@ -322,3 +323,19 @@ def test_plot_draws_label_counts_and_the_logged_policies_success(trained_run, tm
     assert drawn.is_file() and 0.0 <= expected <= 1.0
     assert goid_main(["plot", str(run_dir), "--out", str(figures), "--policy-iterations", "99"]) == 2
     assert "--iteration 99 is not logged" in capsys.readouterr().err
+
+
+def test_a_resumed_run_keeps_the_task_revision_it_ran(trained_run, tmp_path):
+    source, first, _seconds = trained_run
+    assert first.returncode == 0
+    stored = json.loads((source / "run.json").read_text())
+    assert stored["env"] == "point_mass_multipath" and stored["env_revision"] == 2
+    # A run.json from before env_revision was recorded: the run's bag says which revision ran.
+    run_dir = tmp_path / "run"
+    shutil.copytree(source, run_dir)
+    del stored["env_revision"]
+    assert resumed_env(run_dir, stored) == "point_mass_multipath"
+    # A run of the first ants resumes on their model, under its new name; a bag-less old run keeps its name.
+    assert resumed_env(tmp_path, {"env": "free_ant", "env_revision": 1}) == "free_ant_20hz"
+    assert resumed_env(tmp_path, {"env": "maze_ant", "env_revision": 2}) == "maze_ant"
+    assert resumed_env(tmp_path / "nothing", {"env": "maze_ant"}) == "maze_ant"

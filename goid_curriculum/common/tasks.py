@@ -54,7 +54,7 @@ CROSS_MAZE = (
     "111111111",
 )
 
-# docs/design.md §5 U-maze; the far end of the U (bottom-left) is the hardest region.
+# The project's first U-maze (maze_ant_20hz): the anchor's mirrored in y; the U's far end is the hardest region.
 U_MAZE = (
     "11111",
     "1S001",
@@ -63,7 +63,20 @@ U_MAZE = (
     "11111",
 )
 
+# rllab-curriculum's maze_id 0, the U of maze_ant_gan.py, as its robot sees it: the anchor lists row 0
+# at -y, so its rows appear here bottom up; the start 'r' is S, its 'g' a free cell. Our coordinates
+# are the anchor's shifted by (-2, -2), which centres the goal space (the anchor's [-3, 7]^2).
+ANCHOR_U_MAZE = (
+    "11111",
+    "10001",
+    "11101",
+    "1S001",
+    "11111",
+)
+
 FREE_CELLS = "0S"
+# The ants' integrator at the anchor's 0.02 s step (docs/design.md §5 says why not the anchor's RK4).
+ANT_INTEGRATOR = "implicitfast"
 MAX_NUM_ENVS = 65_536  # the most copies one sim node steps (its num_envs parameter, goid train --num-envs)
 
 
@@ -192,8 +205,20 @@ def anchor_point_xml(boxes: list[tuple[float, float, float, float]], start: tupl
 """
 
 
-def ant_xml(boxes: list[tuple[float, float, float, float]], start: tuple[float, float]) -> str:
-    """The standard 8-actuator MuJoCo ant (Gymnasium's ant.xml) with implicitfast, plus walls."""
+# rllab-curriculum's ant_target.xml start pose (its numeric init_qpos) after the free joint's x, y:
+# torso 0.55 m high and upright, hips at 0, ankles at +-1 rad (inside their 30-70 degree ranges).
+ANCHOR_ANT_POSE = (0.55, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0, -1.0, 0.0, 1.0)
+
+
+def ant_xml(boxes: list[tuple[float, float, float, float]], start: tuple[float, float],
+            option: str = 'integrator="implicitfast" timestep="0.01"', contact_defaults: str = "",
+            start_pose: tuple[float, ...] | None = None) -> str:
+    """The standard 8-actuator MuJoCo ant (rllab's and Gymnasium's ant.xml), plus walls.
+
+    `option` is the model's <option> attributes, `contact_defaults` extra default geom attributes
+    (solref, solimp) and `start_pose` the qpos after the torso's x, y, written as keyframe 0 (the
+    pose `BatchedEnv` resets to); without it the ant starts at qpos0 (legs straight out).
+    """
     legs = []
     # (body name, hip-to-knee direction, ankle axis, ankle range) as in Gymnasium's ant.xml
     for i, (name, sx, sy, axis, ankle_range) in enumerate((
@@ -214,16 +239,22 @@ def ant_xml(boxes: list[tuple[float, float, float, float]], start: tuple[float, 
         </body>
       </body>""")
     legs_xml = "\n".join(legs)
+    keyframe = ""
+    if start_pose is not None:
+        qpos = " ".join(f"{v:g}" for v in (*start, *start_pose))
+        keyframe = f'  <keyframe>\n    <key name="start" qpos="{qpos}"/>\n  </keyframe>\n'
+
     # Gymnasium's actuator order: leg 4, leg 1, leg 2, leg 3 (hip then ankle).
     motors = "\n".join(
         f'    <motor ctrllimited="true" ctrlrange="-1 1" joint="{joint}_{leg}" gear="150"/>'
         for leg in (4, 1, 2, 3) for joint in ("hip", "ankle"))
     return f"""<mujoco model="ant_maze">
   <compiler angle="degree" inertiafromgeom="true"/>
-  <option integrator="implicitfast" timestep="0.01"/>
+  <option {option}/>
   <default>
     <joint armature="1" damping="1" limited="true"/>
-    <geom conaffinity="0" condim="3" density="5.0" friction="1 0.5 0.5" margin="0.01" rgba="0.8 0.6 0.4 1"/>
+    <geom conaffinity="0" condim="3" density="5.0" friction="1 0.5 0.5" margin="0.01" {contact_defaults}
+          rgba="0.8 0.6 0.4 1"/>
   </default>
   <worldbody>
     <light directional="true" pos="0 0 5" dir="0 0 -1"/>
@@ -239,7 +270,7 @@ def ant_xml(boxes: list[tuple[float, float, float, float]], start: tuple[float, 
   <actuator>
 {motors}
   </actuator>
-</mujoco>
+{keyframe}</mujoco>
 """
 
 
@@ -306,6 +337,8 @@ class Task:
     # rllab-curriculum's MANUAL_COLLISION: a step that ends with the agent's centre inside a wall cell
     # is undone (x, y restored, the velocity kept), on top of the walls' contacts.
     undo_wall_steps: bool = False
+    # The wall boxes (centre x, y, half sizes) the model was built with: plots and figures draw them.
+    walls: tuple[tuple[float, float, float, float], ...] = ()
     # Bumped when a task of the same name changes; bags log it (`env_revision`) so old ones still read.
     revision: int = 1
 
@@ -367,6 +400,7 @@ def point_mass_multipath() -> Task:
         state_dim=4, act_dim=2, agent_state=point_mass_state,
         qpos_noise=0.0, qvel_noise=0.0,
         maze=SPIRAL_MAZE, cell_size=2.0, undo_wall_steps=True, revision=2,
+        walls=tuple(wall_boxes(SPIRAL_MAZE, 2.0)),
     )
 
 
@@ -384,37 +418,88 @@ def point_mass_cross() -> Task:
         success_radius=0.3, horizon=400, samples_per_update=20_000, frame_skip=5,
         state_dim=4, act_dim=2, agent_state=point_mass_state,
         qpos_noise=0.1, qvel_noise=0.0,
-        maze=CROSS_MAZE, cell_size=1.0,
+        maze=CROSS_MAZE, cell_size=1.0, walls=tuple(wall_boxes(CROSS_MAZE, 1.0)),
+    )
+
+
+def anchor_ant_xml(boxes: list[tuple[float, float, float, float]], start: tuple[float, float],
+                   integrator: str) -> str:
+    """rllab-curriculum's ant (ant_target.xml): timestep 0.02 s, solref .02 1, solimp .8 .8 .01, its start pose."""
+    return ant_xml(boxes, start, option=f'integrator="{integrator}" timestep="0.02"',
+                   contact_defaults='solref=".02 1" solimp=".8 .8 .01"', start_pose=ANCHOR_ANT_POSE)
+
+
+def anchor_ant_task(name: str, maze: tuple[str, ...] | None, integrator: str) -> Task:
+    """An ant task as rllab-curriculum's maze_ant_gan.py and ant_gan.py set it up (docs/design.md §5).
+
+    One 0.02 s physics step per action (rllab's MujocoEnv frame_skip 1, so a 500-step episode is 10 s),
+    the anchor's start pose with no reset noise (its random_init_state is False), torso height kept in
+    [0.3, 1.0], goals in [-5, 5]^2 reached within 1 m (the GOID paper's epsilon). The free ant has no
+    walls, as the anchor's; the maze ant is maze_id 0's U of 2 m cells.
+    """
+    walls = wall_boxes(maze, 2.0) if maze is not None else []
+    # The start cell's centre: (-2, -2) in the U, the origin in the free ant's open plane.
+    start = tuple(float(v) for v in maze_cell_centres(maze, 2.0, "S")[0]) if maze is not None else (0.0, 0.0)
+    return Task(
+        name=name,
+        xml=anchor_ant_xml(walls, start, integrator),
+        start=start, goal_low=(-5.0, -5.0), goal_high=(5.0, 5.0),
+        success_radius=1.0, horizon=500, samples_per_update=100_000, frame_skip=1,
+        state_dim=41, act_dim=8, agent_state=ant_state,
+        qpos_noise=0.0, qvel_noise=0.0, healthy_z_range=(0.3, 1.0),
+        maze=maze, cell_size=2.0, walls=tuple(walls), revision=2,
     )
 
 
 def free_ant() -> Task:
-    """Ant in an open walled square; goals anywhere in [-5, 5]^2.
-
-    The walls' inner faces are at +-6 m, 1 m outside the goal space, so a goal on the goal-space
-    border can be reached within the success radius despite the ant's 1 m reach of its legs.
-    """
-    return Task(
-        name="free_ant",
-        xml=ant_xml(arena_boxes(6.0, 0.5), (0.0, 0.0)),
-        start=(0.0, 0.0), goal_low=(-5.0, -5.0), goal_high=(5.0, 5.0),
-        success_radius=1.0, horizon=500, samples_per_update=100_000, frame_skip=5,
-        state_dim=41, act_dim=8, agent_state=ant_state,
-        qpos_noise=0.1, qvel_noise=0.1, healthy_z_range=(0.2, 1.0),
-    )
+    """The anchor's free ant (ant_gan.py): no walls, goals anywhere in [-5, 5]^2."""
+    return anchor_ant_task("free_ant", None, ANT_INTEGRATOR)
 
 
 def maze_ant() -> Task:
-    """Ant in the U-maze, 5x5 cells of 2 m centred on the origin; goals in [-5, 5]^2, free ones feasible."""
-    start = tuple(float(v) for v in maze_cell_centres(U_MAZE, 2.0, "S")[0])
+    """The anchor's maze ant (maze_ant_gan.py, maze_id 0): the U of 2 m cells, free goals in [-5, 5]^2."""
+    return anchor_ant_task("maze_ant", ANCHOR_U_MAZE, ANT_INTEGRATOR)
+
+
+def free_ant_rk4() -> Task:
+    """free_ant with the anchor's own integrator, RK4."""
+    return anchor_ant_task("free_ant_rk4", None, "RK4")
+
+
+def maze_ant_rk4() -> Task:
+    """maze_ant with the anchor's own integrator, RK4."""
+    return anchor_ant_task("maze_ant_rk4", ANCHOR_U_MAZE, "RK4")
+
+
+def free_ant_20hz() -> Task:
+    """The project's first free ant (Gymnasium's ant at 20 Hz in a walled square), named free_ant before revision 2.
+
+    implicitfast 0.01 s x 5 per action (25 s episodes), qpos0 plus noise at reset, torso height kept
+    in (0.2, 1.0), walls' inner faces at +-6 m.
+    """
+    walls = arena_boxes(6.0, 0.5)
     return Task(
-        name="maze_ant",
-        xml=ant_xml(wall_boxes(U_MAZE, 2.0), start),
+        name="free_ant_20hz",
+        xml=ant_xml(walls, (0.0, 0.0)),
+        start=(0.0, 0.0), goal_low=(-5.0, -5.0), goal_high=(5.0, 5.0),
+        success_radius=1.0, horizon=500, samples_per_update=100_000, frame_skip=5,
+        state_dim=41, act_dim=8, agent_state=ant_state,
+        qpos_noise=0.1, qvel_noise=0.1, healthy_z_range=(0.2, 1.0), walls=tuple(walls),
+    )
+
+
+def maze_ant_20hz() -> Task:
+    """The project's first maze ant (Gymnasium's ant at 20 Hz in the U), named maze_ant before revision 2."""
+    start = tuple(float(v) for v in maze_cell_centres(U_MAZE, 2.0, "S")[0])
+    walls = wall_boxes(U_MAZE, 2.0)
+    return Task(
+        name="maze_ant_20hz",
+        xml=ant_xml(walls, start),
         start=start, goal_low=(-5.0, -5.0), goal_high=(5.0, 5.0),
         success_radius=1.0, horizon=500, samples_per_update=100_000, frame_skip=5,
         state_dim=41, act_dim=8, agent_state=ant_state,
         qpos_noise=0.1, qvel_noise=0.1, healthy_z_range=(0.2, 1.0),
-        maze=U_MAZE, cell_size=2.0,
+        maze=U_MAZE, cell_size=2.0, walls=tuple(walls),
     )
 
 
@@ -424,11 +509,16 @@ TASKS: dict[str, Callable[[], Task]] = {
     "point_mass_cross": point_mass_cross,
     "free_ant": free_ant,
     "maze_ant": maze_ant,
+    "free_ant_rk4": free_ant_rk4,
+    "maze_ant_rk4": maze_ant_rk4,
+    "free_ant_20hz": free_ant_20hz,
+    "maze_ant_20hz": maze_ant_20hz,
 }
 
 
 # Bags of an older revision of a task name hold another task's runs: (name, revision) -> task now.
-RENAMED_REVISIONS = {("point_mass_multipath", 1): "point_mass_cross"}
+RENAMED_REVISIONS = {("point_mass_multipath", 1): "point_mass_cross",
+                     ("free_ant", 1): "free_ant_20hz", ("maze_ant", 1): "maze_ant_20hz"}
 
 
 def logged_task_name(name: str, revision: str | int | None) -> str:
