@@ -1,0 +1,36 @@
+# maze_ant_20hz: the paper's experiment (appendix A), made by `goid params --env maze_ant_20hz`.
+# `ros2 launch goid_curriculum goid_launch.py env:=maze_ant_20hz` reads it; so does any node with
+# `--ros-args --params-file config/maze_ant_20hz.yaml`. Keys are fully qualified node names.
+/curriculum:
+  ros__parameters:
+    env: maze_ant_20hz
+    generator: perturbation
+    labeling: training
+    seed: 0
+    coverage_every: 5
+    coverage_rollouts: 3
+    sim_namespace: /sim
+    sim_namespaces:
+    - /sim
+    checkpoint_dir: bags/maze_ant_20hz/checkpoint
+/learner:
+  ros__parameters:
+    env: maze_ant_20hz
+    iterations: 500
+    seed: 0
+    updates_per_iteration: 5
+    samples_per_update: 0
+    num_goid: 200
+    num_easy: 100
+    sim_namespaces:
+    - /sim
+    checkpoint_dir: bags/maze_ant_20hz/checkpoint
+    resume: false
+    value_baseline: mlp
+/recorder:
+  ros__parameters:
+    output: bags/maze_ant_20hz/bag
+/sim/sim_node:
+  ros__parameters:
+    env: maze_ant_20hz
+    seed: 0
