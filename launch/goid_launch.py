@@ -114,7 +114,8 @@ def generate_launch_description():
 
     return LaunchDescription([
         DeclareLaunchArgument("env", default_value="point_mass_multipath",
-                              description="point_mass_multipath | point_mass_cross | free_ant | maze_ant"),
+                              description="point_mass_multipath | point_mass_cross | free_ant | maze_ant "
+                                          "| free_ant_rk4 | maze_ant_rk4 | free_ant_20hz | maze_ant_20hz"),
         DeclareLaunchArgument("method", default_value="perturbation",
                               description="perturbation | goalgan | trajectory | uniform"),
         DeclareLaunchArgument("labeling", default_value="training", description="training | rollouts"),

@@ -86,3 +86,29 @@ def test_timer_and_absent_service_timeout(ros_env):
     with pytest.raises(ros.ServiceTimeout, match="/nobody/home"):
         client.call(client.srv_type.Request(), timeout_sec=0.3)
     assert time.monotonic() - start < 2.0
+
+
+def test_the_graph_sees_publishers_come_and_go(ros_env):
+    # The graph caches its builtin-topic reads until DDS delivers a sample not read before.
+    ros.init([])
+    string_type = ros.get_type("std_msgs/msg/String")
+    node = ros.Node("watcher")
+    assert node.count_publishers("/appears") == 0
+    assert node.count_publishers("/appears") == 0  # the cached answer
+
+    def wait_for(count: int) -> bool:
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            if node.count_publishers("/appears") == count:
+                return True
+            time.sleep(0.02)
+        return False
+
+    publishers = [ros.Node(f"talker_{i}").create_publisher(string_type, "/appears", ros.qos.DEFAULT) for i in range(2)]
+    assert wait_for(2)
+    assert ("/appears", ["std_msgs/msg/String"]) in node.get_topic_names_and_types()
+    publishers[0].destroy()
+    assert wait_for(1)
+    publishers[1].destroy()
+    assert wait_for(0)
+    assert "/appears" not in dict(node.get_topic_names_and_types())

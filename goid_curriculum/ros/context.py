@@ -111,6 +111,10 @@ class Context:
         self._discovery_writer: DataWriter | None = None
         self._discovery_samples: dict[bytes, Any] = {}
         self._graph_readers: dict[str, BuiltinDataReader] = {}
+        # Per builtin reader: (condition on samples not read yet, condition on live instances).
+        self._graph_conditions: dict[str, tuple[ReadCondition, ReadCondition]] = {}
+        self._graph_cache: dict[str, list[Any]] = {}
+        self._graph_lock = threading.Lock()
         self._start_discovery()
         self._running = True
         self._thread = threading.Thread(target=self._receive_loop, name="ros-receive", daemon=True)
@@ -191,7 +195,10 @@ class Context:
             ("publications", BuiltinTopicDcpsPublication),
             ("subscriptions", BuiltinTopicDcpsSubscription),
         ):
-            self._graph_readers[name] = BuiltinDataReader(self.participant, builtin)
+            reader = self._graph_readers[name] = BuiltinDataReader(self.participant, builtin)
+            self._graph_conditions[name] = (
+                ReadCondition(reader, SampleState.NotRead | ViewState.Any | InstanceState.Any),
+                ReadCondition(reader, SampleState.Any | ViewState.Any | InstanceState.Alive))
 
     def _on_discovery(self, data: bytes, _info: Any) -> None:
         sample = cdr.deserialize(data, get_type(DISCOVERY_TYPE))
@@ -222,9 +229,19 @@ class Context:
                 write_raw(self._discovery_writer, cdr.serialize_to_buffer(sample))
 
     def _alive(self, name: str) -> list[Any]:
+        """The live samples of a builtin topic, read again only when it holds samples not read before.
+
+        Why: reading every endpoint converts each one's QoS in Python; the recorder asks every 0.1 s,
+        and the full read held the GIL for 8 % of a training run's time, taken from the sims' shards.
+        A new, changed or vanished endpoint (an invalid sample of its instance) is a sample not read.
+        """
         reader = self._graph_readers[name]
-        condition = ReadCondition(reader, SampleState.Any | ViewState.Any | InstanceState.Alive)
-        return [sample for sample in reader.read(N=100_000, condition=condition) if hasattr(sample, "key")]
+        unread, alive = self._graph_conditions[name]
+        with self._graph_lock:
+            if reader.read(N=100_000, condition=unread) or name not in self._graph_cache:
+                self._graph_cache[name] = [sample for sample in reader.read(N=100_000, condition=alive)
+                                           if hasattr(sample, "key")]
+            return list(self._graph_cache[name])
 
     def participants_alive(self) -> set[bytes]:
         """GUIDs of the DDS participants currently in the domain (ours included)."""
@@ -272,9 +289,11 @@ class Context:
             entries, self._readers = list(self._readers.values()), {}
             topics, self._topics = list(self._topics.values()), {}
             graph_readers, self._graph_readers = list(self._graph_readers.values()), {}
+            graph_conditions, self._graph_conditions = list(self._graph_conditions.values()), {}
             writer, self._discovery_writer = self._discovery_writer, None
         self._waitset.__del__()
         children = [entry.condition for entry in entries] + [entry.reader for entry in entries]
+        children += [condition for pair in graph_conditions for condition in pair]
         children += [self._wakeup, writer, *graph_readers, *topics]
         for entity in children:
             if entity is not None:
