@@ -145,6 +145,7 @@ class Recorder:
         self.out_dir = Path(out_dir)
         self.filter = TopicFilter(include, exclude)
         self._discovery_period_s = discovery_period_s
+        self._seen_generation = -1  # the graph's generation of publications last considered
         self._writer_args = {"flush_interval_s": flush_interval_s, "chunk_size": chunk_size}
         self._context = node.context
         self._writer: BagWriter | None = None
@@ -210,8 +211,16 @@ class Recorder:
 
     def poll(self) -> None:
         """Subscribe to topics that appeared since the last poll; flush the bag when due."""
+        endpoints, generation = self._context.endpoints_and_generation("publications")
+        if generation != self._seen_generation:
+            self._consider_endpoints(endpoints)
+            self._seen_generation = generation
+        if self._writer is not None:
+            self._writer.flush_if_due()
+
+    def _consider_endpoints(self, endpoints: list) -> None:
         offers: dict[str, list[tuple[str, TopicQos]]] = {}
-        for endpoint in self._context.endpoints("publications"):
+        for endpoint in endpoints:
             topic = ros_topic_name(endpoint.topic_name)
             if topic is None or not self.filter(topic):
                 continue
@@ -220,8 +229,6 @@ class Recorder:
             if self._stop.is_set():
                 return
             self._consider(topic, topic_offers)
-        if self._writer is not None:
-            self._writer.flush_if_due()
 
     def _report_once(self, topic: str, reason: str) -> None:
         if (topic, reason) not in self._reported:

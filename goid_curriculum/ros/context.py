@@ -114,6 +114,7 @@ class Context:
         # Per builtin reader: (condition on samples not read yet, condition on live instances).
         self._graph_conditions: dict[str, tuple[ReadCondition, ReadCondition]] = {}
         self._graph_cache: dict[str, list[Any]] = {}
+        self._graph_generation: dict[str, int] = {}  # bumped on every re-read of a builtin topic
         self._graph_lock = threading.Lock()
         self._start_discovery()
         self._running = True
@@ -235,13 +236,17 @@ class Context:
         and the full read held the GIL for 8 % of a training run's time, taken from the sims' shards.
         A new, changed or vanished endpoint (an invalid sample of its instance) is a sample not read.
         """
+        return self._alive_and_generation(name)[0]
+
+    def _alive_and_generation(self, name: str) -> tuple[list[Any], int]:
         reader = self._graph_readers[name]
         unread, alive = self._graph_conditions[name]
         with self._graph_lock:
             if reader.read(N=100_000, condition=unread) or name not in self._graph_cache:
                 self._graph_cache[name] = [sample for sample in reader.read(N=100_000, condition=alive)
                                            if hasattr(sample, "key")]
-            return list(self._graph_cache[name])
+                self._graph_generation[name] = self._graph_generation.get(name, 0) + 1
+            return list(self._graph_cache[name]), self._graph_generation[name]
 
     def participants_alive(self) -> set[bytes]:
         """GUIDs of the DDS participants currently in the domain (ours included)."""
@@ -257,6 +262,10 @@ class Context:
     def endpoints(self, kind: str) -> list[Any]:
         """Live discovered ``publications`` or ``subscriptions`` (cyclonedds DcpsEndpoint samples)."""
         return self._alive(kind)
+
+    def endpoints_and_generation(self, kind: str) -> tuple[list[Any], int]:
+        """``endpoints(kind)`` and a number that changes whenever that list may have changed."""
+        return self._alive_and_generation(kind)
 
     # -- shutdown ----------------------------------------------------------------------------------
 
