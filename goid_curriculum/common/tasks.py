@@ -12,13 +12,12 @@ Integrators and timesteps (docs/design.md §5 asks us to say which and why):
   a 0.1 m sphere of density 100 (0.419 kg) pushed by motors of force clip(2a, -2, 2).
 - point_mass_cross: Euler, timestep 0.02 s, frame skip 5 (control at 10 Hz). The only forces are the
   motor, joint damping (which MuJoCo's Euler integrates implicitly) and wall contacts.
-- ant: implicitfast, timestep 0.01 s, frame skip 5 (control at 20 Hz, Gymnasium's Ant values). The
-  Gymnasium ant uses RK4; implicitfast is MuJoCo's recommended integrator, 3-5x cheaper per step
-  here, and keeps the standing and randomly-actuated ant stable (tests/test_envs.py). It is not the
-  same dynamics: under N(0, 1) actions (the initial policy) free-ant episodes end by the torso
-  jumping above 1.0 m after 30 control steps on average, against 48 with RK4 and 42 with
-  implicitfast at 0.005 s (measured over 64 envs x 300 steps). For this model implicitfast and
-  Euler compute the same thing (no velocity-dependent forces besides joint damping).
+- free_ant, maze_ant: the anchor's ant (rllab-curriculum's ant_target.xml) at its 0.02 s step, one
+  physics step per action, with implicitfast instead of its RK4: a quarter of the cost per step, and
+  at 0.02 s RK4 is no closer to the converged motion (docs/design.md §5, results/ant_integrator.md).
+  free_ant_rk4 and maze_ant_rk4 keep RK4.
+- free_ant_20hz, maze_ant_20hz (the first ants): implicitfast, timestep 0.01 s, frame skip 5
+  (control at 20 Hz, Gymnasium's Ant values).
 """
 
 from __future__ import annotations
