@@ -11,6 +11,7 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -334,3 +335,51 @@ def test_repeated_signals_still_finish_the_bag(ros_env, tmp_path, signals):
     assert last_ns > first_ns + 0.5e9, "no message recorded after the signal"
     record = check_final_record(bag_dir / "run_0.mcap")  # summary present, counts agree with metadata.yaml
     assert record == info and not open_bag(bag_dir).recovered
+
+
+def test_topics_appearing_after_the_start_are_recorded(ros_env, tmp_path):
+    # The recorder considers the graph only when its publications change: a topic that appears
+    # later, and a later publisher offering less (best effort), must still be picked up.
+    from goid_curriculum import ros
+    from goid_curriculum.bag.recorder import Recorder
+
+    ros.init([])
+    string_type = ros.get_type("std_msgs/msg/String")
+    node = ros.Node("recorder")
+    recorder = Recorder(node, tmp_path / "bag", include=["/late"], discovery_period_s=0.02)
+    recorder.start()
+    spinning = threading.Event()
+    spinning.set()
+
+    def spin() -> None:  # the recorder's samples arrive through its node's callbacks
+        while spinning.is_set():
+            ros.spin_once(node, timeout_sec=0.05)
+
+    spinner = threading.Thread(target=spin, daemon=True)
+    spinner.start()
+    try:
+        time.sleep(0.3)  # several polls of an unchanged graph
+        assert recorder.topics == {}
+        reliable = ros.Node("reliable_talker").create_publisher(string_type, "/late", ros.qos.DEFAULT)
+
+        def wait_until(condition) -> bool:
+            deadline = time.monotonic() + 10.0
+            while not condition() and time.monotonic() < deadline:
+                time.sleep(0.02)
+            return condition()
+
+        assert wait_until(lambda: recorder.topics == {"/late": "std_msgs/msg/String"})
+        assert reliable.wait_for_subscribers(1, timeout_sec=5.0)
+        reliable.publish(string_type(data="reliable"))
+        best_effort = ros.Node("best_effort_talker").create_publisher(string_type, "/late", ros.qos.SENSOR_DATA)
+        # Re-subscribed as best effort so that both publishers match.
+        assert wait_until(lambda: best_effort.get_subscription_count() == 1)
+        best_effort.publish(string_type(data="best effort"))
+        time.sleep(0.3)
+    finally:
+        spinning.clear()
+        spinner.join(timeout=5.0)
+        recorder.stop()
+    with open_bag(tmp_path / "bag") as bag:
+        received = [item.message.data for item in bag.messages(["/late"])]
+    assert "best effort" in received and "reliable" in received
