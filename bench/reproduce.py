@@ -141,6 +141,8 @@ def train_command(cell: Cell, args: argparse.Namespace, state: str) -> list[str]
         command += ["--samples-per-update", str(args.samples_per_update)]
     if args.num_envs:
         command += ["--num-envs", str(args.num_envs)]
+    for param in args.param:
+        command += ["--param", param]
     return command
 
 
@@ -372,6 +374,8 @@ def main() -> None:
     parser.add_argument("--coverage-rollouts", type=int, default=3)
     parser.add_argument("--value-baseline", choices=VALUE_BASELINES, default="",
                         help="the learner's critic (default: goid train's)")
+    parser.add_argument("--param", action="append", default=[], metavar="NODE.NAME=VALUE",
+                        help="goid train's --param for every new cell (repeatable)")
     parser.add_argument("--jobs", type=int, default=1, help="cells run at once")
     parser.add_argument("--domain-base", type=int, default=120, help="DDS domain id of the first cell")
     parser.add_argument("--root", type=Path, default=Path("bags/reproduce"), help="run directories")

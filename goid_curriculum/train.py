@@ -11,6 +11,7 @@ A run directory holds everything a run leaves:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import threading
@@ -19,6 +20,8 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
+
+import yaml
 
 from goid_curriculum.common.tasks import MAX_NUM_ENVS, TASKS, logged_task_name, make_task
 from goid_curriculum.curriculum.curriculum import LABELINGS, MAX_GOALS_PER_REQUEST
@@ -54,6 +57,7 @@ class TrainOptions:
     sim_nodes: int = 1
     threads: int = 0  # CPU threads of each sim (its env shards) and of the learner's policy step; 0: every core
     value_baseline: str = "mlp"  # the learner's critic: mlp or linear (rllab's LinearFeatureBaseline)
+    params: tuple[str, ...] = ()  # NODE.NAME=VALUE overrides of any other node parameter (`--param`)
 
     def check(self) -> TrainOptions:
         """Raise TrainError naming the first bad value."""
@@ -75,10 +79,79 @@ class TrainOptions:
                              f"{MAX_GOALS_PER_REQUEST:,} goals a request may ask for")
         if self.num_envs > MAX_NUM_ENVS:
             raise TrainError(f"--num-envs {self.num_envs} is more than a sim node steps ({MAX_NUM_ENVS:,})")
+        parameter_overrides(self)
         return self
 
 
 RESUME_OPTIONS = ("iterations", "threads")  # what `--resume` may change
+PARAM_NODES = ("curriculum", "learner", "sim")  # the nodes `--param NODE.NAME=VALUE` may address
+# The parameters goid train sets from its own options, and the option that sets each.
+OWN_OPTION_OF = {"env": "--env", "generator": "--method", "labeling": "--labeling", "seed": "--seed",
+                 "iterations": "--iterations", "updates_per_iteration": "--updates-per-iteration",
+                 "samples_per_update": "--samples-per-update", "num_goid": "--num-goid", "num_easy": "--num-easy",
+                 "num_envs": "--num-envs", "nthread": "--threads", "policy_threads": "--threads",
+                 "coverage_every": "--coverage-every", "coverage_rollouts": "--coverage-rollouts",
+                 "value_baseline": "--value-baseline", "resume": "--resume", "checkpoint_dir": "--out",
+                 "sim_namespace": "--sim-nodes", "sim_namespaces": "--sim-nodes"}
+
+
+def node_parameter_fields(node: str) -> dict[str, dataclasses.Field]:
+    """The declared parameters of one node of the graph, by name."""
+    if node == "curriculum":
+        from goid_curriculum.curriculum_node import CurriculumParameters as parameters
+    elif node == "learner":
+        from learner_node.node import LearnerParameters as parameters
+    else:
+        from sim_node.node import SimParameters as parameters
+    return {f.name: f for f in dataclasses.fields(parameters)}
+
+
+def parse_param(text: str) -> tuple[str, str, Any]:
+    """`NODE.NAME=VALUE` as (node, name, value) with the value checked against the declared parameter.
+
+    The value is read as YAML (60, 0.25, true, fifo), as in a ROS params file; a float parameter takes an int.
+    """
+    where, equals, raw = text.partition("=")
+    node, dot, name = where.strip().partition(".")
+    if not equals or not dot or not name:
+        raise TrainError(f"--param {text!r} is not NODE.NAME=VALUE (e.g. curriculum.max_size=60)")
+    if node not in PARAM_NODES:
+        raise TrainError(f"--param {text!r}: node {node!r} is unknown; choose one of {', '.join(PARAM_NODES)}")
+    declared = node_parameter_fields(node)
+    if name not in declared:
+        raise TrainError(f"--param {text!r}: {node} has no parameter {name!r}; `{node}_node --help` lists them")
+    if name in OWN_OPTION_OF:
+        raise TrainError(f"--param {text!r}: goid train sets {node}.{name} itself; use {OWN_OPTION_OF[name]}")
+    field = declared[name]
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError:
+        value = raw
+    kind = str(field.type)
+    if kind == "str":
+        value = raw.strip()
+    elif kind == "float" and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    elif kind.startswith("tuple") and isinstance(value, list):
+        value = tuple(value)
+    expected = {"int": int, "float": float, "bool": bool, "str": str}.get(kind, tuple)
+    if not isinstance(value, expected) or (expected is int and isinstance(value, bool)):
+        wanted = {"int": "an integer", "float": "a number", "bool": "true or false"}.get(kind, "a list")
+        raise TrainError(f"--param {text!r}: {node}.{name} takes {wanted}, not {raw.strip()!r}")
+    verdict = field.metadata["validator"](value) if field.metadata.get("validator") else True
+    if verdict is not True:
+        reason = verdict if isinstance(verdict, str) else "is out of range"
+        raise TrainError(f"--param {text!r}: {node}.{name} {reason}")
+    return node, name, value
+
+
+def parameter_overrides(options: TrainOptions) -> dict[str, dict[str, Any]]:
+    """The checked `--param` overrides of each node; a name given twice keeps the last."""
+    overrides: dict[str, dict[str, Any]] = {node: {} for node in PARAM_NODES}
+    for text in options.params:
+        node, name, value = parse_param(text)
+        overrides[node][name] = value
+    return overrides
 
 
 def sim_namespaces(count: int) -> list[str]:
@@ -111,6 +184,10 @@ def node_parameters(options: TrainOptions, run_dir: Path, resume: bool) -> dict[
     }
     if options.threads:
         learner["policy_threads"] = options.threads
+    overrides = parameter_overrides(options)
+    curriculum.update(overrides["curriculum"])
+    sim.update(overrides["sim"])
+    learner.update(overrides["learner"])
     return {"curriculum": curriculum, "sim": sim, "learner": learner}
 
 
@@ -167,6 +244,7 @@ def prepare_run_dir(out: Path | None, resume: Path | None, options: TrainOptions
             raise TrainError(f"--resume {run_dir}: no {RUN_FILE} there; give the directory a run wrote")
         stored = json.loads(run_file.read_text())
         stored.setdefault("value_baseline", "mlp")  # runs from before the option had the MLP critic
+        stored["params"] = tuple(stored.get("params", ()))
         if "env" in stored:
             stored["env"] = resumed_env(run_dir, stored)
         known = {f.name for f in fields(TrainOptions)}

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import re
 import shutil
 import signal
@@ -37,9 +38,10 @@ from goid_curriculum.bag.reader import open_bag
 from goid_curriculum.cli.main import main as goid_main
 from goid_curriculum.cli.train_commands import ProgressBar
 from goid_curriculum.common.pointcloud import cloud_to_goals
-from goid_curriculum.train import TrainOptions, node_parameters, resumed_env
+from goid_curriculum.train import TrainError, TrainOptions, node_parameters, prepare_run_dir, resumed_env
 
 UPDATES = 2  # K: TRPO updates per outer iteration in these runs
+INIT_LOG_STD = -1.0  # the trained run's `--param learner.init_log_std` (the default policy starts at std 1)
 # Free cells of maze_id 11 (docs/design.md §5) times 16 goals per 2 m cell at 0.5 m spacing: the anchor's 272.
 COVERAGE_GRID_GOALS = 17 * 16
 
@@ -53,7 +55,8 @@ def trained_run(ros_module_env, tmp_path_factory):
     """One `goid train --iterations 2` run shared by the tests that only read it."""
     run_dir = tmp_path_factory.mktemp("train") / "run"
     start = time.monotonic()
-    result = run_goid(ros_module_env, *train_args("--iterations", "2", "--out", str(run_dir)))
+    result = run_goid(ros_module_env, *train_args("--iterations", "2", "--out", str(run_dir),
+                                                  "--param", f"learner.init_log_std={INIT_LOG_STD}"))
     return run_dir, result, time.monotonic() - start
 
 
@@ -105,6 +108,10 @@ def test_two_iterations_leave_every_topic_a_checkpoint_and_figures(trained_run):
         assert re.fullmatch(r"iteration: \d/2, elapsed [\d:]+, ETA [\d:?]+, coverage (\d\.\d\d|nan) "
                             r"success \d\.\d\d [\d,]+ samples/s", line), line
 
+    # `--param learner.init_log_std` reached the learner: its policy started at std e^-1, not 1.
+    first_std = float(learner_stats(bag_dir)[0]["train/std"])
+    assert abs(first_std - math.exp(INIT_LOG_STD)) < 0.05, first_std
+
     # Figures: printed, real images.
     figures = [run_dir / "figures" / name for name in ("goals_run.png", "coverage_point_mass_multipath.png")]
     for figure in figures:
@@ -139,6 +146,10 @@ def test_resume_continues_at_iteration_3(trained_run, ros_env, tmp_path):
     assert policy_versions(run_dir / "bag_1") == [4, 5, 6]
     assert '"iterations": 3' in (run_dir / "run.json").read_text()
     assert '"threads": 1' in (run_dir / "run.json").read_text()
+    # The run's --param stays with it, and a resume starts the nodes with it again.
+    assert json.loads((run_dir / "run.json").read_text())["params"] == [f"learner.init_log_std={INIT_LOG_STD}"]
+    _, options, _ = prepare_run_dir(None, run_dir, TrainOptions(), {})
+    assert node_parameters(options, run_dir, resume=True)["learner"]["init_log_std"] == INIT_LOG_STD
 
 
 class TerminalStream(io.StringIO):
@@ -174,6 +185,32 @@ def test_progress_is_one_line_per_iteration_into_a_file_and_a_bar_on_a_terminal(
     assert "iteration 3 update 2" in screen and "3/3" in screen and "coverage 0.30 success 0.50" in screen
 
 
+def test_param_sets_any_other_node_parameter_checked_against_its_declaration(tmp_path):
+    options = TrainOptions(params=("curriculum.max_size=60", "curriculum.noise_variance=1", "sim.shards=4",
+                                   "learner.init_log_std=-0.5", "sim.continue_episodes=false",
+                                   "curriculum.eviction=fifo", "curriculum.max_size=90")).check()
+    params = node_parameters(options, tmp_path, resume=False)
+    # YAML values typed as declared (an int for a float parameter); the last of a name given twice wins.
+    assert params["curriculum"]["max_size"] == 90 and params["curriculum"]["eviction"] == "fifo"
+    assert params["curriculum"]["noise_variance"] == 1.0 and isinstance(params["curriculum"]["noise_variance"], float)
+    assert params["sim"]["shards"] == 4 and params["sim"]["continue_episodes"] is False
+    assert params["learner"]["init_log_std"] == -0.5
+    for param, named in [
+        ("max_size=60", "is not NODE.NAME=VALUE"),
+        ("planner.max_size=60", "node 'planner' is unknown; choose one of curriculum, learner, sim"),
+        ("curriculum.max_sise=60", "curriculum has no parameter 'max_sise'"),
+        ("curriculum.seed=3", "goid train sets curriculum.seed itself; use --seed"),
+        ("sim.nthread=3", "use --threads"),
+        ("curriculum.max_size=0", "curriculum.max_size must be > 0"),
+        ("curriculum.max_size=2.5", "curriculum.max_size takes an integer, not '2.5'"),
+        ("curriculum.max_size=true", "takes an integer"),
+        ("sim.continue_episodes=3", "sim.continue_episodes takes true or false"),
+        ("curriculum.eviction=lifo", "curriculum.eviction must be one of uniform, fifo"),
+    ]:
+        with pytest.raises(TrainError, match=re.escape(named)):
+            TrainOptions(params=(param,)).check()
+
+
 def test_threads_go_to_every_sim_and_the_policy_step(tmp_path):
     options = TrainOptions(sim_nodes=2, threads=3).check()
     params = node_parameters(options, tmp_path, resume=False)
@@ -188,6 +225,7 @@ def test_threads_go_to_every_sim_and_the_policy_step(tmp_path):
     (["--iterations", "0"], "--iterations 0"),
     (["--method", "sgd"], "--method 'sgd'"),
     (["--threads", "-2"], "--threads -2"),
+    (["--param", "curriculum.noise_variance=loud"], "curriculum.noise_variance takes a number, not 'loud'"),
 ])
 def test_bad_option_is_one_line_naming_the_value(ros_env, tmp_path, args, named):
     out = tmp_path / "run"

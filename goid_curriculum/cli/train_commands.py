@@ -46,6 +46,10 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
                              f"anchor code; default {defaults.value_baseline})")
     parser.add_argument("--coverage-rollouts", type=int,
                         help=f"rollouts per coverage goal (default {defaults.coverage_rollouts})")
+    parser.add_argument("--param", dest="params", action="append", metavar="NODE.NAME=VALUE",
+                        help="set any other parameter of the curriculum, learner or sim nodes, e.g. "
+                             "curriculum.max_size=60 or curriculum.noise_variance=0.25 (repeatable; kept in "
+                             "run.json; `curriculum_node --help` and the others list them)")
     place = parser.add_mutually_exclusive_group()
     place.add_argument("--out", type=Path,
                        help="new run directory, e.g. bags/NAME (default bags/<env>_<method>_<labeling>_s<seed>)")
@@ -78,7 +82,7 @@ def options_from_args(args: argparse.Namespace) -> tuple[TrainOptions, dict]:
     for name in TrainOptions.__dataclass_fields__:
         value = getattr(args, name, None)
         if value is not None:
-            given[name] = value
+            given[name] = tuple(value) if isinstance(value, list) else value
     try:
         return TrainOptions(**given).check(), given
     except TrainError as error:
