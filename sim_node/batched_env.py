@@ -97,6 +97,7 @@ class BatchedEnv:
         self.last_obs = np.zeros((num_envs, task.obs_dim), dtype=np.float32)
         self.was_reset = False
         self.goal_index = np.zeros(num_envs, dtype=np.int64)  # the runner's: row of its goal set per copy
+        self.goal_queue = np.zeros(0, dtype=np.int64)  # the runner's: goal rows not yet served this iteration
         # Buffers rollout writes into (skip_checks wants every array preallocated and contiguous).
         self.control = np.zeros((num_envs, task.frame_skip, model.nu))
         self.trajectory = np.zeros((num_envs, task.frame_skip, self.nstate))

@@ -31,9 +31,10 @@ from goid_curriculum.common.pointcloud import KNOWN_ATTRIBUTES, cloud_to_goals, 
 from goid_curriculum.common.policy import GaussianActor, PolicyFormatError, actor_architecture, actor_from_bytes
 from goid_curriculum.common.scene import scene_markers
 from goid_curriculum.common.tasks import MAX_NUM_ENVS, TASKS, Task, make_task
+from goid_curriculum.parameter_fields import one_of
 from goid_curriculum.ros.shell import declare_all, parameter, parameter_parser, run_node_main
 from sim_node.batched_env import DEFAULT_SHARDS, BatchedEnv, ShardedEnv
-from sim_node.runner import RolloutsAborted, collect, evaluate
+from sim_node.runner import GOAL_ORDERS, RolloutsAborted, collect, evaluate
 
 NODE_NAME = "sim_node"
 DEFAULT_NAMESPACE = "/sim"
@@ -72,6 +73,10 @@ class SimParameters:
                                           lambda v: 0 <= v <= 10000 or "must be in 0..10000")
     horizon: int = parameter(0, "episode length limit in control steps; 0: the env's (400 point mass, 500 ant)",
                           lambda v: v >= 0 or "must be >= 0")
+    goal_order: str = parameter("uniform", "how a collect's episodes pick their goals: uniform (each uniformly "
+                                           "from the set) or each_once_first (every goal once, in random order "
+                                           "across the iteration's collects, then uniformly: the anchor code's "
+                                           "goal list without replacement)", one_of(*GOAL_ORDERS))
     continue_episodes: bool = parameter(True, "let unfinished episodes run on into the next collect when it "
                                            "has the same goals and iteration (else every collect restarts)")
     deterministic_evaluation: bool = parameter(False, "evaluate with the policy's mean action instead of "
@@ -168,7 +173,8 @@ class SimNode(ros.Node):
         start = time.perf_counter()
         try:
             experience, outcomes = collect(self.env, actor, goals, num_samples, seed, reset=reset,
-                                           on_step=self.publish_pose, should_stop=self.shutting_down)
+                                           on_step=self.publish_pose, should_stop=self.shutting_down,
+                                           goal_order=self.params.goal_order)
         except RolloutsAborted as error:
             self.episodes_key = None
             return self.refuse(response, f"collect: {error}")

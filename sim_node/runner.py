@@ -2,8 +2,9 @@
 
 `collect` gathers a time-major batch for the learner (interfaces/msg/ExperienceBatch.msg field for
 field) and the outcomes of the episodes that finished (EpisodeOutcomes.msg); `evaluate` runs a fixed
-number of episodes per goal and returns each goal's success rate. Each episode's goal is drawn
-uniformly from the goal set given; finished copies restart at once with a new goal. On a ShardedEnv
+number of episodes per goal and returns each goal's success rate. Each episode of a collect draws its
+goal from the goal set given (`GOAL_ORDERS`: uniformly, or each goal once before any repeats);
+finished copies restart at once with a new goal. On a ShardedEnv
 each shard runs the same loop with its own random streams, side by side on the env's threads, and
 the pieces are joined (samples depend on the request's seed and the number of shards).
 """
@@ -18,6 +19,11 @@ import numpy as np
 from goid_curriculum.common.experience import ExperienceBatch, Outcomes
 from goid_curriculum.common.policy import GaussianActor, NumpyActor
 from sim_node.batched_env import BatchedEnv, ShardedEnv
+
+# How a collect's episodes pick their goals: "uniform" draws each uniformly from the set (with replacement);
+# "each_once_first" is the anchor code's UniformListStateGenerator(with_replacement=False): a shard serves
+# every goal once in random order, across the collects of one iteration, then draws uniformly.
+GOAL_ORDERS = ("uniform", "each_once_first")
 
 
 class RolloutsAborted(RuntimeError):
@@ -45,26 +51,30 @@ def shard_streams(seed: int, shard: int) -> tuple[np.random.Generator, np.random
 
 def collect(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarray, num_samples: int, seed: int,
             reset: bool = True, on_step: Callable[[BatchedEnv], None] | None = None,
-            should_stop: Callable[[], bool] | None = None) -> tuple[ExperienceBatch, Outcomes]:
+            should_stop: Callable[[], bool] | None = None,
+            goal_order: str = "uniform") -> tuple[ExperienceBatch, Outcomes]:
     """Act with `actor` on all copies for ceil(num_samples / num_envs) steps.
 
     With reset=True (or a never-reset env) every copy starts a new episode first; with reset=False the
     copies' current episodes go on (their goals came from an earlier call). `on_step(shard)` runs after
     every step of the first shard (which holds copy 0), before its finished copies restart (the node
     publishes the watched env's pose there). `should_stop()`, asked before every step, ends the call
-    with RolloutsAborted (a node shutting down). Returns the experience, rows time-major over all
-    copies, and the outcomes of the episodes that finished during this call.
+    with RolloutsAborted (a node shutting down). `goal_order` is one of GOAL_ORDERS. Returns the
+    experience, rows time-major over all copies, and the outcomes of the episodes that finished
+    during this call.
     """
     goals = check_goals(env, goals)
     if num_samples < 1:
         raise ValueError(f"num_samples must be >= 1, got {num_samples}")
+    if goal_order not in GOAL_ORDERS:
+        raise ValueError(f"goal_order must be one of {', '.join(GOAL_ORDERS)}, got {goal_order!r}")
     num_steps = math.ceil(num_samples / env.num_envs)
     policy = NumpyActor(actor)
 
     def run(index: int, shard: BatchedEnv) -> tuple[ExperienceBatch, Outcomes]:
         goal_rng, action_rng = shard_streams(seed, index)
         return collect_shard(shard, policy, goals, num_steps, goal_rng, action_rng, reset,
-                             on_step if index == 0 else None, should_stop)
+                             on_step if index == 0 else None, should_stop, goal_order)
 
     parts = env.map(run)
     return parts[0] if len(parts) == 1 else merge_shards(parts)
@@ -73,7 +83,8 @@ def collect(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarra
 def collect_shard(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, num_steps: int,
                   rng: np.random.Generator, action_rng: np.random.Generator, reset: bool,
                   on_step: Callable[[BatchedEnv], None] | None,
-                  should_stop: Callable[[], bool] | None = None) -> tuple[ExperienceBatch, Outcomes]:
+                  should_stop: Callable[[], bool] | None = None,
+                  goal_order: str = "uniform") -> tuple[ExperienceBatch, Outcomes]:
     """`collect` on one BatchedEnv for num_steps steps, goals drawn from `rng`, actions from `action_rng`."""
     task, num_envs = env.task, env.num_envs
     rows = num_steps * num_envs
@@ -94,7 +105,9 @@ def collect_shard(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, num_st
 
     if reset or not env.was_reset:
         # env.goal_index: the row of `goals` each copy's episode chases (kept for continued episodes).
-        env.goal_index = rng.integers(len(goals), size=num_envs)
+        if goal_order == "each_once_first":
+            env.goal_queue = rng.permutation(len(goals))
+        env.goal_index = draw_goal_indices(env, rng, len(goals), num_envs, goal_order)
         obs = env.reset(goals[env.goal_index])
     else:
         obs = env.last_obs
@@ -123,7 +136,7 @@ def collect_shard(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, num_st
             outcome_success.append((reward[done] > 0).astype(np.uint8))
             outcome_lengths.append(env.steps[done].astype(np.uint32))
             outcome_indices.append(env.goal_index[done].astype(np.uint32))
-            env.goal_index[done] = rng.integers(len(goals), size=int(done.sum()))
+            env.goal_index[done] = draw_goal_indices(env, rng, len(goals), int(done.sum()), goal_order)
             obs = env.reset(goals[env.goal_index[done]], mask=done)
         else:
             obs = next_obs
@@ -144,6 +157,17 @@ def collect_shard(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, num_st
         goal_indices=concat(outcome_indices, (0,), np.uint32),
     )
     return experience, outcomes
+
+
+def draw_goal_indices(env: BatchedEnv, rng: np.random.Generator, num_goals: int, count: int,
+                      goal_order: str) -> np.ndarray:
+    """Rows of the goal set for `count` new episodes: uniform, or the rest of the env's queue first."""
+    if goal_order == "uniform":
+        return rng.integers(num_goals, size=count)
+    taken, env.goal_queue = env.goal_queue[:count], env.goal_queue[count:]
+    if len(taken) < count:
+        taken = np.concatenate([taken, rng.integers(num_goals, size=count - len(taken))])
+    return taken
 
 
 def merge_shards(parts: list[tuple[ExperienceBatch, Outcomes]]) -> tuple[ExperienceBatch, Outcomes]:

@@ -120,6 +120,24 @@ def test_evaluate_success_per_goal(shards):
     np.testing.assert_array_equal(success, evaluate(env, actor, goals, 3, seed=0, deterministic=True))
 
 
+def test_each_once_first_serves_every_goal_before_any_twice_across_an_iterations_collects():
+    task, env, actor = point_mass_setup(num_envs=4, horizon=2, seed=3)
+    goals = np.array([(3.25, 3.25 - 0.5 * k) for k in range(10)])  # none reached in 2 steps
+    # 4 copies x 4 steps: 8 episodes end here, 4 more start (the last 2 goals, then uniform draws).
+    _, first = collect(env, actor, goals, 16, seed=1, goal_order="each_once_first")
+    _, second = collect(env, actor, goals, 8, seed=2, reset=False, goal_order="each_once_first")
+    served = np.concatenate([first.goal_indices, second.goal_indices])
+    assert len(first.goal_indices) == 8 and len(served) == 12
+    assert sorted(served[:10].tolist()) == list(range(10))
+    # The default draws each episode's goal uniformly: the same seeds repeat goals among the first ten.
+    task, env, actor = point_mass_setup(num_envs=4, horizon=2, seed=3)
+    _, first = collect(env, actor, goals, 16, seed=1)
+    _, second = collect(env, actor, goals, 8, seed=2, reset=False)
+    assert len(set(np.concatenate([first.goal_indices, second.goal_indices])[:10].tolist())) < 10
+    with pytest.raises(ValueError, match="goal_order must be one of uniform, each_once_first"):
+        collect(env, actor, goals, 8, seed=0, goal_order="sorted")
+
+
 def test_bad_arguments_raise():
     task, env, actor = point_mass_setup()
     with pytest.raises(ValueError, match="goals must be"):
