@@ -57,6 +57,11 @@ PAPER_TABLE_1 = {  # paper Table 1: (GoalGAN rollout, GoalGAN, Perturbation roll
 }
 
 
+def paper_value(env: str, method: str, labeling: str) -> float | None:
+    """The paper's Table 1 coverage for a cell of `env` (None where the paper has none)."""
+    return PAPER_TABLE_1.get(paper_env(env), {}).get((method, labeling))
+
+
 @dataclass(frozen=True)
 class Cell:
     """One run of the grid."""
@@ -228,8 +233,10 @@ def run_grid(cells: list[Cell], args: argparse.Namespace) -> None:
         raise SystemExit(130) from None
 
 
-def first_reaching(run, level: float = 0.93) -> int | None:
-    """The first iteration whose logged coverage is >= level (the paper's perturbation figure), or None."""
+def first_reaching(run, level: float | None) -> int | None:
+    """The first iteration whose logged coverage is >= level (the paper's final value), or None."""
+    if level is None:
+        return None
     series = run.coverage_series()
     reached = np.flatnonzero(np.asarray(series.coverage) >= level)
     return int(series.iterations[reached[0]]) if reached.size else None
@@ -261,7 +268,7 @@ def summarize(cells: list[Cell], args: argparse.Namespace) -> dict:
         rows.append({"name": cell.name, "method": cell.method, "labeling": cell.labeling, "seed": cell.seed,
                      "iterations_done": done, "iterations_asked": args.iterations,
                      "coverage": coverage, "coverage_iteration": at_iteration, "samples": run_samples,
-                     "first_093": first_reaching(run),
+                     "first_at_paper": first_reaching(run, paper_value(args.env, cell.method, cell.labeling)),
                      "wall_s": wall, "sessions": len(sessions),
                      "s_per_iteration": wall / done if done and wall else float("nan"),
                      "notes": [s["note"] for s in sessions if s.get("note")]})
@@ -295,7 +302,7 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
              f"iterations, {args.coverage_rollouts} rollouts per grid goal. `bench/reproduce.py` on "
              f"{os.cpu_count()} cores, --jobs {args.jobs}.", "",
              "| method | labeling | final coverage (mean ± std over complete seeds) | seeds | per seed "
-             "| first ≥ 0.93 at iteration | wall-clock per complete run (min) | s / iteration | paper |",
+             "| first ≥ the paper's value at iteration | wall-clock per complete run (min) | s / iteration | paper |",
              "|---|---|---|---|---|---|---|---|---|"]
     groups: dict[tuple[str, str], list[dict]] = {}
     for row in summary["rows"]:
@@ -308,14 +315,15 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
             f"s{r['seed']}: {r['coverage']:.3f}@{r['coverage_iteration']}"
             + ("" if r in complete else f" (stopped at {r['iterations_done']}/{r['iterations_asked']})")
             for r in rows)
-        first = ", ".join(f"s{r['seed']}: {r['first_093'] if r['first_093'] is not None else '–'}" for r in rows)
+        firsts = [r.get("first_at_paper", r.get("first_093")) for r in rows]  # first_093: older results files
+        first = ", ".join(f"s{r['seed']}: {'–' if at is None else at}" for r, at in zip(rows, firsts))
         stopped = len(rows) - len(complete)
         seeds = f"{len(complete)}" + (f" (+{stopped} stopped early)" if stopped else "")
         walls = [r["wall_s"] / 60 for r in complete if r["wall_s"]]
         wall = f"{np.mean(walls):.1f}" if walls else "–"
         rates = [r["s_per_iteration"] for r in rows if r["s_per_iteration"] == r["s_per_iteration"]]
         rate = f"{np.median(rates):.1f}" if rates else "–"
-        paper = PAPER_TABLE_1.get(paper_env(args.env), {}).get((method, labeling))
+        paper = paper_value(args.env, method, labeling)
         lines.append(f"| {method} | {labeling} | {mean_std([r['coverage'] for r in complete])} | {seeds} | "
                      f"{per_seed} | {first} | {wall} | {rate} | {paper if paper is not None else '–'} |")
     for row in summary["rows"]:
