@@ -124,6 +124,9 @@ class LearnerParameters:
                                     "while the sim nodes wait; 0: every core this process may use (the value "
                                     "fit runs beside the next collect on one)", non_negative)
     init_log_std: float = parameter(0.0, "initial log standard deviation of the policy")
+    learn_std: bool = parameter(TRPO_DEFAULTS.learn_std, "let TRPO change the policy's log-std (the GOID paper "
+                                "and the anchor's ants); false keeps it at init_log_std (the anchor's point "
+                                "mass)")
     collect_timeout: float = parameter(600.0, "seconds to wait for one sim node's collect before its share "
                                            "goes to the others", positive)
     service_timeout: float = parameter(600.0, "seconds to wait for request_goals (it may run evaluation "

@@ -214,6 +214,7 @@ class TRPOConfig:
     line_search_backtracks: int = 10  # step shrinkages tried before giving up (and restoring)
     line_search_ratio: float = 0.8  # each backtrack multiplies the step by this
     normalize_advantages: bool = True  # zero mean, unit std advantages per update
+    learn_std: bool = True  # False: the log-std stays at its initial value (the anchor's point mass, learn_std False)
     value_lr: float = 3e-3  # Adam learning rate of the value function
     value_epochs: int = 5  # passes over the batch fitting V to the lambda-returns each update
     value_minibatch: int = 1024  # samples per Adam step of the value fit
@@ -348,6 +349,12 @@ def policy_step(actor: GaussianActor, samples: RolloutSamples, config: TRPOConfi
     objective = surrogate()
     policy_gradient = flat_grad(objective, params)
     old_objective = float(objective.detach())
+    # Log-std first in the flat layout; the Gaussian's Fisher has no mean/log-std cross block, so a zero
+    # gradient there keeps the whole natural step off the log-std.
+    if params[0] is not actor.log_std:
+        raise TypeError("policy_step: actor.parameters() must start with the log-std")
+    fixed_std = slice(0, 0 if config.learn_std else actor.log_std.numel())
+    policy_gradient[fixed_std] = 0.0
 
     # Natural gradient direction s = F^-1 g by conjugate gradient on Fisher-vector products.
     make_fvp = kernels.make_fisher_vector_product if config.kernels else make_autograd_fisher_vector_product
@@ -357,6 +364,7 @@ def policy_step(actor: GaussianActor, samples: RolloutSamples, config: TRPOConfi
     s_f_s = float(search_direction @ fvp(search_direction))
     step_size = float(np.sqrt(2.0 * config.max_kl / s_f_s)) if s_f_s > 0 else 0.0
     full_step = step_size * search_direction
+    full_step[fixed_std] = 0.0  # exactly, whatever CG's rounding
     expected_improvement = float(policy_gradient @ full_step)
     del fvp  # frees the stored activations before the line search
 

@@ -397,6 +397,21 @@ def test_trpo_update_step_satisfies_kl_bound_and_improves_surrogate():
         assert np.isfinite(stats[name]), name
 
 
+@pytest.mark.parametrize("kernels", [True, False], ids=["kernels", "autograd"])
+def test_learn_std_false_keeps_the_log_std_and_still_steps_the_mean(kernels):
+    batch = make_batch(50, 4, obs_dim=3, act_dim=2, seed=5, reward_rows=range(0, 200, 7),
+                       terminated_rows=range(0, 200, 7))
+    torch.manual_seed(0)
+    actor, critic = GaussianActor(3, 2, init_log_std=-0.5), ValueFunction(3)
+    mean_before = [p.detach().clone() for p in actor.mean.parameters()]
+    config = TRPOConfig(max_kl=0.01, learn_std=False, kernels=kernels)
+    stats = trpo_update(actor, critic, make_critic_optimizer(critic, config), batch, config,
+                        generator=torch.Generator().manual_seed(0))
+    assert stats["train/line_search_success"] == 1.0 and 0 < stats["train/kl"] <= config.max_kl
+    assert torch.equal(actor.log_std.detach(), torch.full((2,), -0.5))  # bit for bit
+    assert max(float((p - q).abs().max()) for p, q in zip(actor.mean.parameters(), mean_before)) > 1e-3
+
+
 def test_flat_params_round_trip_and_flat_grad_zeros_for_unused():
     a = torch.nn.Parameter(torch.ones(2, 2))
     b = torch.nn.Parameter(torch.zeros(3))
