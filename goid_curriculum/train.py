@@ -11,17 +11,14 @@ A run directory holds everything a run leaves:
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import Field, asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
-
-import yaml
 
 from goid_curriculum.common.tasks import MAX_NUM_ENVS, TASKS, logged_task_name, make_task
 from goid_curriculum.curriculum.curriculum import LABELINGS, MAX_GOALS_PER_REQUEST
@@ -85,7 +82,7 @@ class TrainOptions:
 
 RESUME_OPTIONS = ("iterations", "threads")  # what `--resume` may change
 PARAM_NODES = ("curriculum", "learner", "sim")  # the nodes `--param NODE.NAME=VALUE` may address
-# The parameters goid train sets from its own options, and the option that sets each.
+# The option to use instead, for the parameters goid train sets itself (node_parameters says which those are).
 OWN_OPTION_OF = {"env": "--env", "generator": "--method", "labeling": "--labeling", "seed": "--seed",
                  "iterations": "--iterations", "updates_per_iteration": "--updates-per-iteration",
                  "samples_per_update": "--samples-per-update", "num_goid": "--num-goid", "num_easy": "--num-easy",
@@ -93,9 +90,10 @@ OWN_OPTION_OF = {"env": "--env", "generator": "--method", "labeling": "--labelin
                  "coverage_every": "--coverage-every", "coverage_rollouts": "--coverage-rollouts",
                  "value_baseline": "--value-baseline", "resume": "--resume", "checkpoint_dir": "--out",
                  "sim_namespace": "--sim-nodes", "sim_namespaces": "--sim-nodes"}
+TYPE_WORDS = {"integer": "an integer", "double": "a number", "bool": "true or false", "string": "a text"}
 
 
-def node_parameter_fields(node: str) -> dict[str, dataclasses.Field]:
+def node_parameter_fields(node: str) -> dict[str, Field]:
     """The declared parameters of one node of the graph, by name."""
     if node == "curriculum":
         from goid_curriculum.curriculum_node import CurriculumParameters as parameters
@@ -103,14 +101,14 @@ def node_parameter_fields(node: str) -> dict[str, dataclasses.Field]:
         from learner_node.node import LearnerParameters as parameters
     else:
         from sim_node.node import SimParameters as parameters
-    return {f.name: f for f in dataclasses.fields(parameters)}
+    return {f.name: f for f in fields(parameters)}
 
 
 def parse_param(text: str) -> tuple[str, str, Any]:
-    """`NODE.NAME=VALUE` as (node, name, value) with the value checked against the declared parameter.
+    """`NODE.NAME=VALUE` as (node, name, value), the value read and checked as a `-p name:=value` would be."""
+    from goid_curriculum.ros.arguments import parse_value
+    from goid_curriculum.ros.parameters import ParameterError, check_wire_range, coerce, type_of
 
-    The value is read as YAML (60, 0.25, true, fifo), as in a ROS params file; a float parameter takes an int.
-    """
     where, equals, raw = text.partition("=")
     node, dot, name = where.strip().partition(".")
     if not equals or not dot or not name:
@@ -120,28 +118,24 @@ def parse_param(text: str) -> tuple[str, str, Any]:
     declared = node_parameter_fields(node)
     if name not in declared:
         raise TrainError(f"--param {text!r}: {node} has no parameter {name!r}; `{node}_node --help` lists them")
-    if name in OWN_OPTION_OF:
-        raise TrainError(f"--param {text!r}: goid train sets {node}.{name} itself; use {OWN_OPTION_OF[name]}")
+    own = node_parameters(TrainOptions(threads=1, num_envs=1), Path(), resume=False)[node]
+    if name in own:
+        raise TrainError(f"--param {text!r}: goid train sets {node}.{name} itself; use "
+                         f"{OWN_OPTION_OF.get(name, 'its own options')}")
     field = declared[name]
+    expected = type_of(field.default)
     try:
-        value = yaml.safe_load(raw)
-    except yaml.YAMLError:
-        value = raw
-    kind = str(field.type)
-    if kind == "str":
-        value = raw.strip()
-    elif kind == "float" and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
-    elif kind.startswith("tuple") and isinstance(value, list):
-        value = tuple(value)
-    expected = {"int": int, "float": float, "bool": bool, "str": str}.get(kind, tuple)
-    if not isinstance(value, expected) or (expected is int and isinstance(value, bool)):
-        wanted = {"int": "an integer", "float": "a number", "bool": "true or false"}.get(kind, "a list")
-        raise TrainError(f"--param {text!r}: {node}.{name} takes {wanted}, not {raw.strip()!r}")
+        value = coerce(parse_value(raw), expected, name, "--param")
+    except ParameterError:
+        wanted = TYPE_WORDS.get(expected.value, "a list")
+        raise TrainError(f"--param {text!r}: {node}.{name} takes {wanted}, not {raw.strip()!r}") from None
+    try:
+        check_wire_range(value, f"{node}.{name}", "--param")
+    except ParameterError as error:
+        raise TrainError(f"--param {text!r}: {error}") from None
     verdict = field.metadata["validator"](value) if field.metadata.get("validator") else True
-    if verdict is not True:
-        reason = verdict if isinstance(verdict, str) else "is out of range"
-        raise TrainError(f"--param {text!r}: {node}.{name} {reason}")
+    if verdict is False or isinstance(verdict, str):
+        raise TrainError(f"--param {text!r}: {node}.{name} {verdict or 'is out of range'}")
     return node, name, value
 
 
