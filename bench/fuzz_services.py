@@ -480,6 +480,7 @@ class Fuzzer:
         # What the curriculum holds, as far as the fuzzer knows: its iteration, the goals it served, saved files.
         self.iteration = 0
         self.served: np.ndarray | None = None
+        self.served_counts: tuple[int, int] | None = None  # the last served request's (num_goid, num_easy)
         self.saved: dict[str, tuple[int, np.ndarray | None]] = {}
         self.types = {name: ros.get_type(type_name) if "goid" in type_name else service_type(type_name.split("/")[-1])
                       for name, (type_name, _) in SERVICES.items()}
@@ -543,7 +544,7 @@ class Fuzzer:
         topic = "/learner/policy" if node == "sim" else "/curriculum/reports"
         self.publishers[topic].wait_for_subscribers(1, max(0.0, limit - time.monotonic()))
         if node == "curriculum":
-            self.iteration, self.served = 0, None
+            self.iteration, self.served, self.served_counts = 0, None, None
 
     def publish_good_policy(self) -> None:
         message = ros.get_type(TOPICS["/learner/policy"][0])(data=np.frombuffer(self.good_policies[0], np.uint8))
@@ -792,6 +793,10 @@ class Fuzzer:
                 iteration = r.choice([i for i in (0, self.iteration, self.iteration + 2, self.iteration + 1000, U32)
                                       if i != self.iteration + 1])
                 label, expect = f"iteration:{iteration}_expected_{self.iteration + 1}", BAD
+                if self.served_counts is not None and r.random() < 0.25:  # the served request exactly, as a retry
+                    iteration, (num_goid, num_easy) = self.iteration, self.served_counts
+                if iteration == self.iteration and (num_goid, num_easy) == self.served_counts:
+                    label, expect = "repeat_of_the_served_request", GOOD  # a retry: the same goals again
             else:
                 name, expect, visited = self.goal_variant(r.randint(1, 30))
                 # `visited` is achieved goals: any point is allowed, an empty cloud too; only the format is checked.
@@ -803,14 +808,18 @@ class Fuzzer:
         request = self.types[target].Request(iteration=iteration, num_goid=num_goid, num_easy=num_easy,
                                              visited=visited)
 
+        served_before = self.served if label == "repeat_of_the_served_request" else None
+
         def after(answer: Any) -> None:
             self.iteration = iteration
             self.served = cloud_to_goals(answer.goals)[0]
+            self.served_counts = (num_goid, num_easy)
 
         return Case(target, label, expect, request,
                     f"request_goals iteration={iteration} (expected {self.iteration + 1}) num_goid={num_goid} "
                     f"num_easy={num_easy}; {detail or 'visited ' + describe_cloud(visited)}",
-                    check=lambda answer: goals_problem(answer, iteration, num_goid + num_easy), after=after)
+                    check=lambda answer: goals_problem(answer, iteration, num_goid + num_easy)
+                    or repeat_problem(answer, served_before), after=after)
 
     def bad_paths(self, restore: bool) -> list[tuple[str, str, str, tuple[Path, ...]]]:
         """(label, path, expectation, files it must not create) of checkpoint requests outside the rules."""
@@ -856,7 +865,7 @@ class Fuzzer:
             iteration, served = self.saved[path]
 
             def restored(answer: Any) -> None:
-                self.iteration, self.served = iteration, served
+                self.iteration, self.served, self.served_counts = iteration, served, None
 
             return Case(target, "valid_restore", GOOD, request_type(path=path, restore=True), f"restore {path!r}",
                         check=lambda answer: None if answer.iteration == iteration else
@@ -983,6 +992,13 @@ def evaluate_problem(answer: Any, count: int | None) -> str | None:
     if not np.all((success >= 0) & (success <= 1)):
         return f"success values outside [0, 1]: {success[:5]}"
     return None
+
+
+def repeat_problem(answer: Any, served: np.ndarray | None) -> str | None:
+    """A repeated request must get the goals it got the first time (None: not a repeat)."""
+    if served is None or np.array_equal(cloud_to_goals(answer.goals)[0], served):
+        return None
+    return "the repeated request got other goals than the first time"
 
 
 def goals_problem(answer: Any, iteration: int, total: int) -> str | None:

@@ -158,6 +158,8 @@ class CurriculumNode(ros.Node):
         self.coverage_grid = self.task.coverage_grid(self.params.coverage_spacing)
         self.last_coverage = float("nan")
         self.rejected_reports = 0
+        # (iteration, num_goid, num_easy) of the last request served: the one request that may come again.
+        self.last_request: tuple[int, int, int] | None = None
         self.evaluate_calls = 0
         self.lock = threading.Lock()  # the curriculum is touched by the request and report callbacks
 
@@ -233,7 +235,11 @@ class CurriculumNode(ros.Node):
                     self.get_logger().warning(f"/curriculum/reports: {error}")
 
     def on_request_goals(self, request: Any, response: Any) -> Any:
-        """Close the previous iteration, publish, and serve this iteration's goals."""
+        """Close the previous iteration, publish, and serve this iteration's goals.
+
+        The request just served, asked again with the same counts (a retry after a lost reply or a
+        timeout), gets the same goals back; any other iteration than the next is refused.
+        """
         iteration = int(request.iteration)
         response.iteration = iteration
         num_goid, num_easy = int(request.num_goid), int(request.num_easy)
@@ -245,6 +251,14 @@ class CurriculumNode(ros.Node):
             visited = self.cloud_goals(request.visited, "visited")
             with self.lock:
                 closing = self.curriculum.iteration
+                if (iteration, num_goid, num_easy) == self.last_request:
+                    # The same request again (its reply was lost, or came after the learner's timeout):
+                    # the same goals, nothing closed twice.
+                    goals, source = self.curriculum.served
+                    self.get_logger().info(f"request_goals: iteration {iteration} asked again; the same goals")
+                    response.goals = self.goals_cloud(goals, source=source, iteration=np.full(len(goals), iteration))
+                    response.ok, response.error = True, ""
+                    return response
                 if iteration != closing + 1:
                     raise CurriculumInputError(f"iteration {iteration} requested, expected {closing + 1}")
                 if iteration == 1 and len(visited) and not self.curriculum.bootstrapped:
@@ -253,6 +267,7 @@ class CurriculumNode(ros.Node):
                 goals, source = self.curriculum.request_goals(
                     iteration, num_goid, num_easy, visited if len(visited) else None, success_of
                 )
+                self.last_request = (iteration, num_goid, num_easy)
         except (CurriculumInputError, EvaluateError) as error:
             reason = f"request_goals: {str(error).splitlines()[0]}"
             self.get_logger().warning(reason)
@@ -301,6 +316,7 @@ class CurriculumNode(ros.Node):
             with self.lock:
                 if request.restore:
                     extra = self.curriculum.load_checkpoint(path)
+                    self.last_request = None
                     response.iteration = int(extra.get("iteration", self.curriculum.iteration))
                     # The last measured coverage, so a resumed run's stats and progress show it at once.
                     self.last_coverage = stored_float(extra.get("coverage", "nan"))

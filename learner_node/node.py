@@ -46,6 +46,7 @@ from goid_curriculum.ros.shell import declare_all, non_negative, parameter, para
 from learner_node import VALUE_BASELINES
 from learner_node.training import (
     CollectResult,
+    Deadline,
     LearnerError,
     LearnerShutdown,
     SplitCollector,
@@ -343,21 +344,21 @@ class LearnerNode(ros.Node):
         def shut_down() -> bool:
             return not ros.ok() and self.context.seconds_since_shutdown() >= shutdown_grace
 
-        ready_by = time.monotonic() + min(timeout, self.params.discovery_timeout)
+        ready_by = Deadline(min(timeout, self.params.discovery_timeout))
         while not client.service_is_ready():
             if shut_down():
                 raise LearnerShutdown(f"{what}: shut down")
-            if time.monotonic() > ready_by:
+            if ready_by.expired():
                 raise LearnerError(f"{what}: {client.srv_name} is not available")
             time.sleep(POLL_SECONDS)
         future = client.call_async(request)
-        deadline = time.monotonic() + timeout
+        deadline = Deadline(timeout)  # a stopped process (SIGSTOP, suspend) does not time out its own call
         # Poll rather than block, so SIGINT / SIGTERM end a long wait promptly.
         while not future.done():
             if shut_down():
                 future.cancel()
                 raise LearnerShutdown(f"{what}: shut down while waiting for {client.srv_name}")
-            if time.monotonic() > deadline:
+            if deadline.expired():
                 future.cancel()
                 raise LearnerError(f"{what}: {client.srv_name} did not reply within {timeout:g} s")
             future.wait(POLL_SECONDS)

@@ -54,6 +54,31 @@ class LearnerShutdown(LearnerError):
     """Shut down (SIGINT / SIGTERM) while waiting for a reply."""
 
 
+# A wait polls every few tens of ms; a longer gap between two polls means the process was not running.
+PAUSE_GAP_S = 5.0
+
+
+class Deadline:
+    """A timeout that does not count the time the process was stopped (SIGSTOP, Ctrl-Z, a suspended machine).
+
+    Waits ask `expired()` at every poll; a gap of more than `pause_gap` seconds between two asks moves
+    the end by the gap, so a run stopped for an hour does not time out the call it was waiting on.
+    """
+
+    def __init__(self, seconds: float, pause_gap: float = PAUSE_GAP_S, clock: Callable[[], float] = time.monotonic):
+        self.clock, self.pause_gap = clock, float(pause_gap)
+        self.last = clock()
+        self.end = self.last + float(seconds)
+
+    def expired(self) -> bool:
+        """True once `seconds` of running time have passed since the deadline was made."""
+        now = self.clock()
+        if now - self.last > self.pause_gap:
+            self.end += now - self.last
+        self.last = now
+        return now > self.end
+
+
 # -- the three protocols ------------------------------------------------------------------------------
 
 
@@ -546,13 +571,13 @@ class SplitCollector:
 
     def wait(self, pending: dict[str, tuple[CallHandle, int]], iteration: int, update: int) -> None:
         """Until every call is done, the timeout passed, or a stop; a sim that left the graph is cancelled."""
-        deadline = time.monotonic() + self.timeout
+        deadline = Deadline(self.timeout)
         while any(not handle.done() for handle, _ in pending.values()):
             if self.should_stop():
                 for handle, _share in pending.values():
                     handle.cancel()
                 raise LearnerShutdown(f"iteration {iteration} update {update}: shut down while collecting")
-            if time.monotonic() > deadline:
+            if deadline.expired():
                 return
             for name, (handle, _share) in pending.items():
                 if not handle.done() and not self.sims[name].ready():  # it will never answer

@@ -216,8 +216,14 @@ def test_request_report_request_cycle_over_dds(ros_env, tmp_path):
             reports.wait_for(lambda m: m.width == 60 and cloud_to_goals(m)[1]["iteration"][0] == 2)
             wait_until(lambda: curriculum.curriculum.stats()["reports/episodes"] == 60, describe=stats_of(curriculum))
             before = state_of(curriculum)
+            # The request just served, sent again (a retry after a lost reply): the same goals, nothing closed.
+            again = request(2)
+            assert again.ok, again.error
+            np.testing.assert_array_equal(cloud_to_goals(again.goals)[0], cloud_to_goals(served)[0])
+            assert not state_difference(before, state_of(curriculum)), state_difference(before, state_of(curriculum))
             bad = {
-                "backwards": lambda: request(2),
+                "backwards": lambda: request(1),
+                "served iteration, other counts": lambda: request(2, 10, 10),
                 "skip": lambda: request(4),
                 "zero": lambda: request(3, 0, 0),
                 "huge": lambda: request(3, 10**6, 10**6),

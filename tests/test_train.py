@@ -8,6 +8,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import re
 import shutil
 import signal
@@ -306,6 +307,30 @@ def test_sigkill_mid_iteration_then_resume_completes(ros_env, tmp_path):
     expected = ([] if published else [("1", "2")]) + [("2", "3"), ("2", "4")]
     assert [(s["iteration"], s["updates"]) for s in learner_stats(run_dir / "bag_1")] == expected
     assert policy_versions(run_dir / "bag_1")[-1] == 2 * UPDATES
+
+
+@pytest.mark.slow
+def test_a_run_stopped_longer_than_its_timeouts_goes_on_after_sigcont(ros_env, tmp_path):
+    """SIGSTOP (Ctrl-Z, a suspended laptop) past the learner's call timeouts, then SIGCONT: the run finishes."""
+    run_dir = tmp_path / "run"
+    timeouts = ["--param", "learner.service_timeout=10", "--param", "learner.collect_timeout=10"]
+    process = start_goid(ros_env, *train_args("--iterations", "3", "--out", str(run_dir),
+                                              *timeouts), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        wait_for(lambda: manifest_iteration(run_dir) == 1, 120, "the checkpoint of iteration 1", process)
+        os.killpg(process.pid, signal.SIGSTOP)
+        time.sleep(16.0)  # longer than both timeouts: every wait in flight sees its deadline pass
+        os.killpg(process.pid, signal.SIGCONT)
+        stdout, stderr = process.communicate(timeout=180)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+            process.wait()
+    assert process.returncode == 0, stderr[-3000:]
+    assert "done after iteration 3" in stdout
+    # The stop did not count against any call's timeout: no call timed out and was retried.
+    assert "did not reply" not in stdout + stderr and "no reply within" not in stdout + stderr, stdout[-3000:]
+    assert [s["iteration"] for s in learner_stats(run_dir / "bag")][-1] == "3"
 
 
 def test_plot_and_eval_on_a_run(trained_run, tmp_path, capsys):

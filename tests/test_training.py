@@ -20,6 +20,7 @@ from goid_curriculum.common.policy import actor_metadata
 from goid_curriculum.common.tasks import make_task
 from learner_node.training import (
     CollectResult,
+    Deadline,
     LearnerError,
     LearnerShutdown,
     SplitCollector,
@@ -229,6 +230,28 @@ class FakeSim:
             return Handle(never=True)
         batch, outcomes = fake_batch(TASK, num_samples, self.rng, num_envs=1)
         return Handle(SimpleNamespace(ok=True, error="", batch=batch, outcomes=outcomes))
+
+
+def test_deadline_counts_running_time_only():
+    now = [100.0]
+    deadline = Deadline(10.0, pause_gap=5.0, clock=lambda: now[0])
+    for _ in range(9):  # polls one second apart: 9 s of running time
+        now[0] += 1.0
+        assert not deadline.expired()
+    now[0] += 3600.0  # the process was stopped for an hour between two polls
+    assert not deadline.expired()
+    now[0] += 0.5
+    assert not deadline.expired()  # 9.5 s of running time
+    now[0] += 1.0
+    assert deadline.expired()  # 10.5 s
+    # Gaps up to pause_gap are running time: polls 4 s apart time out after 12 s, not later.
+    now[0] = 0.0
+    deadline = Deadline(10.0, pause_gap=5.0, clock=lambda: now[0])
+    polls = []
+    while not polls or not deadline.expired():
+        now[0] += 4.0
+        polls.append(now[0])
+    assert polls[-1] == 12.0
 
 
 def test_split_samples_is_even_with_the_remainder_first():
