@@ -186,6 +186,23 @@ def test_progress_is_one_line_per_iteration_into_a_file_and_a_bar_on_a_terminal(
     assert "iteration 3 update 2" in screen and "3/3" in screen and "coverage 0.30 success 0.50" in screen
 
 
+def test_a_stop_is_left_out_of_elapsed_and_eta_after_unpause():
+    log, now = io.StringIO(), [0.0]
+    bar = ProgressBar(4, 0, stream=log)
+    bar.bar._time = lambda: now[0]  # tqdm's clock, so the test need not sleep
+    bar.bar.start_t = bar.bar.last_print_t = 0.0
+    for iteration in (1, 2):
+        now[0] += 10.0  # 10 s per iteration
+        bar({"event": "iteration", "iteration": iteration, "coverage": 0.1})
+    now[0] += 3600.0  # stopped for an hour (Ctrl-Z), then SIGCONT
+    bar.unpause()
+    now[0] += 10.0
+    bar({"event": "iteration", "iteration": 3, "coverage": 0.1})
+    bar.close()
+    last = log.getvalue().splitlines()[-1]
+    assert last.startswith("iteration: 3/4, elapsed 00:30, ETA 00:"), last
+
+
 def test_param_sets_any_other_node_parameter_checked_against_its_declaration(tmp_path):
     options = TrainOptions(params=("curriculum.max_size=60", "curriculum.noise_variance=1", "sim.shards=4",
                                    "learner.init_log_std=-0.5", "sim.continue_episodes=false",

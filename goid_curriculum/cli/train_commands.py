@@ -143,6 +143,10 @@ class ProgressBar:
             self.stream.write(f"{self.bar}\n")  # one write, so a log line from another thread cannot split it
             self.stream.flush()
 
+    def unpause(self) -> None:
+        """Leave the time since the last redraw out of elapsed and ETA (the process was stopped: Ctrl-Z, SIGSTOP)."""
+        self.bar.unpause()
+
     def close(self) -> None:
         """Finish the bar line."""
         self.bar.close()
@@ -217,6 +221,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     stop = threading.Event()
     install_stop_handlers(stop)
     bar = ProgressBar(options.iterations, completed_iterations(run_dir))
+    signal.signal(signal.SIGCONT, lambda signum, frame: bar.unpause())  # after Ctrl-Z / fg: no hours-long ETA
     route_logs_around(bar, verbose=args.verbose)
     try:
         result = train(options, run_dir, bag_path, resume=args.resume is not None, progress=bar, stop=stop)
