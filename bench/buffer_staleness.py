@@ -19,37 +19,20 @@ from pathlib import Path
 
 import numpy as np
 
-from goid_curriculum.common.pointcloud import cloud_to_goals
+from goid_curriculum.curriculum.buffers import pairwise_distances
 from goid_curriculum.curriculum.labels import LABEL_GOID
-from goid_curriculum.run_data import bag_paths, load_run, open_bag
-
-GOID_BUFFER_TOPIC = "/curriculum/goid_buffer"
-
-
-def buffers_per_iteration(path: Path) -> dict[int, np.ndarray]:
-    """The GOID buffer's goals after each closed iteration, from /curriculum/goid_buffer."""
-    buffers = {}
-    for bag_path in bag_paths(path):
-        with open_bag(bag_path) as bag:
-            if GOID_BUFFER_TOPIC not in bag.topics:
-                continue
-            for item in bag.messages([GOID_BUFFER_TOPIC]):
-                goals, attributes = cloud_to_goals(item.message)
-                if len(goals) and "iteration" in attributes:
-                    buffers[int(attributes["iteration"][0])] = goals
-    return buffers
+from goid_curriculum.run_data import load_run
 
 
 def success_at(points: np.ndarray, grid: np.ndarray, success: np.ndarray) -> np.ndarray:
     """Success (N,) of the coverage-grid goal nearest each point."""
-    distances = np.linalg.norm(points[:, None, :] - grid[None, :, :], axis=2)
-    return success[np.argmin(distances, axis=1)]
+    return success[np.argmin(pairwise_distances(points, grid), axis=1)]
 
 
 def staleness(path: Path, min_distance: float = 0.3, success_max: float = 0.9) -> list[dict[str, float]]:
     """One row per iteration that has a buffer, labels and an earlier coverage map."""
     run = load_run(path)
-    buffers = buffers_per_iteration(path)
+    buffers = run.goid_buffers
     coverage_iterations = sorted(run.coverage_maps)
     rows = []
     for iteration in sorted(buffers):
@@ -61,8 +44,8 @@ def staleness(path: Path, min_distance: float = 0.3, success_max: float = 0.9) -
         goals, _, labels = run.labels[iteration]
         goid = goals[labels == LABEL_GOID]
         before = buffers[iteration - 1]
-        near = (np.min(np.linalg.norm(goid[:, None, :] - before[None, :, :], axis=2), axis=1) < min_distance
-                if len(goid) else np.zeros(0, dtype=bool))
+        near = (pairwise_distances(goid, before).min(axis=1) < min_distance if len(goid)
+                else np.zeros(0, dtype=bool))
         stats = run.curriculum_stats.get(iteration, {})
         rows.append({
             "iteration": iteration,

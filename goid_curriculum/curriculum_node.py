@@ -251,32 +251,31 @@ class CurriculumNode(ros.Node):
             visited = self.cloud_goals(request.visited, "visited")
             with self.lock:
                 closing = self.curriculum.iteration
-                if (iteration, num_goid, num_easy) == self.last_request:
-                    # The same request again (its reply was lost, or came after the learner's timeout):
-                    # the same goals, nothing closed twice.
+                # The same request again (its reply was lost, or came after the learner's timeout):
+                # the same goals, nothing closed or published twice.
+                repeat = (iteration, num_goid, num_easy) == self.last_request
+                if repeat:
                     goals, source = self.curriculum.served
-                    self.get_logger().info(f"request_goals: iteration {iteration} asked again; the same goals")
-                    response.goals = self.goals_cloud(goals, source=source, iteration=np.full(len(goals), iteration))
-                    response.ok, response.error = True, ""
-                    return response
-                if iteration != closing + 1:
+                elif iteration != closing + 1:
                     raise CurriculumInputError(f"iteration {iteration} requested, expected {closing + 1}")
-                if iteration == 1 and len(visited) and not self.curriculum.bootstrapped:
-                    self.curriculum.bootstrap(visited, self.evaluate_success)
-                success_of = self.evaluate_success if self.params.labeling == "rollouts" else None
-                goals, source = self.curriculum.request_goals(
-                    iteration, num_goid, num_easy, visited if len(visited) else None, success_of
-                )
-                self.last_request = (iteration, num_goid, num_easy)
+                else:
+                    if iteration == 1 and len(visited) and not self.curriculum.bootstrapped:
+                        self.curriculum.bootstrap(visited, self.evaluate_success)
+                    success_of = self.evaluate_success if self.params.labeling == "rollouts" else None
+                    goals, source = self.curriculum.request_goals(
+                        iteration, num_goid, num_easy, visited if len(visited) else None, success_of
+                    )
+                    self.last_request = (iteration, num_goid, num_easy)
         except (CurriculumInputError, EvaluateError) as error:
             reason = f"request_goals: {str(error).splitlines()[0]}"
             self.get_logger().warning(reason)
             response.ok, response.error = False, reason
             return response
-        # Closing 0 (at iteration 1's request) measures the initial policy: the curves start there.
-        if self.params.coverage_every and closing % self.params.coverage_every == 0:
-            self.evaluate_coverage(closing)
-        self.publish_state(iteration, goals, source)
+        if not repeat:
+            # Closing 0 (at iteration 1's request) measures the initial policy: the curves start there.
+            if self.params.coverage_every and closing % self.params.coverage_every == 0:
+                self.evaluate_coverage(closing)
+            self.publish_state(iteration, goals, source)
         response.goals = self.goals_cloud(goals, source=source, iteration=np.full(len(goals), iteration))
         response.ok, response.error = True, ""
         return response

@@ -26,6 +26,7 @@ LEARNER_STATS_TOPIC = "/learner/stats"
 POLICY_TOPIC = "/learner/policy"
 SCENE_TOPIC = "/sim/scene"
 MARKERS_TOPIC = "/curriculum/markers"
+GOID_BUFFER_TOPIC = "/curriculum/goid_buffer"
 
 
 @dataclass
@@ -37,6 +38,7 @@ class RunData:
     method: str = ""
     labels: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=dict)
     coverage_maps: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    goid_buffers: dict[int, np.ndarray] = field(default_factory=dict)  # after each closed iteration (non-empty)
     samples_at: dict[int, float] = field(default_factory=dict)  # cumulative samples after iteration
     # /curriculum/stats per closed iteration: label counts, buffer sizes, served goals (numbers only).
     curriculum_stats: dict[int, dict[str, float]] = field(default_factory=dict)
@@ -108,7 +110,8 @@ def load_run(path: str | Path) -> RunData:
     """Read a run directory (or one bag) into RunData."""
     path = Path(path)
     run = RunData(name=path.name)
-    topics = [LABELS_TOPIC, COVERAGE_TOPIC, CURRICULUM_STATS_TOPIC, LEARNER_STATS_TOPIC, SCENE_TOPIC, MARKERS_TOPIC]
+    topics = [LABELS_TOPIC, COVERAGE_TOPIC, GOID_BUFFER_TOPIC, CURRICULUM_STATS_TOPIC, LEARNER_STATS_TOPIC,
+              SCENE_TOPIC, MARKERS_TOPIC]
     for bag_path in bag_paths(path):
         with open_bag(bag_path) as bag:
             present = [t for t in topics if t in bag.topics]
@@ -136,6 +139,8 @@ def load_run(path: str | Path) -> RunData:
                     iteration = int(attributes["iteration"][0])
                     if item.topic == LABELS_TOPIC:
                         run.labels[iteration] = (goals, attributes["success"], attributes["label"].astype(int))
+                    elif item.topic == GOID_BUFFER_TOPIC:
+                        run.goid_buffers[iteration] = goals
                     else:
                         run.coverage_maps[iteration] = (goals, attributes["success"])
     # Iteration 0 is the initial policy: no training samples yet.
