@@ -7,8 +7,9 @@ requested iterations is skipped; a cell that stopped early (killed, machine rest
 otherwise. At the end (and with --table-only, without running anything) the results are written:
 
     RESULTS/<name>.md     Table-1-style markdown: final coverage mean ± std over seeds, wall-clock per run
-    RESULTS/<name>.json   the same numbers per cell
-    RESULTS/<name>.png    Fig. 3: coverage against iterations and samples, every run (plots.coverage_figure)
+    RESULTS/<name>.json   the same numbers per cell, with each run's coverage curve
+    RESULTS/<name>.png    Fig. 3: coverage against iterations and samples, a band per method over its
+                          complete runs, runs still going drawn apart (plots.coverage_figure)
 
 Default budget is the paper's: 500 iterations x 5 updates x 20,000 samples, perturbation and goalgan,
 both labeling modes, 5 seeds, on the point-mass maze. Reduce with the flags, e.g.
@@ -250,12 +251,11 @@ def final_coverage(run) -> tuple[float, int]:
     return float(series.coverage[-1]), int(series.iterations[-1])
 
 
-def summarize(cells: list[Cell], args: argparse.Namespace) -> dict:
-    """Per-cell numbers from the bags and the session records; draws Fig. 3 from the same runs."""
-    from goid_curriculum.plots import coverage_figure
+def summarize(cells: list[Cell], args: argparse.Namespace) -> list[dict]:
+    """Per-cell numbers (and coverage curve) from the bags and the session records."""
     from goid_curriculum.run_data import load_run
 
-    rows, series_by_method = [], {}
+    rows = []
     for cell in cells:
         if not (cell.run_dir / "run.json").is_file():
             continue
@@ -265,22 +265,38 @@ def summarize(cells: list[Cell], args: argparse.Namespace) -> dict:
         wall = sum(s["wall_s"] for s in sessions)
         done = completed_iterations(cell.run_dir)
         run_samples = max(run.samples_at.values()) if run.samples_at else float("nan")
+        series = run.coverage_series()
         rows.append({"name": cell.name, "method": cell.method, "labeling": cell.labeling, "seed": cell.seed,
                      "iterations_done": done, "iterations_asked": args.iterations,
                      "coverage": coverage, "coverage_iteration": at_iteration, "samples": run_samples,
                      "first_at_paper": first_reaching(run, paper_value(args.env, cell.method, cell.labeling)),
                      "wall_s": wall, "sessions": len(sessions),
                      "s_per_iteration": wall / done if done and wall else float("nan"),
-                     "notes": [s["note"] for s in sessions if s.get("note")]})
-        if len(run.coverage_maps):
-            key = f"{cell.method} (labeling {cell.labeling})"
-            series_by_method.setdefault(key, []).append(run.coverage_series())
-    figure = None
-    if series_by_method:
-        figure = coverage_figure(series_by_method, args.results / f"{args.name}.png",
-                                 title=f"{args.env}: coverage ({args.iterations} iterations x "
-                                       f"{args.updates_per_iteration} updates budget)")
-    return {"rows": rows, "figure": str(figure) if figure else None}
+                     "notes": [s["note"] for s in sessions if s.get("note")],
+                     "curve": {"iterations": series.iterations.tolist(), "samples": series.samples.tolist(),
+                               "coverage": series.coverage.tolist()}})
+    return rows
+
+
+def figure_series(rows: list[dict]) -> dict[str, list]:
+    """Fig. 3's runs by legend entry: complete runs per method and labeling, runs still going apart.
+
+    Why apart: a band is drawn over the x range every run of it covers, so one run stopped at
+    iteration 100 would cut its method's band short there.
+    """
+    from goid_curriculum.plots import RUNNING_SUFFIX, CoverageSeries
+
+    series: dict[str, list] = {}
+    for row in sorted(rows, key=lambda r: (r["method"], r["labeling"], r["seed"])):
+        curve = row.get("curve")  # older results files have none
+        if not curve or not curve["iterations"]:
+            continue
+        key = f"{row['method']} (labeling {row['labeling']})"
+        if row["iterations_done"] < row["iterations_asked"]:
+            key += RUNNING_SUFFIX
+        series.setdefault(key, []).append(CoverageSeries(*(np.asarray(curve[k], dtype=float)
+                                                           for k in ("iterations", "samples", "coverage"))))
+    return series
 
 
 def mean_std(values: list[float]) -> str:
@@ -333,7 +349,7 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
     if sources:
         included = sorted(row["name"] for row in summary["rows"] if row.get("included_from"))
         lines += ["", f"Rows of {', '.join(included)} are from {', '.join(sources)} (their bags are not "
-                  "here; Fig. 3 below shows the runs that are)."]
+                  "here; Fig. 3 draws those of them whose results file kept the coverage curve)."]
     lines += ["", "per seed: coverage@iteration it was measured. Wall-clock: `goid train` process start to "
               "exit, summed over resumed sessions (bootstrap, coverage evaluations and figures included); "
               "s / iteration: the median over the runs, stopped ones included."]
@@ -356,9 +372,16 @@ def included_rows(paths: list[Path], present: list[dict]) -> list[dict]:
 
 def write_results(cells: list[Cell], args: argparse.Namespace) -> None:
     """Write RESULTS/<name>.md, .json and .png from the runs there are (and the --include rows)."""
+    from goid_curriculum.plots import coverage_figure
+
     args.results.mkdir(parents=True, exist_ok=True)
-    summary = summarize(cells, args)
-    summary["rows"] += included_rows(args.include, summary["rows"])
+    rows = summarize(cells, args)
+    rows += included_rows(args.include, rows)
+    series = figure_series(rows)
+    figure = coverage_figure(series, args.results / f"{args.name}.png",
+                             title=f"{args.env}: coverage ({args.iterations} iterations x "
+                                   f"{args.updates_per_iteration} updates budget)") if series else None
+    summary = {"rows": rows, "figure": str(figure) if figure else None}
     markdown = table_markdown(summary, args)
     (args.results / f"{args.name}.md").write_text(markdown)
     budget = {k: ([str(p) for p in v] if isinstance(v, list) and v and isinstance(v[0], Path)
@@ -393,7 +416,7 @@ def main() -> None:
     parser.add_argument("--table-only", action="store_true", help="only write the results of existing runs")
     parser.add_argument("--include", nargs="+", type=Path, default=[], metavar="JSON",
                         help="also tabulate the rows of earlier results files (cells whose bags are gone; "
-                             "the figure shows only the runs present)")
+                             "Fig. 3 draws them where the file kept their coverage curve)")
     args = parser.parse_args()
     if args.iterations % args.coverage_every:
         parser.error(f"--iterations {args.iterations} is not a multiple of --coverage-every "

@@ -140,21 +140,31 @@ def _mean_band(series: Sequence[CoverageSeries], x_of) -> tuple[np.ndarray, np.n
     return grid, values.mean(axis=0), values.std(axis=0)
 
 
+RUNNING_SUFFIX = ", running"  # coverage_figure: a legend entry of runs that are not finished
+
+
 def coverage_figure(runs: Mapping[str, Sequence[CoverageSeries]], path: str | Path, title: str = "") -> Path:
-    """Fig. 3: coverage against iterations and against samples, one line + band per method."""
+    """Fig. 3: coverage against iterations and against samples, one line + band per method.
+
+    A name ending in RUNNING_SUFFIX is drawn dashed in the colour of the name without it.
+    """
     runs = {name: [s for s in series if len(s.iterations)] for name, series in runs.items()}
     runs = {name: series for name, series in runs.items() if series}
     if not runs:
         raise ValueError("no coverage to draw: the bags have no coverage in /curriculum/stats")
     fig, (by_iteration, by_samples) = plt.subplots(1, 2, figsize=(10, 3.8))
-    for colour, (name, series) in zip(plt.cm.tab10.colors, sorted(runs.items())):
+    # "<name>, running" (runs not finished yet) keeps the colour of <name>, dashed.
+    bases = sorted({name.removesuffix(RUNNING_SUFFIX) for name in runs})
+    colours = dict(zip(bases, plt.cm.tab10.colors))
+    for name, series in sorted(runs.items()):
+        colour, style = colours[name.removesuffix(RUNNING_SUFFIX)], "--" if name.endswith(RUNNING_SUFFIX) else "-"
         label = f"{name} (n={len(series)})"
         for ax, x_of in ((by_iteration, lambda s: s.iterations), (by_samples, lambda s: s.samples)):
             if len(series) == 1:
-                ax.plot(x_of(series[0]), series[0].coverage, color=colour, label=label, marker=".")
+                ax.plot(x_of(series[0]), series[0].coverage, color=colour, label=label, marker=".", linestyle=style)
                 continue
             x, mean, std = _mean_band(series, x_of)
-            ax.plot(x, mean, color=colour, label=label)
+            ax.plot(x, mean, color=colour, label=label, linestyle=style)
             ax.fill_between(x, np.clip(mean - std, 0, 1), np.clip(mean + std, 0, 1), color=colour, alpha=0.2)
     by_iteration.set_xlabel("outer iteration")
     by_samples.set_xlabel("environment samples")

@@ -1,0 +1,63 @@
+"""bench/reproduce.py's results: Fig. 3 keeps unfinished runs apart, and a results file alone redraws it."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from goid_curriculum import plots
+
+BENCH = Path(__file__).resolve().parents[1] / "bench" / "reproduce.py"
+
+
+@pytest.fixture(scope="module")
+def reproduce():
+    spec = importlib.util.spec_from_file_location("reproduce", BENCH)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["reproduce"] = module  # its dataclasses look their module up there
+    try:
+        spec.loader.exec_module(module)
+        yield module
+    finally:
+        sys.modules.pop("reproduce", None)
+
+
+def row(method: str, seed: int, done: int, coverage: list[float] | None) -> dict:
+    curve = None if coverage is None else {"iterations": [5.0 * i for i in range(len(coverage))],
+                                           "samples": [5e5 * i for i in range(len(coverage))],
+                                           "coverage": coverage}
+    return {"name": f"pm_{method}_training_s{seed}", "method": method, "labeling": "training", "seed": seed,
+            "iterations_done": done, "iterations_asked": 10, **({"curve": curve} if curve else {})}
+
+
+def test_unfinished_runs_get_their_own_entry_and_rows_without_a_curve_are_left_out(reproduce):
+    rows = [row("perturbation", 0, 10, [0.1, 0.3, 0.5]), row("perturbation", 1, 10, [0.1, 0.2, 0.4]),
+            row("perturbation", 2, 5, [0.1, 0.2]), row("goalgan", 0, 10, None)]
+    series = reproduce.figure_series(rows)
+    assert sorted(series) == ["perturbation (labeling training)", "perturbation (labeling training), running"]
+    complete = series["perturbation (labeling training)"]
+    assert [s.coverage.tolist() for s in complete] == [[0.1, 0.3, 0.5], [0.1, 0.2, 0.4]]
+    assert series["perturbation (labeling training), running"][0].iterations.tolist() == [0.0, 5.0]
+
+
+def test_a_results_file_alone_redraws_its_runs(reproduce, tmp_path, monkeypatch):
+    # Rows written by one results file, read back by --include with no bags at all.
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps({"rows": [row("goalgan", 0, 10, [0.2, 0.6, 0.7]),
+                                         row("goalgan", 1, 5, [0.2, 0.5])]}))
+    rows = reproduce.included_rows([path], present=[])
+    series = reproduce.figure_series(rows)
+    assert [s.coverage.tolist() for s in series["goalgan (labeling training)"]] == [[0.2, 0.6, 0.7]]
+
+    drawn = {}
+    monkeypatch.setattr(plots, "_save", lambda fig, p: drawn.setdefault("fig", fig))
+    plots.coverage_figure(series, tmp_path / "fig3.png")
+    lines = {line.get_label(): line for line in drawn["fig"].axes[0].get_lines()}
+    finished, running = lines["goalgan (labeling training) (n=1)"], lines["goalgan (labeling training), running (n=1)"]
+    assert running.get_linestyle() == "--" and finished.get_linestyle() == "-"
+    assert np.allclose(running.get_color(), finished.get_color())  # one colour per method
