@@ -17,7 +17,8 @@ both labeling modes, 5 seeds, on the point-mass maze. Reduce with the flags, e.g
     nice -n 10 .venv/bin/python bench/reproduce.py --iterations 60 --labeling training --seeds 0 --jobs 1
     .venv/bin/python bench/reproduce.py --iterations 60 --labeling training --seeds 0 --table-only
 
-Wall-clock per run is the sum of the run's `goid train` sessions (process start to exit) as measured here.
+Wall-clock per run is the sum of the run's `goid train` sessions (process start to exit) as measured here,
+less the time they were stopped together with this script (Ctrl-Z, `kill -STOP -- -PGID`, a suspend).
 """
 
 from __future__ import annotations
@@ -152,6 +153,25 @@ def train_command(cell: Cell, args: argparse.Namespace, state: str) -> list[str]
     return command
 
 
+POLL_S = 2.0  # run_grid checks its running cells this often
+PAUSE_GAP_S = 10.0  # more than this between two polls: the script and its runs were stopped
+
+
+class PauseClock:
+    """Seconds the poll loop did not run (Ctrl-Z, `kill -STOP` of the process group, a suspended machine).
+
+    `tick(now)` after each poll returns the pause just ended (0 for an ordinary poll), so a session's
+    wall-clock can leave out the time its `goid train` was stopped with this script.
+    """
+
+    def __init__(self, now: float) -> None:
+        self.last = now
+
+    def tick(self, now: float) -> float:
+        gap, self.last = now - self.last, now
+        return gap - POLL_S if gap > PAUSE_GAP_S else 0.0
+
+
 class Session:
     """A running `goid train` subprocess of one cell, with its start time and log."""
 
@@ -163,14 +183,15 @@ class Session:
         self.log.flush()
         env = {**os.environ, **loopback_env(cell.domain_id)}
         self.started = time.time()
+        self.paused_s = 0.0  # added by run_grid's PauseClock
         self.process = subprocess.Popen(command, stdout=self.log, stderr=subprocess.STDOUT, env=env)
 
     def finish(self) -> dict:
-        """Record the finished session in the cell's file; returns the record."""
-        wall = time.time() - self.started
+        """Record the finished session in the cell's file; returns the record (wall_s without pauses)."""
+        wall = time.time() - self.started - self.paused_s
         self.log.close()
-        record = {"started": self.started, "wall_s": round(wall, 1), "rc": self.process.returncode,
-                  "from_iteration": self.from_iteration,
+        record = {"started": self.started, "wall_s": round(wall, 1), "paused_s": round(self.paused_s, 1),
+                  "rc": self.process.returncode, "from_iteration": self.from_iteration,
                   "to_iteration": completed_iterations(self.cell.run_dir)}
         if self.cell.run_dir.is_dir():
             write_sessions(self.cell.run_dir, read_sessions(self.cell.run_dir) + [record])
@@ -204,7 +225,8 @@ def run_grid(cells: list[Cell], args: argparse.Namespace) -> None:
         running.remove(session)
         record = session.finish()
         print(f"end {session.cell.name}: rc {record['rc']}, iterations {record['from_iteration']}"
-              f"->{record['to_iteration']}, {record['wall_s'] / 60:.1f} min", flush=True)
+              f"->{record['to_iteration']}, {record['wall_s'] / 60:.1f} min"
+              + (f" (and {record['paused_s'] / 60:.1f} min paused)" if record["paused_s"] else ""), flush=True)
 
     def on_term(signum, frame):
         raise KeyboardInterrupt
@@ -212,6 +234,7 @@ def run_grid(cells: list[Cell], args: argparse.Namespace) -> None:
     signal.signal(signal.SIGTERM, on_term)
     # Started in the background by a non-interactive shell, Python would inherit SIGINT ignored.
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    clock = PauseClock(time.monotonic())
     try:
         while pending or running:
             while pending and len(running) < args.jobs:
@@ -220,7 +243,10 @@ def run_grid(cells: list[Cell], args: argparse.Namespace) -> None:
                 print(f"start {cell.name} ({state}, domain {cell.domain_id}): {' '.join(command[3:])}",
                       flush=True)
                 running.append(Session(cell, command, args.root / f"{cell.name}.log"))
-            time.sleep(2.0)
+            time.sleep(POLL_S)
+            paused = clock.tick(time.monotonic())
+            for session in running:
+                session.paused_s += paused
             for session in [s for s in running if s.process.poll() is not None]:
                 reap(session)
     except KeyboardInterrupt:
@@ -351,7 +377,8 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
         lines += ["", f"Rows of {', '.join(included)} are from {', '.join(sources)} (their bags are not "
                   "here; Fig. 3 draws those of them whose results file kept the coverage curve)."]
     lines += ["", "per seed: coverage@iteration it was measured. Wall-clock: `goid train` process start to "
-              "exit, summed over resumed sessions (bootstrap, coverage evaluations and figures included); "
+              "exit, summed over resumed sessions (bootstrap, coverage evaluations and figures included; "
+              "time stopped with bench/reproduce.py left out); "
               "s / iteration: the median over the runs, stopped ones included."]
     if summary["figure"]:
         lines += ["", f"![coverage]({Path(summary['figure']).name})"]

@@ -61,3 +61,11 @@ def test_a_results_file_alone_redraws_its_runs(reproduce, tmp_path, monkeypatch)
     finished, running = lines["goalgan (labeling training) (n=1)"], lines["goalgan (labeling training), running (n=1)"]
     assert running.get_linestyle() == "--" and finished.get_linestyle() == "-"
     assert np.allclose(running.get_color(), finished.get_color())  # one colour per method
+
+
+def test_the_pause_clock_counts_only_stops_of_the_poll_loop(reproduce):
+    clock = reproduce.PauseClock(now=100.0)
+    assert clock.tick(102.1) == 0.0  # an ordinary poll
+    assert clock.tick(104.5) == 0.0  # a slow one, still running
+    assert clock.tick(404.5) == pytest.approx(300.0 - reproduce.POLL_S)  # stopped for about 5 minutes
+    assert clock.tick(406.5) == 0.0
