@@ -161,7 +161,9 @@ def coverage_figure(runs: Mapping[str, Sequence[CoverageSeries]], path: str | Pa
         label = f"{name} (n={len(series)})"
         for ax, x_of in ((by_iteration, lambda s: s.iterations), (by_samples, lambda s: s.samples)):
             if len(series) == 1:
-                ax.plot(x_of(series[0]), series[0].coverage, color=colour, label=label, marker=".", linestyle=style)
+                # Dots only where they can be told apart (a few dozen coverage measurements).
+                marker = "." if len(series[0].iterations) <= 40 else None
+                ax.plot(x_of(series[0]), series[0].coverage, color=colour, label=label, marker=marker, linestyle=style)
                 continue
             x, mean, std = _mean_band(series, x_of)
             ax.plot(x, mean, color=colour, label=label, linestyle=style)
@@ -174,10 +176,13 @@ def coverage_figure(runs: Mapping[str, Sequence[CoverageSeries]], path: str | Pa
         ax.set_ylim(0, 1)
         ax.set_xlim(left=0)
         ax.grid(alpha=0.3)
-    by_iteration.legend(fontsize=8, loc="lower right")
     if title:
         fig.suptitle(title, fontsize=11)
     fig.tight_layout()
+    # Below both axes, where it covers no curve (_save's tight bounding box keeps it in the image).
+    handles, labels = by_iteration.get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, 0.0),
+               ncol=2 if len(labels) > 2 else len(labels), frameon=False)
     return _save(fig, path)
 
 
