@@ -371,6 +371,24 @@ def test_plot_and_eval_on_a_run(trained_run, tmp_path, capsys):
     assert int(match[3]) == COVERAGE_GRID_GOALS
 
 
+def test_horizon_probe_coverage_grows_with_the_horizon_under_the_mean_action(trained_run):
+    # bench/horizon_probe.py on the run's last policy: with the mean action (deterministic start and physics)
+    # a longer episode keeps every success of a shorter one, so coverage cannot fall as the horizon grows.
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("horizon_probe", Path(__file__).resolve().parents[1]
+                                                  / "bench" / "horizon_probe.py")
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
+    run_dir, _, _ = trained_run
+    version, rows = probe.coverage_by_horizon(run_dir, [1, 40, 400], rollouts=1)
+    assert version == 2 * UPDATES  # the last logged policy: iteration 2's
+    mean_action = [row["coverage"] for row in rows if row["deterministic"]]
+    assert mean_action == sorted(mean_action)
+    assert mean_action[0] == 0.0  # in one 0.02 s step from rest nothing moves to a grid goal (0.35 m > ε 0.3)
+    assert all(0.0 <= row["coverage"] <= 1.0 for row in rows)
+
+
 def test_plot_draws_label_counts_and_the_logged_policies_success(trained_run, tmp_path, capsys):
     from goid_curriculum.evaluation import evaluate_logged_policy, success_maps
     from goid_curriculum.run_data import load_run
