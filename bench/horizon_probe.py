@@ -14,11 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from goid_curriculum.common.policy import actor_from_bytes
-from goid_curriculum.common.tasks import make_task
-from goid_curriculum.evaluation import logged_policy_of, run_policies
-from sim_node.batched_env import ShardedEnv
-from sim_node.runner import evaluate
+from goid_curriculum.evaluation import grid_success, logged_policy_of, run_policies
 
 
 def coverage_by_horizon(run: Path, horizons: list[int], rollouts: int = 3, iteration: int | None = None,
@@ -26,17 +22,11 @@ def coverage_by_horizon(run: Path, horizons: list[int], rollouts: int = 3, itera
     """(policy version, one row per horizon and action mode: horizon, deterministic, coverage)."""
     policies, env = run_policies(run, None)
     _, version = logged_policy_of(run, policies, iteration)
-    actor, _ = actor_from_bytes(policies[version])
-    task = make_task(env)
-    grid = task.coverage_grid(0.5)
     rows = []
     for horizon in horizons:
         for deterministic in (False, True):
-            sharded = ShardedEnv(task, num_envs=min(256, len(grid) * rollouts), seed=seed, horizon=horizon)
-            try:
-                success = evaluate(sharded, actor, grid, rollouts, seed, deterministic=deterministic)
-            finally:
-                sharded.close()
+            _, success = grid_success(env, policies[version], rollouts, seed, horizon=horizon,
+                                      deterministic=deterministic)
             rows.append({"horizon": horizon, "deterministic": deterministic, "coverage": float(success.mean())})
     return version, rows
 

@@ -39,6 +39,7 @@ from goid_curriculum.common.cores import available_cores
 from goid_curriculum.ros import loopback_env
 from goid_curriculum.train import ENVS, LABELINGS, METHODS
 from learner_node import VALUE_BASELINES
+from learner_node.training import PauseClock
 
 
 def paper_env(env: str) -> str:
@@ -157,21 +158,6 @@ POLL_S = 2.0  # run_grid checks its running cells this often
 PAUSE_GAP_S = 10.0  # more than this between two polls: the script and its runs were stopped
 
 
-class PauseClock:
-    """Seconds the poll loop did not run (Ctrl-Z, `kill -STOP` of the process group, a suspended machine).
-
-    `tick(now)` after each poll returns the pause just ended (0 for an ordinary poll), so a session's
-    wall-clock can leave out the time its `goid train` was stopped with this script.
-    """
-
-    def __init__(self, now: float) -> None:
-        self.last = now
-
-    def tick(self, now: float) -> float:
-        gap, self.last = now - self.last, now
-        return gap - POLL_S if gap > PAUSE_GAP_S else 0.0
-
-
 class Session:
     """A running `goid train` subprocess of one cell, with its start time and log."""
 
@@ -183,7 +169,7 @@ class Session:
         self.log.flush()
         env = {**os.environ, **loopback_env(cell.domain_id)}
         self.started = time.time()
-        self.paused_s = 0.0  # added by run_grid's PauseClock
+        self.paused_s = 0.0  # added by run_grid's PauseClock (stops of this script and its runs)
         self.process = subprocess.Popen(command, stdout=self.log, stderr=subprocess.STDOUT, env=env)
 
     def finish(self) -> dict:
@@ -234,7 +220,7 @@ def run_grid(cells: list[Cell], args: argparse.Namespace) -> None:
     signal.signal(signal.SIGTERM, on_term)
     # Started in the background by a non-interactive shell, Python would inherit SIGINT ignored.
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    clock = PauseClock(time.monotonic())
+    clock = PauseClock(PAUSE_GAP_S, poll=POLL_S)
     try:
         while pending or running:
             while pending and len(running) < args.jobs:
@@ -244,7 +230,7 @@ def run_grid(cells: list[Cell], args: argparse.Namespace) -> None:
                       flush=True)
                 running.append(Session(cell, command, args.root / f"{cell.name}.log"))
             time.sleep(POLL_S)
-            paused = clock.tick(time.monotonic())
+            paused = clock.tick()
             for session in running:
                 session.paused_s += paused
             for session in [s for s in running if s.process.poll() is not None]:
@@ -260,18 +246,16 @@ def run_grid(cells: list[Cell], args: argparse.Namespace) -> None:
         raise SystemExit(130) from None
 
 
-def first_reaching(run, level: float | None) -> int | None:
-    """The first iteration whose logged coverage is >= level (the paper's final value), or None."""
+def first_reaching(series, level: float | None) -> int | None:
+    """The first iteration of a coverage series whose coverage is >= level (the paper's final value), or None."""
     if level is None:
         return None
-    series = run.coverage_series()
     reached = np.flatnonzero(np.asarray(series.coverage) >= level)
     return int(series.iterations[reached[0]]) if reached.size else None
 
 
-def final_coverage(run) -> tuple[float, int]:
-    """(coverage, iteration) of the last logged coverage of a loaded run; (nan, 0) if none."""
-    series = run.coverage_series()
+def final_coverage(series) -> tuple[float, int]:
+    """(coverage, iteration) of the last point of a coverage series; (nan, 0) if it is empty."""
     if not len(series.iterations):
         return float("nan"), 0
     return float(series.coverage[-1]), int(series.iterations[-1])
@@ -286,16 +270,16 @@ def summarize(cells: list[Cell], args: argparse.Namespace) -> list[dict]:
         if not (cell.run_dir / "run.json").is_file():
             continue
         run = load_run(cell.run_dir)
-        coverage, at_iteration = final_coverage(run)
+        series = run.coverage_series()
+        coverage, at_iteration = final_coverage(series)
         sessions = read_sessions(cell.run_dir)
         wall = sum(s["wall_s"] for s in sessions)
         done = completed_iterations(cell.run_dir)
         run_samples = max(run.samples_at.values()) if run.samples_at else float("nan")
-        series = run.coverage_series()
         rows.append({"name": cell.name, "method": cell.method, "labeling": cell.labeling, "seed": cell.seed,
                      "iterations_done": done, "iterations_asked": args.iterations,
                      "coverage": coverage, "coverage_iteration": at_iteration, "samples": run_samples,
-                     "first_at_paper": first_reaching(run, paper_value(args.env, cell.method, cell.labeling)),
+                     "first_at_paper": first_reaching(series, paper_value(args.env, cell.method, cell.labeling)),
                      "wall_s": wall, "sessions": len(sessions),
                      "s_per_iteration": wall / done if done and wall else float("nan"),
                      "notes": [s["note"] for s in sessions if s.get("note")],

@@ -73,9 +73,12 @@ def run_policies(path: Path, env: str | None) -> tuple[dict[int, bytes], str]:
     return policies, env
 
 
-def grid_success(env: str, policy: bytes, rollouts: int, seed: int,
-                 num_envs: int = 256) -> tuple[np.ndarray, np.ndarray]:
-    """(coverage grid, success per goal) of one policy on the env's 0.5 m grid, `rollouts` episodes per goal."""
+def grid_success(env: str, policy: bytes, rollouts: int, seed: int, num_envs: int = 256,
+                 horizon: int | None = None, deterministic: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(coverage grid, success per goal) of one policy on the env's 0.5 m grid, `rollouts` episodes per goal.
+
+    `horizon` overrides the task's episode length; `deterministic` acts with the policy's mean.
+    """
     from goid_curriculum.common.tasks import make_task
     from sim_node.batched_env import ShardedEnv
     from sim_node.runner import evaluate
@@ -83,9 +86,9 @@ def grid_success(env: str, policy: bytes, rollouts: int, seed: int,
     actor, _ = actor_from_bytes(policy)
     task = make_task(env)
     grid = task.coverage_grid(0.5)
-    batched = ShardedEnv(task, num_envs=min(num_envs, len(grid) * rollouts), seed=seed)
+    batched = ShardedEnv(task, num_envs=min(num_envs, len(grid) * rollouts), seed=seed, horizon=horizon)
     try:
-        return grid, evaluate(batched, actor, grid, rollouts, seed)
+        return grid, evaluate(batched, actor, grid, rollouts, seed, deterministic=deterministic)
     finally:
         batched.close()
 

@@ -58,25 +58,40 @@ class LearnerShutdown(LearnerError):
 PAUSE_GAP_S = 5.0
 
 
+class PauseClock:
+    """Time a polling loop's process was stopped (SIGSTOP, Ctrl-Z, a suspended machine).
+
+    `tick()` at every poll returns the stop that just ended: a gap of more than `pause_gap` seconds
+    since the last tick, less the loop's own `poll` period (0.0 for an ordinary gap).
+    """
+
+    def __init__(self, pause_gap: float = PAUSE_GAP_S, poll: float = 0.0, clock: Callable[[], float] = time.monotonic):
+        self.clock, self.pause_gap, self.poll = clock, float(pause_gap), float(poll)
+        self.last = clock()
+
+    def tick(self) -> float:
+        """Seconds stopped since the last tick (0.0 when the gap was an ordinary one)."""
+        now = self.clock()
+        gap, self.last = now - self.last, now
+        return gap - self.poll if gap > self.pause_gap else 0.0
+
+
 class Deadline:
     """A timeout that does not count the time the process was stopped (SIGSTOP, Ctrl-Z, a suspended machine).
 
     Waits ask `expired()` at every poll; a gap of more than `pause_gap` seconds between two asks moves
-    the end by the gap, so a run stopped for an hour does not time out the call it was waiting on.
+    the end by the gap (a `PauseClock`), so a run stopped for an hour does not time out the call it was
+    waiting on.
     """
 
     def __init__(self, seconds: float, pause_gap: float = PAUSE_GAP_S, clock: Callable[[], float] = time.monotonic):
-        self.clock, self.pause_gap = clock, float(pause_gap)
-        self.last = clock()
-        self.end = self.last + float(seconds)
+        self.pauses = PauseClock(pause_gap, clock=clock)
+        self.end = self.pauses.last + float(seconds)
 
     def expired(self) -> bool:
         """True once `seconds` of running time have passed since the deadline was made."""
-        now = self.clock()
-        if now - self.last > self.pause_gap:
-            self.end += now - self.last
-        self.last = now
-        return now > self.end
+        self.end += self.pauses.tick()
+        return self.pauses.last > self.end
 
 
 # -- the three protocols ------------------------------------------------------------------------------

@@ -46,6 +46,20 @@ TINY_BUDGET = ("--samples-per-update", "1000", "--num-envs", "200", "--num-goid"
                "--coverage-every", "1", "--coverage-rollouts", "1")
 
 
+def load_script(relative_path: str, name: str):
+    """A file of the repository that is no package module (bench/*.py, launch/*.py), imported as `name`.
+
+    It is registered in sys.modules, where dataclasses look up their module's names.
+    """
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / relative_path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
 def goid_argv(*args: str) -> list[str]:
     """argv of the `goid` console script of this interpreter's environment (as a user runs it)."""
     script = Path(sys.executable).parent / "goid"

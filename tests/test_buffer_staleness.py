@@ -2,26 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
+from e2e_helpers import load_script
 
 from goid_curriculum import ros
 from goid_curriculum.bag.writer import BagWriter
 from goid_curriculum.common.pointcloud import goals_to_cloud
 from goid_curriculum.ros.cdr import serialize
 
-BENCH = Path(__file__).resolve().parents[1] / "bench" / "buffer_staleness.py"
-
 
 @pytest.fixture(scope="module")
 def staleness_module():
-    spec = importlib.util.spec_from_file_location("buffer_staleness", BENCH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("bench/buffer_staleness.py", "buffer_staleness")
 
 
 def cloud(goals, **attributes):

@@ -20,7 +20,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from e2e_helpers import TINY_BUDGET, ProcessOutput, alive, children_of, manifest_iteration, start_goid, wait_for
+from e2e_helpers import (
+    TINY_BUDGET,
+    ProcessOutput,
+    alive,
+    children_of,
+    load_script,
+    manifest_iteration,
+    start_goid,
+    wait_for,
+)
 
 from goid_curriculum import ros
 from goid_curriculum.common.pointcloud import goals_to_cloud
@@ -241,13 +250,7 @@ def test_ctrl_c_on_goid_launch_keeps_the_last_checkpoint(ros_env, tmp_path):
 
 def load_ros2_launch_file():
     """launch/goid_launch.py as a module (it imports `launch` only when the description is generated)."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "launch" / "goid_launch.py"
-    spec = importlib.util.spec_from_file_location("goid_launch_file", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("launch/goid_launch.py", "goid_launch_file")
 
 
 def test_ros2_launch_file_stops_nodes_in_checkpoint_order():

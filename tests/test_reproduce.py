@@ -2,29 +2,18 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from e2e_helpers import load_script
 
 from goid_curriculum import plots
-
-BENCH = Path(__file__).resolve().parents[1] / "bench" / "reproduce.py"
 
 
 @pytest.fixture(scope="module")
 def reproduce():
-    spec = importlib.util.spec_from_file_location("reproduce", BENCH)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["reproduce"] = module  # its dataclasses look their module up there
-    try:
-        spec.loader.exec_module(module)
-        yield module
-    finally:
-        sys.modules.pop("reproduce", None)
+    return load_script("bench/reproduce.py", "reproduce")
 
 
 def row(method: str, seed: int, done: int, coverage: list[float] | None) -> dict:
@@ -64,8 +53,14 @@ def test_a_results_file_alone_redraws_its_runs(reproduce, tmp_path, monkeypatch)
 
 
 def test_the_pause_clock_counts_only_stops_of_the_poll_loop(reproduce):
-    clock = reproduce.PauseClock(now=100.0)
-    assert clock.tick(102.1) == 0.0  # an ordinary poll
-    assert clock.tick(104.5) == 0.0  # a slow one, still running
-    assert clock.tick(404.5) == pytest.approx(300.0 - reproduce.POLL_S)  # stopped for about 5 minutes
-    assert clock.tick(406.5) == 0.0
+    now = [100.0]
+    clock = reproduce.PauseClock(reproduce.PAUSE_GAP_S, poll=reproduce.POLL_S, clock=lambda: now[0])
+
+    def tick(at: float) -> float:
+        now[0] = at
+        return clock.tick()
+
+    assert tick(102.1) == 0.0  # an ordinary poll
+    assert tick(104.5) == 0.0  # a slow one, still running
+    assert tick(404.5) == pytest.approx(300.0 - reproduce.POLL_S)  # stopped for about 5 minutes
+    assert tick(406.5) == 0.0

@@ -24,6 +24,7 @@ from e2e_helpers import (
     assert_real_png,
     diagnostic_values,
     learner_stats,
+    load_script,
     manifest_iteration,
     mcap_decoded,
     mcap_files,
@@ -374,12 +375,7 @@ def test_plot_and_eval_on_a_run(trained_run, tmp_path, capsys):
 def test_horizon_probe_coverage_grows_with_the_horizon_under_the_mean_action(trained_run):
     # bench/horizon_probe.py on the run's last policy: with the mean action (deterministic start and physics)
     # a longer episode keeps every success of a shorter one, so coverage cannot fall as the horizon grows.
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("horizon_probe", Path(__file__).resolve().parents[1]
-                                                  / "bench" / "horizon_probe.py")
-    probe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(probe)
+    probe = load_script("bench/horizon_probe.py", "horizon_probe")
     run_dir, _, _ = trained_run
     version, rows = probe.coverage_by_horizon(run_dir, [1, 40, 400], rollouts=1)
     assert version == 2 * UPDATES  # the last logged policy: iteration 2's
