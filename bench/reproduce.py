@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from goid_curriculum.common.cores import available_cores
+from goid_curriculum.common.cores import available_cores, cpu_times, steal_share
 from goid_curriculum.ros import loopback_env
 from goid_curriculum.train import ENVS, LABELINGS, METHODS
 from learner_node import VALUE_BASELINES
@@ -155,6 +155,7 @@ def train_command(cell: Cell, args: argparse.Namespace, state: str) -> list[str]
 
 
 POLL_S = 2.0  # run_grid checks its running cells this often
+STEAL_NOTE_SHARE = 0.02  # the tables name runs whose host took more CPU time than this (steal)
 PAUSE_GAP_S = 10.0  # more than this between two polls: the script and its runs were stopped
 
 
@@ -169,6 +170,7 @@ class Session:
         self.log.flush()
         env = {**os.environ, **loopback_env(cell.domain_id)}
         self.started = time.time()
+        self.cpu_at_start = cpu_times()
         self.paused_s = 0.0  # added by run_grid's PauseClock (stops of this script and its runs)
         self.process = subprocess.Popen(command, stdout=self.log, stderr=subprocess.STDOUT, env=env)
 
@@ -179,6 +181,9 @@ class Session:
         record = {"started": self.started, "wall_s": round(wall, 1), "paused_s": round(self.paused_s, 1),
                   "rc": self.process.returncode, "from_iteration": self.from_iteration,
                   "to_iteration": completed_iterations(self.cell.run_dir)}
+        stolen = steal_share(self.cpu_at_start, cpu_times())
+        if stolen is not None:
+            record["cpu_steal"] = round(stolen, 3)
         if self.cell.run_dir.is_dir():
             write_sessions(self.cell.run_dir, read_sessions(self.cell.run_dir) + [record])
         return record
@@ -261,6 +266,14 @@ def final_coverage(series) -> tuple[float, int]:
     return float(series.coverage[-1]), int(series.iterations[-1])
 
 
+def session_steal(sessions: list[dict]) -> float | None:
+    """The CPU share the hypervisor took over a run's sessions (weighted by wall-clock), if recorded."""
+    recorded = [s for s in sessions if s.get("cpu_steal") is not None and s["wall_s"] > 0]
+    if not recorded:
+        return None
+    return round(sum(s["cpu_steal"] * s["wall_s"] for s in recorded) / sum(s["wall_s"] for s in recorded), 3)
+
+
 def summarize(cells: list[Cell], args: argparse.Namespace) -> list[dict]:
     """Per-cell numbers (and coverage curve) from the bags and the session records."""
     from goid_curriculum.run_data import load_run
@@ -282,6 +295,7 @@ def summarize(cells: list[Cell], args: argparse.Namespace) -> list[dict]:
                      "first_at_paper": first_reaching(series, paper_value(args.env, cell.method, cell.labeling)),
                      "wall_s": wall, "sessions": len(sessions),
                      "s_per_iteration": wall / done if done and wall else float("nan"),
+                     "cpu_steal": session_steal(sessions),
                      "notes": [s["note"] for s in sessions if s.get("note")],
                      "curve": {"iterations": series.iterations.tolist(), "samples": series.samples.tolist(),
                                "coverage": series.coverage.tolist()}})
@@ -355,6 +369,9 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
     for row in summary["rows"]:
         for note in row.get("notes", []):
             lines.append(f"\n{row['name']}: {note}")
+        if (row.get("cpu_steal") or 0) >= STEAL_NOTE_SHARE:
+            lines.append(f"\n{row['name']}: the host took {row['cpu_steal']:.0%} of the machine's CPU time "
+                         "during its sessions (/proc/stat steal), which lengthens its wall-clock by as much")
     sources = sorted({row["included_from"] for row in summary["rows"] if row.get("included_from")})
     if sources:
         included = sorted(row["name"] for row in summary["rows"] if row.get("included_from"))

@@ -64,3 +64,32 @@ def test_the_pause_clock_counts_only_stops_of_the_poll_loop(reproduce):
     assert tick(104.5) == 0.0  # a slow one, still running
     assert tick(404.5) == pytest.approx(300.0 - reproduce.POLL_S)  # stopped for about 5 minutes
     assert tick(406.5) == 0.0
+
+
+def test_steal_is_read_from_proc_stat_and_named_in_the_table(reproduce):
+    from goid_curriculum.common.cores import cpu_times, steal_share
+
+    # Two /proc/stat first lines 10 s apart on 2 vCPUs (100 ticks/s), as read on a shared host.
+    before = cpu_times("cpu  483163 729 26315 53210 124 0 58 30106 0 0\ncpu0 1 2 3 4 5 6 7 8 0 0\n")
+    after = cpu_times("cpu  484386 729 26405 53320 124 0 58 30713 0 0\n")
+    assert before == (593705, 30106)
+    assert steal_share(before, after) == pytest.approx(607 / 2030)
+    assert cpu_times("intr 1 2 3") is None and steal_share(None, after) is None
+    real = cpu_times()  # this machine's, where there is a /proc/stat
+    assert real is None or 0 <= real[1] <= real[0]
+
+    sessions = [{"wall_s": 3000.0, "cpu_steal": 0.30}, {"wall_s": 1000.0, "cpu_steal": 0.10},
+                {"wall_s": 500.0}]  # a session recorded before steal was
+    assert reproduce.session_steal(sessions) == pytest.approx(0.25)
+    assert reproduce.session_steal([{"wall_s": 500.0}]) is None
+
+    class Args:
+        env, iterations, updates_per_iteration, samples_per_update = "point_mass_multipath", 10, 5, 0
+        coverage_every, coverage_rollouts, jobs = 5, 3, 1
+
+    stolen = {**row("goalgan", 0, 10, [0.2]), "coverage": 0.2, "coverage_iteration": 10, "wall_s": 60.0,
+              "s_per_iteration": 6.0, "cpu_steal": 0.25}
+    quiet = {**stolen, "name": "pm_goalgan_training_s1", "seed": 1, "cpu_steal": 0.01}
+    table = reproduce.table_markdown({"rows": [stolen, quiet], "figure": None}, Args)
+    assert "pm_goalgan_training_s0: the host took 25% of the machine's CPU time" in table
+    assert "pm_goalgan_training_s1: the host" not in table

@@ -1,4 +1,4 @@
-"""CPU cores and torch threads, shared by the sims (MuJoCo's pools) and the learner (torch)."""
+"""CPU cores and torch threads, shared by the sims (MuJoCo's pools) and the learner (torch); CPU steal."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import contextlib
 import os
 import threading
 from collections.abc import Iterator
+from pathlib import Path
 
 import torch
 
@@ -40,3 +41,28 @@ def torch_threads(count: int) -> Iterator[None]:
             _torch_threads_users -= 1
             if _torch_threads_users == 0:
                 torch.set_num_threads(_torch_threads_saved)
+
+
+def cpu_times(stat_text: str | None = None) -> tuple[int, int] | None:
+    """(all, steal) CPU time in clock ticks from /proc/stat's first line; None where there is none.
+
+    Steal is time the hypervisor gave this machine's vCPUs to someone else: on a shared host it
+    stretches wall-clock without any change in the code.
+    """
+    if stat_text is None:
+        try:
+            stat_text = Path("/proc/stat").read_text()
+        except OSError:
+            return None
+    fields = stat_text.split("\n", 1)[0].split()
+    if len(fields) < 9 or fields[0] != "cpu":
+        return None
+    ticks = [int(value) for value in fields[1:9]]  # user nice system idle iowait irq softirq steal
+    return sum(ticks), ticks[7]
+
+
+def steal_share(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """The share of CPU time stolen by the hypervisor between two cpu_times() readings."""
+    if before is None or after is None or after[0] <= before[0]:
+        return None
+    return (after[1] - before[1]) / (after[0] - before[0])
