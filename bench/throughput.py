@@ -63,7 +63,7 @@ from safetensors.numpy import load_file
 from sim_throughput import raw_rollout  # (a) of bench/sim_throughput.py
 
 from goid_curriculum.bag.reader import open_bag
-from goid_curriculum.common.cores import available_cores
+from goid_curriculum.common.cores import available_cores, cpu_times, steal_share
 from goid_curriculum.common.policy import GaussianActor
 from goid_curriculum.common.tasks import make_task
 from goid_curriculum.ros import loopback_env
@@ -259,6 +259,7 @@ def bench_env(name: str, value_baseline: str, args: argparse.Namespace, work: Pa
     direct_collect_rate(sharded, actor, goals, num_envs * 5, seed=0)
     rows = []
     for r in range(args.rounds):
+        cpu_before = cpu_times()
         pooled_before, split_before = raw_rate(env, args.raw_seconds), raw_rate(sharded, args.raw_seconds)
         direct = direct_collect_rate(sharded, actor, goals, task.samples_per_update, seed=r)
         run_name = f"{name}_{value_baseline}_r{r}"
@@ -269,17 +270,20 @@ def bench_env(name: str, value_baseline: str, args: argparse.Namespace, work: Pa
         replayed = replay_rate(sharded, observations, actions)
         touching = contact_fraction(env, observations)
         pooled, split = (pooled_before + pooled_after) / 2, (split_before + split_after) / 2
+        stolen = steal_share(cpu_before, cpu_times())  # the host's share: ratios under steal are suspect
         rows.append({"raw_pooled": pooled, "raw_split": split, "raw_replay": replayed, "contact_fraction": touching,
                      "direct_collect": direct, "train": run.samples_per_s, "end_to_end": run.end_to_end_samples_per_s,
                      "raw": max(pooled, split), "ratio": run.samples_per_s / max(pooled, split),
                      "ratio_pooled": run.samples_per_s / pooled, "ratio_split": run.samples_per_s / split,
                      "ratio_replay": run.samples_per_s / replayed,
-                     "ratio_end_to_end": run.end_to_end_samples_per_s / max(pooled, split), "run": asdict(run)})
+                     "ratio_end_to_end": run.end_to_end_samples_per_s / max(pooled, split), "run": asdict(run),
+                     "cpu_steal": stolen})
         print(f"  round {r}: raw pooled {pooled:,.0f} ({pooled_before:,.0f}, {pooled_after:,.0f}), split "
               f"{split:,.0f} ({split_before:,.0f}, {split_after:,.0f}), the run's last batch replayed {replayed:,.0f} "
               f"({100 * touching:.0f} % of its states in contact), in-process collect {direct:,.0f}, goid train "
               f"{run.samples_per_s:,.0f} samples/s over {run.window_s:.1f} s ({run.samples:,.0f} samples), "
-              f"end-to-end {run.end_to_end_samples_per_s:,.0f}", flush=True)
+              f"end-to-end {run.end_to_end_samples_per_s:,.0f}"
+              + ("" if stolen is None else f", the host's CPU steal {100 * stolen:.1f} %"), flush=True)
     env.close()
     sharded.close()
 
