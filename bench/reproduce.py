@@ -367,11 +367,11 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
         lines.append(f"| {method} | {labeling} | {mean_std([r['coverage'] for r in complete])} | {seeds} | "
                      f"{per_seed} | {first} | {wall} | {rate} | {paper if paper is not None else '–'} |")
     for row in summary["rows"]:
-        for note in row.get("notes", []):
-            lines.append(f"\n{row['name']}: {note}")
         if (row.get("cpu_steal") or 0) >= STEAL_NOTE_SHARE:
             lines.append(f"\n{row['name']}: the host took {row['cpu_steal']:.0%} of the machine's CPU time "
                          "during its sessions (/proc/stat steal), which lengthens its wall-clock by as much")
+        for note in row.get("notes", []):
+            lines.append(f"\n{row['name']}: {note}")
     sources = sorted({row["included_from"] for row in summary["rows"] if row.get("included_from")})
     if sources:
         included = sorted(row["name"] for row in summary["rows"] if row.get("included_from"))
