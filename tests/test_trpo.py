@@ -409,7 +409,7 @@ def test_learn_std_false_keeps_the_log_std_and_still_steps_the_mean(kernels):
                         generator=torch.Generator().manual_seed(0))
     assert stats["train/line_search_success"] == 1.0 and 0 < stats["train/kl"] <= config.max_kl
     assert torch.equal(actor.log_std.detach(), torch.full((2,), -0.5))  # bit for bit
-    assert max(float((p - q).abs().max()) for p, q in zip(actor.mean.parameters(), mean_before)) > 1e-3
+    assert max(float((p.detach() - q).abs().max()) for p, q in zip(actor.mean.parameters(), mean_before)) > 1e-3
 
 
 def test_flat_params_round_trip_and_flat_grad_zeros_for_unused():
