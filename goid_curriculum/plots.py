@@ -140,7 +140,7 @@ def _mean_band(series: Sequence[CoverageSeries], x_of) -> tuple[np.ndarray, np.n
     return grid, values.mean(axis=0), values.std(axis=0)
 
 
-RUNNING_SUFFIX = ", running"  # coverage_figure: a legend entry of runs that are not finished
+RUNNING_SUFFIX = ", unfinished"  # coverage_figure: a legend entry of runs that are not finished
 
 
 def coverage_figure(runs: Mapping[str, Sequence[CoverageSeries]], path: str | Path, title: str = "") -> Path:
@@ -153,7 +153,7 @@ def coverage_figure(runs: Mapping[str, Sequence[CoverageSeries]], path: str | Pa
     if not runs:
         raise ValueError("no coverage to draw: the bags have no coverage in /curriculum/stats")
     fig, (by_iteration, by_samples) = plt.subplots(1, 2, figsize=(10, 3.8))
-    # "<name>, running" (runs not finished yet) keeps the colour of <name>, dashed.
+    # "<name>, unfinished" (runs stopped early or still going) keeps the colour of <name>, dashed.
     bases = sorted({name.removesuffix(RUNNING_SUFFIX) for name in runs})
     colours = dict(zip(bases, plt.cm.tab10.colors))
     for name, series in sorted(runs.items()):

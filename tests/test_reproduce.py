@@ -28,10 +28,10 @@ def test_unfinished_runs_get_their_own_entry_and_rows_without_a_curve_are_left_o
     rows = [row("perturbation", 0, 10, [0.1, 0.3, 0.5]), row("perturbation", 1, 10, [0.1, 0.2, 0.4]),
             row("perturbation", 2, 5, [0.1, 0.2]), row("goalgan", 0, 10, None)]
     series = reproduce.figure_series(rows)
-    assert sorted(series) == ["perturbation (labeling training)", "perturbation (labeling training), running"]
+    assert sorted(series) == ["perturbation (labeling training)", "perturbation (labeling training), unfinished"]
     complete = series["perturbation (labeling training)"]
     assert [s.coverage.tolist() for s in complete] == [[0.1, 0.3, 0.5], [0.1, 0.2, 0.4]]
-    assert series["perturbation (labeling training), running"][0].iterations.tolist() == [0.0, 5.0]
+    assert series["perturbation (labeling training), unfinished"][0].iterations.tolist() == [0.0, 5.0]
 
 
 def test_a_results_file_alone_redraws_its_runs(reproduce, tmp_path, monkeypatch):
@@ -47,7 +47,8 @@ def test_a_results_file_alone_redraws_its_runs(reproduce, tmp_path, monkeypatch)
     monkeypatch.setattr(plots, "_save", lambda fig, p: drawn.setdefault("fig", fig))
     plots.coverage_figure(series, tmp_path / "fig3.png")
     lines = {line.get_label(): line for line in drawn["fig"].axes[0].get_lines()}
-    finished, running = lines["goalgan (labeling training) (n=1)"], lines["goalgan (labeling training), running (n=1)"]
+    finished = lines["goalgan (labeling training) (n=1)"]
+    running = lines["goalgan (labeling training), unfinished (n=1)"]
     assert running.get_linestyle() == "--" and finished.get_linestyle() == "-"
     assert np.allclose(running.get_color(), finished.get_color())  # one colour per method
 
