@@ -308,7 +308,7 @@ def figure_series(rows: list[dict]) -> dict[str, list]:
     Why apart: a band is drawn over the x range every run of it covers, so one run stopped at
     iteration 100 would cut its method's band short there.
     """
-    from goid_curriculum.plots import RUNNING_SUFFIX, CoverageSeries
+    from goid_curriculum.plots import UNFINISHED_SUFFIX, CoverageSeries
 
     series: dict[str, list] = {}
     for row in sorted(rows, key=lambda r: (r["method"], r["labeling"], r["seed"])):
@@ -317,7 +317,7 @@ def figure_series(rows: list[dict]) -> dict[str, list]:
             continue
         key = f"{row['method']} (labeling {row['labeling']})"
         if row["iterations_done"] < row["iterations_asked"]:
-            key += RUNNING_SUFFIX
+            key += UNFINISHED_SUFFIX
         series.setdefault(key, []).append(CoverageSeries(*(np.asarray(curve[k], dtype=float)
                                                            for k in ("iterations", "samples", "coverage"))))
     return series

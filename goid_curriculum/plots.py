@@ -140,13 +140,13 @@ def _mean_band(series: Sequence[CoverageSeries], x_of) -> tuple[np.ndarray, np.n
     return grid, values.mean(axis=0), values.std(axis=0)
 
 
-RUNNING_SUFFIX = ", unfinished"  # coverage_figure: a legend entry of runs that are not finished
+UNFINISHED_SUFFIX = ", unfinished"  # coverage_figure: a legend entry of runs that are not finished
 
 
 def coverage_figure(runs: Mapping[str, Sequence[CoverageSeries]], path: str | Path, title: str = "") -> Path:
     """Fig. 3: coverage against iterations and against samples, one line + band per method.
 
-    A name ending in RUNNING_SUFFIX is drawn dashed in the colour of the name without it.
+    A name ending in UNFINISHED_SUFFIX is drawn dashed in the colour of the name without it.
     """
     runs = {name: [s for s in series if len(s.iterations)] for name, series in runs.items()}
     runs = {name: series for name, series in runs.items() if series}
@@ -154,10 +154,10 @@ def coverage_figure(runs: Mapping[str, Sequence[CoverageSeries]], path: str | Pa
         raise ValueError("no coverage to draw: the bags have no coverage in /curriculum/stats")
     fig, (by_iteration, by_samples) = plt.subplots(1, 2, figsize=(10, 3.8))
     # "<name>, unfinished" (runs stopped early or still going) keeps the colour of <name>, dashed.
-    bases = sorted({name.removesuffix(RUNNING_SUFFIX) for name in runs})
+    bases = sorted({name.removesuffix(UNFINISHED_SUFFIX) for name in runs})
     colours = dict(zip(bases, plt.cm.tab10.colors))
     for name, series in sorted(runs.items()):
-        colour, style = colours[name.removesuffix(RUNNING_SUFFIX)], "--" if name.endswith(RUNNING_SUFFIX) else "-"
+        colour, style = colours[name.removesuffix(UNFINISHED_SUFFIX)], "--" if name.endswith(UNFINISHED_SUFFIX) else "-"
         label = f"{name} (n={len(series)})"
         for ax, x_of in ((by_iteration, lambda s: s.iterations), (by_samples, lambda s: s.samples)):
             if len(series) == 1:
