@@ -17,6 +17,10 @@ both labeling modes, 5 seeds, on the point-mass maze. Reduce with the flags, e.g
     nice -n 10 .venv/bin/python bench/reproduce.py --iterations 60 --labeling training --seeds 0 --jobs 1
     .venv/bin/python bench/reproduce.py --iterations 60 --labeling training --seeds 0 --table-only
 
+Where the kernel groups processes by session (sched_autogroup_enabled, Debian and Ubuntu's default),
+`nice` only ranks processes of one terminal or `setsid` session against each other; to keep a
+background run out of another session's way, lower its whole group: `echo 19 > /proc/PID/autogroup`.
+
 Wall-clock per run is the sum of the run's `goid train` sessions (process start to exit) as measured here,
 less the time they were stopped together with this script (Ctrl-Z, `kill -STOP -- -PGID`, a suspend).
 """
