@@ -48,9 +48,9 @@ def test_a_results_file_alone_redraws_its_runs(reproduce, tmp_path, monkeypatch)
     plots.coverage_figure(series, tmp_path / "fig3.png")
     lines = {line.get_label(): line for line in drawn["fig"].axes[0].get_lines()}
     finished = lines["goalgan (labeling training) (n=1)"]
-    running = lines["goalgan (labeling training), unfinished (n=1)"]
-    assert running.get_linestyle() == "--" and finished.get_linestyle() == "-"
-    assert np.allclose(running.get_color(), finished.get_color())  # one colour per method
+    unfinished = lines["goalgan (labeling training), unfinished (n=1)"]
+    assert unfinished.get_linestyle() == "--" and finished.get_linestyle() == "-"
+    assert np.allclose(unfinished.get_color(), finished.get_color())  # one colour per method
 
 
 def test_the_pause_clock_counts_only_stops_of_the_poll_loop(reproduce):
