@@ -24,6 +24,10 @@ def test_features_are_rllabs():
         [0.5, 3.0, 0.25, 9.0, 2.5, 6.25, 15.625, 1.0],
     ])
     assert LinearFeatureBaseline.feature_count(2) == features.shape[1]
+    # A float64 observation, or a strided view of a wider one, gives the same float64 features.
+    wide = torch.cat([obs.double(), torch.zeros(2, 1, dtype=torch.float64)], dim=1)[:, :2]
+    again = LinearFeatureBaseline.features(wide, steps)
+    assert again.dtype == torch.float64 and np.array_equal(again.numpy(), features)
 
 
 def test_fit_is_the_least_squares_answer():
