@@ -94,3 +94,17 @@ def test_steal_is_read_from_proc_stat_and_named_in_the_table(reproduce):
     table = reproduce.table_markdown({"rows": [stolen, quiet], "figure": None}, Args)
     assert "pm_goalgan_training_s0: the host took 25% of the machine's CPU time" in table
     assert "pm_goalgan_training_s1: the host" not in table
+
+
+def test_a_run_stopped_before_its_first_coverage_says_so(reproduce):
+    class Args:
+        env, iterations, updates_per_iteration, samples_per_update = "point_mass_multipath", 10, 5, 0
+        coverage_every, coverage_rollouts, jobs = 5, 3, 1
+
+    done = {**row("goalgan", 0, 10, [0.2]), "coverage": 0.2, "coverage_iteration": 10, "wall_s": 60.0,
+            "s_per_iteration": 6.0}
+    fresh = {**row("goalgan", 1, 0, None), "coverage": float("nan"), "coverage_iteration": 0, "wall_s": 5.0,
+             "s_per_iteration": float("nan")}
+    table = reproduce.table_markdown({"rows": [done, fresh], "figure": None}, Args)
+    assert "s0: 0.200@10, s1: no coverage yet (stopped at 0/10)" in table
+    assert "nan@" not in table
