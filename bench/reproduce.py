@@ -356,7 +356,7 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
         # A run stopped early is listed with its last coverage but kept out of the mean and the wall-clock.
         complete = [r for r in rows if r["iterations_done"] >= r["iterations_asked"]]
         per_seed = ", ".join(
-            f"s{r['seed']}: " + ("no coverage yet" if r["coverage"] is None or np.isnan(r["coverage"])
+            f"s{r['seed']}: " + ("no coverage yet" if np.isnan(r["coverage"])  # final_coverage's (nan, 0)
                                  else f"{r['coverage']:.3f}@{r['coverage_iteration']}")
             + ("" if r in complete else f" (stopped at {r['iterations_done']}/{r['iterations_asked']})")
             for r in rows)

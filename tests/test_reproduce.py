@@ -16,6 +16,12 @@ def reproduce():
     return load_script("bench/reproduce.py", "reproduce")
 
 
+class TableArgs:
+    """The bench's arguments that table_markdown reads."""
+    env, iterations, updates_per_iteration, samples_per_update = "point_mass_multipath", 10, 5, 0
+    coverage_every, coverage_rollouts, jobs = 5, 3, 1
+
+
 def row(method: str, seed: int, done: int, coverage: list[float] | None) -> dict:
     curve = None if coverage is None else {"iterations": [5.0 * i for i in range(len(coverage))],
                                            "samples": [5e5 * i for i in range(len(coverage))],
@@ -84,27 +90,19 @@ def test_steal_is_read_from_proc_stat_and_named_in_the_table(reproduce):
     assert reproduce.session_steal(sessions) == pytest.approx(0.25)
     assert reproduce.session_steal([{"wall_s": 500.0}]) is None
 
-    class Args:
-        env, iterations, updates_per_iteration, samples_per_update = "point_mass_multipath", 10, 5, 0
-        coverage_every, coverage_rollouts, jobs = 5, 3, 1
-
     stolen = {**row("goalgan", 0, 10, [0.2]), "coverage": 0.2, "coverage_iteration": 10, "wall_s": 60.0,
               "s_per_iteration": 6.0, "cpu_steal": 0.25}
     quiet = {**stolen, "name": "pm_goalgan_training_s1", "seed": 1, "cpu_steal": 0.01}
-    table = reproduce.table_markdown({"rows": [stolen, quiet], "figure": None}, Args)
+    table = reproduce.table_markdown({"rows": [stolen, quiet], "figure": None}, TableArgs)
     assert "pm_goalgan_training_s0: the host took 25% of the machine's CPU time" in table
     assert "pm_goalgan_training_s1: the host" not in table
 
 
 def test_a_run_stopped_before_its_first_coverage_says_so(reproduce):
-    class Args:
-        env, iterations, updates_per_iteration, samples_per_update = "point_mass_multipath", 10, 5, 0
-        coverage_every, coverage_rollouts, jobs = 5, 3, 1
-
     done = {**row("goalgan", 0, 10, [0.2]), "coverage": 0.2, "coverage_iteration": 10, "wall_s": 60.0,
             "s_per_iteration": 6.0}
     fresh = {**row("goalgan", 1, 0, None), "coverage": float("nan"), "coverage_iteration": 0, "wall_s": 5.0,
              "s_per_iteration": float("nan")}
-    table = reproduce.table_markdown({"rows": [done, fresh], "figure": None}, Args)
+    table = reproduce.table_markdown({"rows": [done, fresh], "figure": None}, TableArgs)
     assert "s0: 0.200@10, s1: no coverage yet (stopped at 0/10)" in table
     assert "nan@" not in table
