@@ -28,7 +28,7 @@ demo: $(STAMP)
 	$(VENV)/bin/goid train --env point_mass_multipath --iterations 20 --coverage-every 5
 
 # Every benchmark at its short default (minutes); reproduce.py at the paper's budget takes days here.
-QUICK_BENCHES := dds_throughput sim_throughput curriculum_step trpo_update record_throughput learning_curve throughput
+QUICK_BENCHES := dds_throughput sim_throughput ant_physics curriculum_step trpo_update record_throughput learning_curve throughput
 
 bench: $(STAMP)
 	for b in $(QUICK_BENCHES); do $(PY) bench/$$b.py || exit 1; done

@@ -164,6 +164,32 @@ def test_implicitfast_is_as_close_to_the_converged_motion_as_the_anchors_rk4():
     assert errors["RK4"][49] > 0.02  # the anchor's own motion is itself 2+ cm off the converged one
 
 
+@pytest.mark.parametrize("name", ["free_ant", "maze_ant"])
+def test_the_solver_never_needs_its_iteration_limit_and_euler_is_implicitfast(name):
+    # results/ant_physics.md keeps the solver's defaults because Newton converges in a few iterations,
+    # and notes that Euler steps these ants exactly as implicitfast (joint damping is their only
+    # velocity-dependent force); a model change that broke either would change what those measure.
+    task = make_task(name)
+    rng = np.random.default_rng(0)
+    actions = rng.uniform(-1.0, 1.0, (8, 100, 8))
+    positions = {}
+    for integrator in (mujoco.mjtIntegrator.mjINT_IMPLICITFAST, mujoco.mjtIntegrator.mjINT_EULER):
+        model = mujoco.MjModel.from_xml_string(task.xml)
+        model.opt.integrator = integrator
+        data = mujoco.MjData(model)
+        path = np.zeros((*actions.shape[:2], model.nq))
+        for b, sequence in enumerate(actions):
+            mujoco.mj_resetDataKeyframe(model, data, 0)
+            for t, action in enumerate(sequence):
+                data.ctrl[:] = action
+                mujoco.mj_step(model, data)
+                assert data.solver_niter[0] <= 10
+                path[b, t] = data.qpos
+        positions[integrator] = path
+    assert model.opt.iterations == 100 and model.opt.tolerance == 1e-8
+    np.testing.assert_array_equal(*positions.values())
+
+
 def test_old_ant_bags_keep_their_task():
     assert logged_task_name("free_ant", None) == "free_ant_20hz"
     assert logged_task_name("maze_ant", "1") == "maze_ant_20hz"
