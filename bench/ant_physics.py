@@ -1,14 +1,18 @@
 """Ant physics settings: raw stepping speed against how far each setting moves the ant's trajectory.
 
-For each ant (`free_ant`, `maze_ant`) and each variant of its MuJoCo options (solver, iterations,
-tolerance, cone, Jacobian, contact margin, collision pairs), all in one run:
+For each ant (default `free_ant`, `maze_ant`; any ant task works) and each variant of its MuJoCo
+settings (integrator, solver, iterations, tolerance, warm start, cone, Jacobian, contact margin,
+collision pairs, and for a maze one wall box per cell), all in one run:
 
-- **speed**: env-steps/s of `mujoco.rollout` over B copies with a fixed random action sequence
-  (one control step per physics step, as the anchor's ants; the copies start from the task's start
-  pose with small joint noise), median over interleaved rounds, and its ratio to the task's own
-  settings measured in the same rounds;
-- **trajectory**: the same action sequence over `--steps` steps, the largest distance between the
-  variant's torso and the task's own (m), and the largest joint-angle difference (rad), over copies.
+- **speed**: env-steps/s of one `mujoco.rollout` call over B copies with a fixed action sequence
+  (uniform random in the control range at each step, or `--actions zero`; each action held for the
+  task's frame skip; the copies start from the task's start pose with small joint noise), the median
+  over interleaved rounds, and the median and range of its ratio to the task's own settings;
+- **trajectory**: over the same `--steps` steps, the largest distance between the variant's torso and
+  the task's own (m) and the largest joint-angle difference (rad), over copies and steps; the last
+  row is the task's settings started 1e-9 rad away, the trajectory's own amplification;
+- **where a step goes**: for the task's settings, one copy under MuJoCo's stage timers, with its
+  contacts and Newton iterations per step.
 
     .venv/bin/python bench/ant_physics.py [--envs free_ant maze_ant] [--copies 200] [--steps 100]
         [--rounds 5] [--threads 2] [--only WORD ...] [--actions random|zero]
