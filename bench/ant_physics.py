@@ -64,7 +64,26 @@ def walls_per_cell(task: Task) -> str:
 
 
 TASK = "task (Newton, 100 it, tol 1e-8)"
-XML_VARIANTS: dict[str, Callable[[Task], str]] = {"walls: one box per wall cell": walls_per_cell}
+def walls_as_planes(task: Task) -> str:
+    """The task's XML with its arena's four walls as inward-facing planes (half-spaces at the inner faces)."""
+    inner = [(x - np.sign(x) * hx, y - np.sign(y) * hy) for x, y, hx, hy in task.walls]
+    planes = "\n".join(
+        f'    <geom name="wall_{i}" type="plane" pos="{x:g} {y:g} 0" zaxis="{-np.sign(x):g} {-np.sign(y):g} 0" '
+        f'size="0 0 1" contype="0" conaffinity="1"/>' for i, (x, y) in enumerate(inner))
+    return task.xml.replace(walls_xml(list(task.walls), 1.0), planes)
+
+
+def without_walls(task: Task) -> str:
+    """The task's XML with no walls at all: what the walls cost (not the task)."""
+    return task.xml.replace(walls_xml(list(task.walls), 1.0), "")
+
+
+# by the kind of walls they apply to: a maze's, an open arena's, or any
+XML_VARIANTS: dict[str, tuple[str, Callable[[Task], str]]] = {
+    "walls: one box per wall cell": ("maze", walls_per_cell),
+    "walls: the arena's four as planes": ("arena", walls_as_planes),
+    "no walls (what they cost; not the task)": ("any", without_walls),
+}
 VARIANTS: dict[str, Callable[[mujoco.MjModel], None]] = {
     TASK: lambda model: None,
     "integrator Euler": set_options(integrator=mujoco.mjtIntegrator.mjINT_EULER),
@@ -147,9 +166,10 @@ def bench_env(name: str, copies: int, steps: int, rounds: int, threads: int, onl
         if only is None or label == TASK or any(word in label for word in only):
             models[label] = mujoco.MjModel.from_xml_string(task.xml)
             edit(models[label])
-    if task.maze is not None:
-        for label, xml in XML_VARIANTS.items():
-            if only is None or any(word in label for word in only):
+    if task.walls:
+        for label, (kind, xml) in XML_VARIANTS.items():
+            applies = kind == "any" or kind == ("maze" if task.maze is not None else "arena")
+            if applies and (only is None or any(word in label for word in only)):
                 models[label] = mujoco.MjModel.from_xml_string(xml(task))
     base = models[TASK]
     states = start_states(base, copies, rng)
