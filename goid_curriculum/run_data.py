@@ -45,6 +45,13 @@ class RunData:
     scene: Any = None  # the last /sim/scene MarkerArray (the maze as RViz draws it)
     goal_markers: Any = None  # the last /curriculum/markers MarkerArray (labelled goals)
 
+    def last_coverage(self) -> tuple[int, float] | None:
+        """(iteration, coverage) of the run's last coverage measurement; None before its first."""
+        if not self.coverage_maps:
+            return None
+        iteration = max(self.coverage_maps)
+        return iteration, float(np.mean(self.coverage_maps[iteration][1]))
+
     def coverage_series(self):
         """(iterations, samples, coverage) at each iteration whose coverage was logged."""
         from goid_curriculum.plots import CoverageSeries
@@ -182,6 +189,12 @@ def evolution_panels(run: RunData, iterations: Sequence[int] | None = None):
 def write_figures(paths: Sequence[str | Path], out_dir: str | Path,
                   iterations: Sequence[int] | None = None) -> list[Path]:
     """Goal evolution per run and one coverage figure per environment; returns the PNG paths."""
+    return write_run_figures([load_run(p) for p in paths], out_dir, iterations)
+
+
+def write_run_figures(runs: Sequence[RunData], out_dir: str | Path,
+                      iterations: Sequence[int] | None = None) -> list[Path]:
+    """`write_figures` of runs already read."""
     from goid_curriculum.plots import (
         arena_for_env,
         coverage_figure,
@@ -191,7 +204,6 @@ def write_figures(paths: Sequence[str | Path], out_dir: str | Path,
     )
 
     out_dir = Path(out_dir)
-    runs = [load_run(p) for p in paths]
     written = []
     for run in runs:
         if run.labels and run.env:

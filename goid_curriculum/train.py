@@ -304,6 +304,7 @@ class TrainResult:
     completed_iterations: int
     interrupted: bool
     figures: list[Path]
+    coverage: tuple[int, float] | None = None  # (iteration, coverage) of the last measurement in the bags
 
 
 def train(options: TrainOptions, run_dir: Path, bag_path: Path, resume: bool,
@@ -352,12 +353,14 @@ def train(options: TrainOptions, run_dir: Path, bag_path: Path, resume: bool,
         for node in reversed(nodes):
             node.destroy_node()
         ros.shutdown()
-    figures = []
-    try:
-        from goid_curriculum.run_data import write_figures
+    from goid_curriculum.run_data import load_run, write_run_figures
 
-        figures = write_figures([run_dir], run_dir / "figures")
+    figures, coverage = [], None
+    try:
+        run = load_run(run_dir)
+        coverage = run.last_coverage()
+        figures = write_run_figures([run], run_dir / "figures")
     except ValueError:
-        figures = []
+        pass  # nothing to draw yet
     return TrainResult(run_dir=run_dir, bag=bag_path, completed_iterations=completed,
-                       interrupted=interrupted, figures=figures)
+                       interrupted=interrupted, figures=figures, coverage=coverage)

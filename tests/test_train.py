@@ -101,6 +101,13 @@ def test_two_iterations_leave_every_topic_a_checkpoint_and_figures(trained_run):
             assert set(attributes["label"].tolist()) <= {0.0, 1.0, 2.0}
             assert (abs(goals) <= 4.5).all()
 
+    # The last coverage measurement (iteration 2's, after its progress line) is printed as the bag has it.
+    with open_bag(bag_dir) as bag:
+        last_map = list(bag.messages(["/curriculum/coverage_map"]))[-1].message
+    _, attributes = cloud_to_goals(last_map)
+    assert int(attributes["iteration"][0]) == 2
+    assert f"coverage {attributes['success'].mean():.3f} at iteration 2 (its last measurement)" in result.stdout
+
     # Into a pipe the progress is one line after the bootstrap and one per iteration, no carriage returns.
     assert "\r" not in result.stderr
     progress = [line for line in result.stderr.splitlines() if line.startswith(("bootstrap done", "iteration: "))]

@@ -230,6 +230,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     state = "interrupted" if result.interrupted else "done"
     print(f"{state} after iteration {result.completed_iterations}: bag {result.bag}, "
           f"checkpoint {run_dir / 'checkpoint'}")
+    if result.coverage is not None:
+        # The progress line of the last iteration comes before that iteration's coverage measurement.
+        print(f"coverage {result.coverage[1]:.3f} at iteration {result.coverage[0]} (its last measurement)")
     for figure in result.figures:
         print(f"figure {figure}")
     if result.interrupted:
