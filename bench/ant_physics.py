@@ -2,7 +2,8 @@
 
 For each ant (default `free_ant`, `maze_ant`; any ant task works) and each variant of its MuJoCo
 settings (integrator, solver, iterations, tolerance, warm start, cone, Jacobian, contact margin,
-collision pairs, and for a maze one wall box per cell), all in one run:
+collision pairs; walls as one box per maze cell, an arena's walls as planes, and no walls for
+reference), all in one run:
 
 - **speed**: env-steps/s of one `mujoco.rollout` call over B copies with a fixed action sequence
   (uniform random in the control range at each step, or `--actions zero`; each action held for the
@@ -54,30 +55,34 @@ def legs_only_on_floor(model: mujoco.MjModel) -> None:
             model.geom_contype[geom] = 3
 
 
+def with_walls(task: Task, walls: str) -> str:
+    """The task's XML with its wall geoms replaced by `walls` (MJCF geom lines)."""
+    current = walls_xml(list(task.walls), 1.0)
+    assert current in task.xml, "the task's walls are not walls_xml's"
+    return task.xml.replace(current, walls)
+
+
 def walls_per_cell(task: Task) -> str:
-    """The task's XML with one box per wall cell (the anchor's maze_env.py), not one per run of cells."""
-    centres = maze_cell_centres(task.maze, task.cell_size, "1")
+    """One box per wall cell (the anchor's maze_env.py), not one per run of cells."""
     half = task.cell_size / 2
-    cells = walls_xml([(x, y, half, half) for x, y in centres], 1.0)
-    assert walls_xml(list(task.walls), 1.0) in task.xml
-    return task.xml.replace(walls_xml(list(task.walls), 1.0), cells)
+    centres = maze_cell_centres(task.maze, task.cell_size, "1")
+    return with_walls(task, walls_xml([(x, y, half, half) for x, y in centres], 1.0))
 
 
-TASK = "task (Newton, 100 it, tol 1e-8)"
 def walls_as_planes(task: Task) -> str:
-    """The task's XML with its arena's four walls as inward-facing planes (half-spaces at the inner faces)."""
+    """The arena's four walls as inward-facing planes (half-spaces at their inner faces)."""
     inner = [(x - np.sign(x) * hx, y - np.sign(y) * hy) for x, y, hx, hy in task.walls]
-    planes = "\n".join(
+    return with_walls(task, "\n".join(
         f'    <geom name="wall_{i}" type="plane" pos="{x:g} {y:g} 0" zaxis="{-np.sign(x):g} {-np.sign(y):g} 0" '
-        f'size="0 0 1" contype="0" conaffinity="1"/>' for i, (x, y) in enumerate(inner))
-    return task.xml.replace(walls_xml(list(task.walls), 1.0), planes)
+        f'size="0 0 1" contype="0" conaffinity="1"/>' for i, (x, y) in enumerate(inner)))
 
 
 def without_walls(task: Task) -> str:
-    """The task's XML with no walls at all: what the walls cost (not the task)."""
-    return task.xml.replace(walls_xml(list(task.walls), 1.0), "")
+    """No walls at all: what the walls cost (not the task)."""
+    return with_walls(task, "")
 
 
+TASK = "task (Newton, 100 it, tol 1e-8)"
 # by the kind of walls they apply to: a maze's, an open arena's, or any
 XML_VARIANTS: dict[str, tuple[str, Callable[[Task], str]]] = {
     "walls: one box per wall cell": ("maze", walls_per_cell),

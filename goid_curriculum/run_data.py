@@ -49,8 +49,8 @@ class RunData:
         """(iteration, coverage) of the run's last coverage measurement; None before its first."""
         if not self.coverage_maps:
             return None
-        iteration = max(self.coverage_maps)
-        return iteration, float(np.mean(self.coverage_maps[iteration][1]))
+        series = self.coverage_series()
+        return int(series.iterations[-1]), float(series.coverage[-1])
 
     def coverage_series(self):
         """(iterations, samples, coverage) at each iteration whose coverage was logged."""
