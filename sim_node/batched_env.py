@@ -113,15 +113,13 @@ class BatchedEnv:
         """(B, nv) view of the copies' generalised velocities."""
         return self.state[:, self.qvel_slice]
 
-    def achieved_goals(self) -> np.ndarray:
-        """(B, goal_dim) agent positions: (x, y) of the point mass or of the ant torso's COM."""
-        return self.state[:, self.qpos_slice][:, : self.task.goal_dim].copy()
-
-    def observations(self) -> np.ndarray:
-        """(B, obs_dim) float32: agent state followed by the goal."""
-        obs = np.empty((self.num_envs, self.task.obs_dim), dtype=np.float32)
-        self.task.agent_state(self.qpos, self.qvel, obs[:, : self.task.state_dim])
-        obs[:, self.task.state_dim:] = self.goals
+    def observations(self, count: int | None = None) -> np.ndarray:
+        """(count, obs_dim) float32 of the first `count` copies (default all): agent state, then the goal."""
+        count = self.num_envs if count is None else count
+        obs = np.empty((count, self.task.obs_dim), dtype=np.float32)
+        state = self.state[:count]
+        self.task.agent_state(state[:, self.qpos_slice], state[:, self.qvel_slice], obs[:, : self.task.state_dim])
+        obs[:, self.task.state_dim:] = self.goals[:count]
         return obs
 
     def reset(self, goals: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
@@ -151,46 +149,55 @@ class BatchedEnv:
         self.last_obs = self.observations()
         return self.last_obs
 
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """One control step of every copy; actions (B, act_dim) are clipped to the actuator ranges.
+    def step(self, actions: np.ndarray, count: int | None = None
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """One control step of the first `count` copies (default all), the others left as they are.
 
-        Returns (obs (B, obs_dim) float32, reward (B,) float32, terminated (B,) bool,
-        truncated (B,) bool, achieved goals (B, goal_dim)), all after the step.
+        Actions (count, act_dim) are clipped to the actuator ranges.
+
+        Returns (obs (count, obs_dim) float32, reward (count,) float32, terminated (count,) bool,
+        truncated (count,) bool, achieved goals (count, goal_dim)), all after the step.
         """
-        clipped = np.clip(np.asarray(actions, dtype=np.float64), self.ctrl_low, self.ctrl_high)
-        self.control[:] = clipped[:, None, :]
+        count = self.num_envs if count is None else int(count)
+        state, steps = self.state[:count], self.steps[:count]
+        control = self.control[:count]
+        np.clip(np.asarray(actions)[:, None, :], self.ctrl_low, self.ctrl_high, out=control)
         undo = self.task.undo_wall_steps
-        position_before = self.state[:, self.qpos_slice.start:self.qpos_slice.start + 2].copy() if undo else None
-        self.pool.rollout(self.batch_models, self.thread_data, self.state, self.control,
+        x = self.qpos_slice.start
+        position_before = state[:, x:x + 2].copy() if undo else None
+        self.pool.rollout(self.batch_models[:count], self.thread_data, state, control,
                           skip_checks=True, nstep=self.task.frame_skip,
-                          state=self.trajectory, sensordata=self.sensordata)
-        self.state[:] = self.trajectory[:, -1]
+                          state=self.trajectory[:count], sensordata=self.sensordata[:count])
+        state[:] = self.trajectory[:count, -1]
         if undo:
-            self.undo_steps_into_walls(position_before)
-        self.steps += 1
+            in_wall = ~maze_free_mask(self.task.maze, self.task.cell_size, state[:, x:x + 2])
+            if in_wall.any():  # rllab-curriculum's MANUAL_COLLISION: back to x, y before the step, velocity kept
+                state[in_wall, x:x + 2] = position_before[in_wall]
+        steps += 1
 
-        achieved = self.achieved_goals()
-        rewards = reward(achieved, self.goals, self.task.success_radius)
+        achieved = state[:, x:x + self.task.goal_dim].copy()
+        rewards = reward(achieved, self.goals[:count], self.task.success_radius)
         terminated = rewards > 0
-        terminated |= ~np.all(np.isfinite(self.state), axis=1)
+        terminated |= ~np.isfinite(state).all(axis=1)
         if self.task.healthy_z_range is not None:
             low, high = self.task.healthy_z_range
-            torso_z = self.state[:, self.qpos_slice.start + 2]
+            torso_z = state[:, x + 2]
             terminated |= (torso_z < low) | (torso_z > high)
-        truncated = (self.steps >= self.horizon) & ~terminated
-        self.last_obs = self.observations()
-        return self.last_obs, rewards, terminated, truncated, achieved
+        truncated = steps >= self.horizon
+        truncated &= ~terminated
+        obs = self.observations(count)
+        self.last_obs = obs if count == self.num_envs else np.concatenate([obs, self.last_obs[count:]])
+        return obs, rewards, terminated, truncated, achieved
 
-    def undo_steps_into_walls(self, position_before: np.ndarray) -> None:
-        """Undo steps into walls (rllab-curriculum's MANUAL_COLLISION), per control step.
+    def keep(self, rows: np.ndarray) -> None:
+        """Move the copies at `rows` (increasing) to the front, in order: copy rows[i] becomes copy i.
 
-        Copies whose centre ended inside a wall cell go back to their x, y before the step and keep
-        their velocity.
+        The evaluation runs its unfinished episodes in a prefix of the copies and steps only that
+        prefix (`step(count=)`), so copies whose episodes ended cost nothing.
         """
-        x = self.qpos_slice.start
-        in_wall = ~maze_free_mask(self.task.maze, self.task.cell_size, self.state[:, x:x + 2])
-        if in_wall.any():
-            self.state[in_wall, x:x + 2] = position_before[in_wall]
+        kept = len(rows)
+        for values in (self.state, self.goals, self.steps, self.last_obs, self.goal_index):
+            values[:kept] = values[rows]
 
     @property
     def shards(self) -> list[BatchedEnv]:

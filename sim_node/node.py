@@ -71,6 +71,11 @@ class SimParameters:
                                                 "runs far faster than real time, and a viewer or the bag needs "
                                                 "no more; 0: no limit",
                                           lambda v: 0 <= v <= 10000 or "must be in 0..10000")
+    evaluate_envs: int = parameter(1024, "environments stepped together for evaluate requests (coverage, rollout "
+                                         "labels): each runs one queued episode at a time and only running "
+                                         "episodes step, so a wide batch costs nothing when episodes end early; "
+                                         "0: evaluate on the collect envs",
+                                   lambda v: 0 <= v <= MAX_NUM_ENVS or f"must be in 0..{MAX_NUM_ENVS}")
     horizon: int = parameter(0, "episode length limit in control steps; 0: the env's (400 point mass, 500 ant)",
                           lambda v: v >= 0 or "must be >= 0")
     goal_order: str = parameter("uniform", "how a collect's episodes pick their goals: uniform (each uniformly "
@@ -105,6 +110,7 @@ class SimNode(ros.Node):
         super().__init__(name, namespace=namespace or DEFAULT_NAMESPACE, cli_args=cli_args,
                          parameter_overrides=parameter_overrides)
         self.env: ShardedEnv | None = None
+        self.evaluate_env: ShardedEnv | None = None
         try:
             self.params = SimParameters.declare(self)
         except Exception:
@@ -118,6 +124,12 @@ class SimNode(ros.Node):
         env_seed = int(np.random.SeedSequence([self.params.seed, self.name_stream]).generate_state(1)[0])
         self.env = ShardedEnv(self.task, num_envs, nthread=self.params.nthread or None, seed=env_seed,
                               horizon=horizon, shards=self.params.shards)
+        # Evaluations get their own, wider copies: they leave the collect's running episodes alone.
+        self.evaluate_env = self.env
+        if self.params.evaluate_envs:
+            evaluate_seed = int(np.random.SeedSequence([self.params.seed, self.name_stream, 1]).generate_state(1)[0])
+            self.evaluate_env = ShardedEnv(self.task, self.params.evaluate_envs, nthread=self.params.nthread or None,
+                                           seed=evaluate_seed, horizon=horizon, shards=self.params.shards)
         self.control_dt = self.task.frame_skip * self.env.model.opt.timestep
         # Which (iteration, goals) the copies' running episodes belong to; None: restart next collect.
         self.episodes_key: tuple[int, bytes] | None = None
@@ -143,7 +155,8 @@ class SimNode(ros.Node):
         self.create_service(ros.get_type("goid_interfaces/srv/Collect"), "collect", self.on_collect)
         self.create_service(ros.get_type("goid_interfaces/srv/Evaluate"), "evaluate", self.on_evaluate)
         self.get_logger().info(
-            f"{self.task.name}: {num_envs} envs in {len(self.env.shards)} shards, horizon {horizon}, "
+            f"{self.task.name}: {num_envs} envs in {len(self.env.shards)} shards "
+            f"({self.evaluate_env.num_envs} for evaluations), horizon {horizon}, "
             f"{self.env.nthread} threads, "
             f"serving {self.resolve_name('collect')} and {self.resolve_name('evaluate')}")
 
@@ -207,16 +220,21 @@ class SimNode(ros.Node):
         except RequestError as error:
             return self.refuse(response, f"evaluate: {error}")
         try:
-            success = evaluate(self.env, actor, goals, rollouts, self.request_seed(int(request.seed)),
+            success = evaluate(self.evaluate_env, actor, goals, rollouts, self.request_seed(int(request.seed)),
                                deterministic=self.params.deterministic_evaluation, on_step=self.publish_pose,
                                should_stop=self.shutting_down)
         except RolloutsAborted as error:
-            self.episodes_key = None
+            self.forget_episodes_evaluated_on()
             return self.refuse(response, f"evaluate: {error}")
-        self.episodes_key = None  # the evaluation replaced the copies' training episodes
+        self.forget_episodes_evaluated_on()
         response.success = success
         response.ok, response.error = True, ""
         return response
+
+    def forget_episodes_evaluated_on(self) -> None:
+        """With evaluate_envs 0 an evaluation replaced the collect copies' episodes: the next collect restarts."""
+        if self.evaluate_env is self.env:
+            self.episodes_key = None
 
     # -- request checks ----------------------------------------------------------------------------
 
@@ -320,6 +338,8 @@ class SimNode(ros.Node):
     def destroy_node(self) -> None:
         """Stop the shards' threads and rollout pools, then the node."""
         if self.env is not None:
+            if self.evaluate_env is not None and self.evaluate_env is not self.env:
+                self.evaluate_env.close()
             self.env.close()
         super().destroy_node()
 

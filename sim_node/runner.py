@@ -206,7 +206,7 @@ def evaluate(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarr
 
     The G * rollouts_per_goal episodes are shuffled into one queue, dealt round-robin to the shards;
     within a shard a copy that finishes takes the next queued episode, and copies left without one
-    keep stepping idle until the shard's last episode ends. The policy samples its actions unless
+    stop stepping (`evaluate_queue`). The policy samples its actions unless
     deterministic=True (then it acts with its mean). `on_step(shard)` and `should_stop()` work as in
     `collect`.
     """
@@ -231,37 +231,49 @@ def evaluate_queue(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, episo
                    action_rng: np.random.Generator, deterministic: bool,
                    on_step: Callable[[BatchedEnv], None] | None,
                    should_stop: Callable[[], bool] | None = None) -> np.ndarray:
-    """Successes per goal, (G,) int64, of the queued episodes (episode e chases goals[episode_goal[e]])."""
-    num_envs = env.num_envs
+    """Successes per goal, (G,) int64, of the queued episodes (episode e chases goals[episode_goal[e]]).
+
+    The running episodes occupy the first `active` copies and only those step: a copy whose episode
+    ends takes the next queued one, and once the queue is empty the copies that finish leave the
+    batch (`BatchedEnv.keep`), so a wide env runs its last, longest episodes at the cost of their own
+    copies alone.
+    """
     successes = np.zeros(len(goals), dtype=np.int64)
-    if len(episode_goal) == 0:
+    active = min(env.num_envs, len(episode_goal))
+    if active == 0:
         return successes
-    # episode_of_env[b]: the episode copy b runs, -1 when idle (idle copies chase goal 0).
-    episode_of_env = np.full(num_envs, -1, dtype=np.int64)
-    first = min(num_envs, len(episode_goal))
-    episode_of_env[:first] = np.arange(first)
-    next_episode = first
-    obs = env.reset(goals[np.where(episode_of_env >= 0, episode_goal[episode_of_env], 0)])
-    while np.any(episode_of_env >= 0):
+    episode_of_env = np.arange(active)  # the episode copy b runs, b < active
+    next_episode = active
+    starting = np.zeros(env.num_envs, dtype=bool)
+    starting[:active] = True
+    obs = env.reset(goals[episode_goal[episode_of_env]], mask=starting)[:active]
+    while active:
         action, _ = policy.act(obs, action_rng, deterministic=deterministic)
         stop_if_asked(should_stop)
-        next_obs, reward, term, trunc, _ = env.step(action)
+        obs, reward, term, trunc, _ = env.step(action, count=active)
         if on_step is not None:
             on_step(env)
         done = term | trunc
         if not done.any():
-            obs = next_obs
             continue
-        finished = done & (episode_of_env >= 0)
-        reached = (reward[finished] > 0).astype(np.int64)
-        np.add.at(successes, episode_goal[episode_of_env[finished]], reached)
-        # Hand the next queued episodes to the copies that finished, in order.
-        done_envs = np.flatnonzero(done)
-        new_episodes = np.arange(next_episode, next_episode + len(done_envs))
-        new_episodes[new_episodes >= len(episode_goal)] = -1
-        next_episode = min(next_episode + len(done_envs), len(episode_goal))
-        episode_of_env[done_envs] = new_episodes
-        obs = env.reset(goals[np.where(new_episodes >= 0, episode_goal[new_episodes], 0)], mask=done)
+        np.add.at(successes, episode_goal[episode_of_env[done]], (reward[done] > 0).astype(np.int64))
+        # The copies that finished take the next queued episodes, in order; the rest leave the batch.
+        finished = np.flatnonzero(done)
+        refilled = finished[:len(episode_goal) - next_episode]
+        if len(refilled):
+            episode_of_env[refilled] = np.arange(next_episode, next_episode + len(refilled))
+            next_episode += len(refilled)
+            starting[:] = False
+            starting[refilled] = True
+            env.reset(goals[episode_goal[episode_of_env[refilled]]], mask=starting)
+        if len(refilled) < len(finished):
+            running = np.ones(active, dtype=bool)
+            running[finished[len(refilled):]] = False
+            kept = np.flatnonzero(running)
+            env.keep(kept)
+            episode_of_env = episode_of_env[kept]
+            active = len(kept)
+        obs = env.last_obs[:active]
     return successes
 
 

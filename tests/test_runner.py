@@ -188,6 +188,48 @@ def test_sharded_samples_do_not_depend_on_the_threads(shards):
         np.testing.assert_array_equal(a_success, b_success)
 
 
+def pushing_right_actor(task):
+    """An actor whose mean is full force in +x whatever it sees (zero weights, last bias (1, 0))."""
+    actor = GaussianActor(task.obs_dim, task.act_dim)
+    with torch.no_grad():
+        for parameter in actor.mean.parameters():
+            parameter.zero_()
+        actor.mean[-1].bias[0] = 1.0
+    return actor
+
+
+def test_a_wide_evaluation_steps_only_the_running_episodes():
+    # Deterministic actions and no reset noise: every episode is a function of its goal, so a copy
+    # that runs each episode alone gives the exact answer. Goals on the +x corridor are reached after
+    # different numbers of steps, the others never, so episodes end at many times and copies leave.
+    task = make_task("point_mass_multipath")
+    actor = pushing_right_actor(task)
+    goals = np.array([(0.5, 0.0), (1.5, 0.0), (2.5, 0.0), (4.5, 0.0), (-3.0, -3.0), (0.0, 3.0)])
+    stepped = []
+
+    def counting(env):
+        step = env.step
+
+        def counted(actions, count=None):
+            stepped.append(env.num_envs if count is None else count)
+            return step(actions, count)
+        env.step = counted
+        return env
+
+    answers = []
+    for num_envs in (1, 5, 40):
+        stepped.clear()
+        env = counting(BatchedEnv(task, num_envs, nthread=1, horizon=60))
+        answers.append((evaluate(env, actor, goals, rollouts_per_goal=3, seed=1, deterministic=True),
+                        sum(stepped)))
+    (alone, alone_steps), *wide = answers
+    np.testing.assert_array_equal(alone, [1.0, 1.0, 1.0, 0.0, 0.0, 0.0])  # 4.2 m takes 66 steps
+    assert alone_steps < len(goals) * 3 * 60  # the reached goals end their episodes early
+    for success, copy_steps in wide:
+        np.testing.assert_array_equal(success, alone)
+        assert copy_steps == alone_steps  # every copy-step belongs to a running episode
+
+
 def test_sharded_evaluate_runs_every_queued_episode_once():
     # A goal at the start is reached at once, the far corner never: the rates are exact for any split.
     task, env, actor = point_mass_setup(num_envs=5, horizon=6, seed=7, shards=4)

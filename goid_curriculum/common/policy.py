@@ -95,8 +95,12 @@ class NumpyActor:
         """Mean actions (B, act_dim) float32 for observations (B, obs_dim)."""
         hidden = np.asarray(obs, dtype=np.float32)
         for weight, bias in zip(self.weights[:-1], self.biases[:-1]):
-            hidden = np.tanh(hidden @ weight + bias)
-        return hidden @ self.weights[-1] + self.biases[-1]
+            hidden = hidden @ weight
+            hidden += bias
+            np.tanh(hidden, out=hidden)
+        mean = hidden @ self.weights[-1]
+        mean += self.biases[-1]
+        return mean
 
     def act(self, obs: np.ndarray, rng: np.random.Generator, deterministic: bool = False
             ) -> tuple[np.ndarray, np.ndarray]:
@@ -105,8 +109,12 @@ class NumpyActor:
         if deterministic:
             return mean, np.full(len(mean), -self.log_normaliser, dtype=np.float32)
         noise = rng.standard_normal(mean.shape, dtype=np.float32)
-        log_prob = -0.5 * np.einsum("ij,ij->i", noise, noise) - self.log_normaliser
-        return mean + self.std * noise, log_prob.astype(np.float32)
+        log_prob = np.square(noise).sum(axis=1)
+        log_prob *= -0.5
+        log_prob -= self.log_normaliser
+        noise *= self.std
+        mean += noise
+        return mean, log_prob
 
 
 def actor_to_bytes(actor: GaussianActor, version: int = 0) -> bytes:

@@ -81,7 +81,10 @@ MAX_NUM_ENVS = 65_536  # the most copies one sim node steps (its num_envs parame
 
 def reward(achieved: np.ndarray, desired: np.ndarray, success_radius: float) -> np.ndarray:
     """Sparse indicator reward, (N,) float32: 1 where ||achieved - desired|| < success_radius."""
-    distance = np.linalg.norm(np.asarray(achieved) - np.asarray(desired), axis=-1)
+    difference = np.asarray(achieved) - np.asarray(desired)
+    difference *= difference
+    # np.linalg.norm's own sum of squares and square root, without its per-call checks (the sim asks every step).
+    distance = np.sqrt(difference.sum(axis=-1))
     return (distance < success_radius).astype(np.float32)
 
 
@@ -101,17 +104,29 @@ def free_cells(maze: tuple[str, ...]) -> np.ndarray:
     return free
 
 
-def maze_free_mask(maze: tuple[str, ...], cell_size: float, points: np.ndarray) -> np.ndarray:
-    """(N,) bool: which points lie in a free maze cell (points outside the maze are not free)."""
-    points = np.asarray(points, dtype=np.float64)
+@functools.lru_cache(maxsize=16)
+def cell_lookup(maze: tuple[str, ...], cell_size: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`free_cells` inside a border of wall cells, and the divisor, offset and top index of (x, y) -> cell.
+
+    Every point outside the maze maps onto the border, so it is not free.
+    """
     rows, cols = len(maze), len(maze[0])
-    free = free_cells(maze)
-    col = np.floor(points[:, 0] / cell_size + cols / 2).astype(np.int64)
-    row = np.floor(rows / 2 - points[:, 1] / cell_size).astype(np.int64)
-    inside = (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
-    result = np.zeros(len(points), dtype=bool)
-    result[inside] = free[row[inside], col[inside]]
-    return result
+    padded = np.zeros((rows + 2, cols + 2), dtype=bool)
+    padded[1:-1, 1:-1] = free_cells(maze)
+    padded.flags.writeable = False
+    return padded, np.array([cell_size, -cell_size]), np.array([cols / 2, rows / 2]), np.array([cols + 1, rows + 1.0])
+
+
+def maze_free_mask(maze: tuple[str, ...], cell_size: float, points: np.ndarray) -> np.ndarray:
+    """(N,) bool: which points lie in a free maze cell (points outside the maze, or not finite, are not free)."""
+    padded, divisor, offset, largest = cell_lookup(maze, cell_size)
+    # (column, row) of each point, + 1 for the padded table; fmax / fmin send NaN to the border too.
+    cells = np.floor(np.asarray(points, dtype=np.float64) / divisor + offset)
+    cells += 1
+    np.fmax(cells, 0, out=cells)
+    np.fmin(cells, largest, out=cells)
+    index = cells.astype(np.intp)
+    return padded[index[:, 1], index[:, 0]]
 
 
 def wall_boxes(maze: tuple[str, ...], cell_size: float) -> list[tuple[float, float, float, float]]:
