@@ -200,3 +200,27 @@ def test_side_by_side_nodes_do_not_repeat_each_other(ros_env):
             node.destroy_node()
     np.testing.assert_array_equal(observations["first"], observations["again"])
     assert not np.array_equal(observations["first"], observations["other"])
+
+
+@pytest.mark.parametrize("evaluate_envs", [1024, 0])
+def test_an_evaluation_between_collects_keeps_their_episodes_on_its_own_copies(ros_env, evaluate_envs):
+    Collect, Evaluate = ros.get_type("goid_interfaces/srv/Collect"), ros.get_type("goid_interfaces/srv/Evaluate")
+    far = goals_to_cloud(np.array([[-5.0, -5.0]]))  # never reached in these few steps
+    policy = np.frombuffer(point_mass_policy(), np.uint8)
+    node = SimNode(parameter_overrides={"num_envs": 4, "nthread": 1, "horizon": 100, "pose_rate": 0.0,
+                                        "evaluate_envs": evaluate_envs})
+    try:
+        separate = node.evaluate_env is not node.env
+        assert separate == (evaluate_envs > 0)
+        assert node.evaluate_env.num_envs == (evaluate_envs or 4)
+        collect = Collect.Request(policy=policy, iteration=1, goals=far, num_samples=20, seed=1)
+        assert node.on_collect(collect, Collect.Response()).ok
+        evaluation = node.on_evaluate(Evaluate.Request(policy=policy, goals=far, rollouts_per_goal=6, seed=2),
+                                      Evaluate.Response())
+        assert evaluation.ok and list(evaluation.success) == [0.0]
+        again = node.on_collect(collect, Collect.Response())
+        first_row = np.asarray(again.batch.episode_steps)[:4]
+        # Its own copies: the collect's episodes go on at step 5; on the collect copies they restart.
+        assert first_row.tolist() == ([5] * 4 if separate else [0] * 4)
+    finally:
+        node.destroy_node()
