@@ -94,7 +94,6 @@ class BatchedEnv:
         self.state = np.tile(self.initial_state, (num_envs, 1))
         self.goals = np.zeros((num_envs, task.goal_dim))
         self.steps = np.zeros(num_envs, dtype=np.int64)
-        self.last_obs = np.zeros((num_envs, task.obs_dim), dtype=np.float32)
         self.was_reset = False
         self.goal_index = np.zeros(num_envs, dtype=np.int64)  # the runner's: row of its goal set per copy
         self.goal_queue = np.zeros(0, dtype=np.int64)  # the runner's: goal rows not yet served this iteration
@@ -146,8 +145,7 @@ class BatchedEnv:
         self.goals[mask] = goals
         self.steps[mask] = 0
         self.was_reset = True
-        self.last_obs = self.observations()
-        return self.last_obs
+        return self.observations()
 
     def step(self, actions: np.ndarray, count: int | None = None
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -185,9 +183,7 @@ class BatchedEnv:
             terminated |= (torso_z < low) | (torso_z > high)
         truncated = steps >= self.horizon
         truncated &= ~terminated
-        obs = self.observations(count)
-        self.last_obs = obs if count == self.num_envs else np.concatenate([obs, self.last_obs[count:]])
-        return obs, rewards, terminated, truncated, achieved
+        return self.observations(count), rewards, terminated, truncated, achieved
 
     def keep(self, rows: np.ndarray) -> None:
         """Move the copies at `rows` (increasing) to the front, in order: copy rows[i] becomes copy i.
@@ -196,7 +192,7 @@ class BatchedEnv:
         prefix (`step(count=)`), so copies whose episodes ended cost nothing.
         """
         kept = len(rows)
-        for values in (self.state, self.goals, self.steps, self.last_obs, self.goal_index):
+        for values in (self.state, self.goals, self.steps, self.goal_index):
             values[:kept] = values[rows]
 
     @property

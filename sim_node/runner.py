@@ -110,7 +110,7 @@ def collect_shard(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, num_st
         env.goal_index = draw_goal_indices(env, rng, len(goals), num_envs, goal_order)
         obs = env.reset(goals[env.goal_index])
     else:
-        obs = env.last_obs
+        obs = env.observations()  # the copies' running episodes go on
     for t in range(num_steps):
         rows_t = slice(t * num_envs, (t + 1) * num_envs)
         observations[rows_t] = obs
@@ -273,7 +273,7 @@ def evaluate_queue(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, episo
             env.keep(kept)
             episode_of_env = episode_of_env[kept]
             active = len(kept)
-        obs = env.last_obs[:active]
+        obs = env.observations(active)
     return successes
 
 

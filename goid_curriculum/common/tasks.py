@@ -114,7 +114,8 @@ def cell_lookup(maze: tuple[str, ...], cell_size: float) -> tuple[np.ndarray, np
     padded = np.zeros((rows + 2, cols + 2), dtype=bool)
     padded[1:-1, 1:-1] = free_cells(maze)
     padded.flags.writeable = False
-    return padded, np.array([cell_size, -cell_size]), np.array([cols / 2, rows / 2]), np.array([cols + 1, rows + 1.0])
+    largest = np.array([cols + 1, rows + 1], dtype=np.float64)
+    return padded, np.array([cell_size, -cell_size]), np.array([cols / 2, rows / 2]), largest
 
 
 def maze_free_mask(maze: tuple[str, ...], cell_size: float, points: np.ndarray) -> np.ndarray:
