@@ -21,7 +21,7 @@ import numpy as np
 
 from goid_curriculum.curriculum.buffers import pairwise_distances
 from goid_curriculum.curriculum.labels import LABEL_GOID
-from goid_curriculum.run_data import load_run
+from goid_curriculum.runs.run_data import load_run
 
 
 def success_at(points: np.ndarray, grid: np.ndarray, success: np.ndarray) -> np.ndarray:

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from goid_curriculum.plots import coverage_figure
-from goid_curriculum.run_data import load_run
+from goid_curriculum.runs.plots import coverage_figure
+from goid_curriculum.runs.run_data import load_run
 
 
 def main() -> None:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from goid_curriculum.evaluation import grid_success, logged_policy_of, run_policies
+from goid_curriculum.runs.evaluation import grid_success, logged_policy_of, run_policies
 
 
 def coverage_by_horizon(run: Path, horizons: list[int], rollouts: int = 3, iteration: int | None = None,

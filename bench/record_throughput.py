@@ -23,10 +23,10 @@ from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
 from goid_curriculum import ros
-from goid_curriculum.bag import types
 from goid_curriculum.bag.reader import open_bag
 from goid_curriculum.bag.recorder import Recorder
 from goid_curriculum.bag.writer import BagWriter
+from goid_curriculum.ros import definitions
 
 TOPIC = "/bench"
 MSGTYPE = "std_msgs/msg/String"
@@ -53,7 +53,7 @@ sys.stdin.readline()
 
 def serialized_messages(count: int, payload: int) -> list[bytes]:
     """The same messages the publisher sends, serialized."""
-    store = types.shared_typestore()
+    store = definitions.shared_typestore()
     string = store.types[MSGTYPE]
     return [store.serialize_cdr(string(data=f"{i:08d}".ljust(payload, "x")), MSGTYPE) for i in range(count)]
 
@@ -64,7 +64,7 @@ def mcap_direct(messages: list[bytes], out: Path) -> float:
     with open(out, "wb") as f:
         writer = McapWriter(f, chunk_size=1024 * 1024, compression=CompressionType.ZSTD)
         writer.start(profile="ros2", library="bench")
-        schema = writer.register_schema(MSGTYPE, "ros2msg", types.msgdef(MSGTYPE).encode())
+        schema = writer.register_schema(MSGTYPE, "ros2msg", definitions.msgdef(MSGTYPE).encode())
         channel = writer.register_channel(TOPIC, "cdr", schema)
         for i, data in enumerate(messages):
             now = time.time_ns()

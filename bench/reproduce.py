@@ -41,7 +41,7 @@ import numpy as np
 
 from goid_curriculum.common.cores import available_cores, cpu_times, steal_share
 from goid_curriculum.ros import loopback_env
-from goid_curriculum.train import ENVS, LABELINGS, METHODS
+from goid_curriculum.runs.train import ENVS, LABELINGS, METHODS
 from learner_node import VALUE_BASELINES
 from learner_node.training import PauseClock
 
@@ -149,6 +149,8 @@ def train_command(cell: Cell, args: argparse.Namespace, state: str) -> list[str]
                 "--coverage-rollouts", str(args.coverage_rollouts), "--out", str(cell.run_dir)]
     if args.value_baseline:
         command += ["--value-baseline", args.value_baseline]
+    if getattr(args, "preset", ""):  # tables rebuilt from older invocations have none
+        command += ["--preset", args.preset]
     if args.samples_per_update:
         command += ["--samples-per-update", str(args.samples_per_update)]
     if args.num_envs:
@@ -280,7 +282,7 @@ def session_steal(sessions: list[dict]) -> float | None:
 
 def summarize(cells: list[Cell], args: argparse.Namespace) -> list[dict]:
     """Per-cell numbers (and coverage curve) from the bags and the session records."""
-    from goid_curriculum.run_data import load_run
+    from goid_curriculum.runs.run_data import load_run
 
     rows = []
     for cell in cells:
@@ -312,7 +314,7 @@ def figure_series(rows: list[dict]) -> dict[str, list]:
     Why apart: a band is drawn over the x range every run of it covers, so one run stopped at
     iteration 100 would cut its method's band short there.
     """
-    from goid_curriculum.plots import UNFINISHED_SUFFIX, CoverageSeries
+    from goid_curriculum.runs.plots import UNFINISHED_SUFFIX, CoverageSeries
 
     series: dict[str, list] = {}
     for row in sorted(rows, key=lambda r: (r["method"], r["labeling"], r["seed"])):
@@ -405,7 +407,7 @@ def included_rows(paths: list[Path], present: list[dict]) -> list[dict]:
 
 def write_results(cells: list[Cell], args: argparse.Namespace) -> None:
     """Write RESULTS/<name>.md, .json and .png from the runs there are (and the --include rows)."""
-    from goid_curriculum.plots import coverage_figure
+    from goid_curriculum.runs.plots import coverage_figure
 
     args.results.mkdir(parents=True, exist_ok=True)
     rows = summarize(cells, args)
@@ -438,6 +440,7 @@ def main() -> None:
     parser.add_argument("--coverage-rollouts", type=int, default=3)
     parser.add_argument("--value-baseline", choices=VALUE_BASELINES, default="",
                         help="the learner's critic (default: goid train's)")
+    parser.add_argument("--preset", default="", help="goid train's --preset for every new cell (default: its own)")
     parser.add_argument("--param", action="append", default=[], metavar="NODE.NAME=VALUE",
                         help="goid train's --param for every new cell (repeatable)")
     parser.add_argument("--jobs", type=int, default=1, help="cells run at once")

@@ -67,8 +67,8 @@ from goid_curriculum.common.cores import available_cores, cpu_times, steal_share
 from goid_curriculum.common.policy import GaussianActor
 from goid_curriculum.common.tasks import make_task
 from goid_curriculum.ros import loopback_env
-from goid_curriculum.run_data import diagnostic_values
-from goid_curriculum.train import TrainOptions
+from goid_curriculum.runs.run_data import diagnostic_values
+from goid_curriculum.runs.train import TrainOptions
 from learner_node import VALUE_BASELINES
 from learner_node.checkpoint import LEARNER_TENSORS, latest_checkpoint
 from sim_node.batched_env import BatchedEnv, ShardedEnv

@@ -7,7 +7,7 @@ the bag library, which otherwise know only ROS 2 Jazzy's types.
 
 from pathlib import Path
 
-from goid_curriculum.interface_packages import add_interface_package, find_interface_package
+from goid_curriculum.ros.interface_packages import add_interface_package, find_interface_package
 
 INTERFACES_PACKAGE = "goid_interfaces"
 

@@ -32,6 +32,7 @@ import numpy as np
 from safetensors import SafetensorError
 
 from goid_curriculum import ros
+from goid_curriculum.common.parameter_fields import non_negative, parameter, positive
 from goid_curriculum.common.pointcloud import cloud_to_goals, goals_to_cloud
 from goid_curriculum.common.tasks import TASKS, make_task
 from goid_curriculum.curriculum import (
@@ -45,14 +46,7 @@ from goid_curriculum.curriculum import (
     GoalSpace,
     coverage,
 )
-from goid_curriculum.ros.shell import (
-    declare_all,
-    non_negative,
-    parameter,
-    parameter_parser,
-    positive,
-    run_node_main,
-)
+from goid_curriculum.ros.shell import declare_all, parameter_parser, run_node_main
 
 NODE_NAME = "curriculum"
 FRAME_ID = "map"
@@ -261,7 +255,8 @@ class CurriculumNode(ros.Node):
                 else:
                     if iteration == 1 and len(visited) and not self.curriculum.bootstrapped:
                         self.curriculum.bootstrap(visited, self.evaluate_success)
-                    success_of = self.evaluate_success if self.params.labeling == "rollouts" else None
+                    measures = self.params.labeling == "rollouts" or self.curriculum.generator.measures_success
+                    success_of = self.evaluate_success if measures else None
                     goals, source = self.curriculum.request_goals(
                         iteration, num_goid, num_easy, visited if len(visited) else None, success_of
                     )

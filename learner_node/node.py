@@ -39,10 +39,11 @@ import numpy as np
 
 from goid_curriculum import ros
 from goid_curriculum.common.cores import available_cores
+from goid_curriculum.common.parameter_fields import non_negative, one_of, parameter, positive
 from goid_curriculum.common.pointcloud import cloud_to_goals, goals_to_cloud
+from goid_curriculum.common.policy import ACTOR_INITS, HIDDEN_SIZES
 from goid_curriculum.common.tasks import TASKS, make_task
-from goid_curriculum.parameter_fields import one_of
-from goid_curriculum.ros.shell import declare_all, non_negative, parameter, parameter_parser, positive, run_node_main
+from goid_curriculum.ros.shell import declare_all, parameter_parser, run_node_main
 from learner_node import VALUE_BASELINES
 from learner_node.training import (
     CollectResult,
@@ -85,6 +86,12 @@ def _namespaces(v: list[str]) -> bool | str:
 TRPO_DEFAULTS = TRPOConfig()
 
 
+def _hidden_sizes(value: Any) -> bool | str:
+    sizes = list(value)
+    return (1 <= len(sizes) <= 8 and all(1 <= int(size) <= 4096 for size in sizes)
+            or "must be 1 to 8 layer sizes, each in 1..4096")
+
+
 @dataclass(frozen=True)
 class LearnerParameters:
     """The node's parameters (the paper's appendix A defaults), read once at start."""
@@ -106,6 +113,9 @@ class LearnerParameters:
     gamma: float = parameter(TRPO_DEFAULTS.gamma, "discount factor (paper: 0.998)",
                              lambda v: 0 < v <= 1 or "must be in (0, 1]")
     lam: float = parameter(TRPO_DEFAULTS.lam, "GAE lambda (paper: 0.995)", lambda v: 0 <= v <= 1 or "must be in [0, 1]")
+    bootstrap_timeouts: bool = parameter(TRPO_DEFAULTS.bootstrap_timeouts, "value after a time limit from the "
+                                         "critic (the paper's learner); false: 0, a time-out counts as the end, "
+                                         "as the anchor's rllab sampler does")
     max_kl: float = parameter(TRPO_DEFAULTS.max_kl, "TRPO trust region: mean KL per update (paper: 0.01)", positive)
     cg_iters: int = parameter(TRPO_DEFAULTS.cg_iters, "conjugate gradient iterations (paper: 10)", positive)
     cg_damping: float = parameter(TRPO_DEFAULTS.cg_damping, "damping added to the Fisher-vector products", non_negative)
@@ -125,6 +135,10 @@ class LearnerParameters:
                                     "while the sim nodes wait; 0: every core this process may use (the value "
                                     "fit runs beside the next collect on one)", non_negative)
     init_log_std: float = parameter(0.0, "initial log standard deviation of the policy")
+    actor_hidden_sizes: tuple[int, ...] = parameter(HIDDEN_SIZES, "hidden tanh layers of the policy (paper: 32 32; "
+                                                    "the anchor's point mass: 64 64)", _hidden_sizes)
+    actor_init: str = parameter("paper", "the policy's initial weights: paper (torch's default, last layer x0.01) "
+                                "or glorot (rllab's Glorot-uniform, zero biases, as the anchor)", one_of(*ACTOR_INITS))
     learn_std: bool = parameter(TRPO_DEFAULTS.learn_std, "let TRPO change the policy's log-std (the GOID paper "
                                 "and the anchor's ants); false keeps it at init_log_std (the anchor's point "
                                 "mass)")

@@ -32,7 +32,7 @@ import torch
 
 from goid_curriculum.common.cores import torch_threads
 from goid_curriculum.common.experience import ExperienceBatch, as_experience_batch
-from goid_curriculum.common.policy import GaussianActor, actor_to_bytes
+from goid_curriculum.common.policy import HIDDEN_SIZES, GaussianActor, actor_to_bytes
 from goid_curriculum.common.tasks import Task
 from learner_node.checkpoint import (
     CheckpointError,
@@ -173,6 +173,8 @@ class TrainConfig:
     visited_points: int = 2000  # achieved goals (subsampled) handed to request_goals
     seed: int = 0
     init_log_std: float = 0.0
+    actor_hidden_sizes: tuple[int, ...] = HIDDEN_SIZES
+    actor_init: str = "paper"  # the actor's initial weights: ACTOR_INITS
     policy_threads: int = 1  # torch threads of the advantages and the policy step
     checkpoint_dir: str = ""  # empty: no checkpoints
     resume: bool = False
@@ -205,7 +207,8 @@ class Trainer:
         # Seeded initialisation without touching the process's global torch RNG (other nodes share it).
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
-            self.actor = GaussianActor(task.obs_dim, task.act_dim, init_log_std=config.init_log_std)
+            self.actor = GaussianActor(task.obs_dim, task.act_dim, config.actor_hidden_sizes,
+                                       init_log_std=config.init_log_std, init=config.actor_init)
             self.critic = make_critic(config.trpo.value_baseline, task.obs_dim)
         self.optimizer = make_critic_optimizer(self.critic, config.trpo)
         self.value_generator = torch.Generator().manual_seed(config.seed)
@@ -329,7 +332,8 @@ class Trainer:
         t1 = time.monotonic()
         # Every core by default: the sims are idle now (ant policy step 0.20 -> 0.11 s on 2 cores).
         with torch_threads(self.config.policy_threads):
-            samples = compute_samples(result.batches, self.critic, self.config.trpo.gamma, self.config.trpo.lam)
+            trpo = self.config.trpo
+            samples = compute_samples(result.batches, self.critic, trpo.gamma, trpo.lam, trpo.bootstrap_timeouts)
             stats = policy_step(self.actor, samples, self.config.trpo)
         t2 = time.monotonic()
         self.updates += 1

@@ -30,7 +30,7 @@ from learner_node.critic import LinearFeatureBaseline, ValueFunction
 
 
 def gae(rewards: np.ndarray, values: np.ndarray, terminated: np.ndarray, truncated: np.ndarray,
-        bootstrap_values: np.ndarray, gamma: float = 0.998, lam: float = 0.995
+        bootstrap_values: np.ndarray, gamma: float = 0.998, lam: float = 0.995, bootstrap_timeouts: bool = True
         ) -> tuple[np.ndarray, np.ndarray]:
     """Generalized Advantage Estimation (Schulman et al. 2016, https://arxiv.org/abs/1506.02438, eq. 16).
 
@@ -38,7 +38,9 @@ def gae(rewards: np.ndarray, values: np.ndarray, terminated: np.ndarray, truncat
     `bootstrap_values[t, b]` is V(s_{t+1}) where the episode goes on but the env's next row is not its
     successor: at truncations (time limit) and at the batch's last step; it is ignored elsewhere.
     A terminated step has no successor value (the sparse reward episode ended there); a truncated one
-    is bootstrapped, so a time limit is not mistaken for the end of the task.
+    is bootstrapped, so a time limit is not mistaken for the end of the task. `bootstrap_timeouts`
+    False counts a time limit as the end (value 0 after it), as rllab's sampler does for every path's
+    last step; a batch cut inside an episode is bootstrapped either way.
     Returns (advantages, returns) with returns = advantages + values (the lambda-returns), float64.
     """
     rewards = np.asarray(rewards, dtype=np.float64)
@@ -51,7 +53,7 @@ def gae(rewards: np.ndarray, values: np.ndarray, terminated: np.ndarray, truncat
     next_values = np.empty_like(values)
     next_values[:-1] = values[1:]
     next_values[-1] = bootstrap_values[-1]
-    next_values = np.where(truncated, bootstrap_values, next_values)
+    next_values = np.where(truncated, bootstrap_values if bootstrap_timeouts else 0.0, next_values)
     next_values = np.where(terminated, 0.0, next_values)
     # The advantage recursion runs on only while the env's next row continues the same episode.
     continues = ~(terminated | truncated)
@@ -206,6 +208,7 @@ class TRPOConfig:
 
     gamma: float = 0.998  # discount (paper)
     lam: float = 0.995  # GAE lambda (paper)
+    bootstrap_timeouts: bool = True  # a time limit's next value from the critic; False: 0 (rllab's sampler)
     max_kl: float = 0.01  # trust region: mean KL(old || new) per step (paper)
     cg_iters: int = 10  # conjugate gradient iterations (paper)
     cg_damping: float = 0.1  # added to the Fisher's diagonal for a well-conditioned solve
@@ -250,7 +253,8 @@ class RolloutSamples(NamedTuple):
 
 
 @torch.no_grad()
-def compute_samples(batches: Any, critic: nn.Module, gamma: float, lam: float) -> RolloutSamples:
+def compute_samples(batches: Any, critic: nn.Module, gamma: float, lam: float,
+                    bootstrap_timeouts: bool = True) -> RolloutSamples:
     """GAE for one batch or a list of batches (one per sim node), each on its own time-major grid.
 
     Batches from different sim nodes may have different num_steps and num_envs, so advantages are
@@ -278,7 +282,7 @@ def compute_samples(batches: Any, critic: nn.Module, gamma: float, lam: float) -
                 torch.from_numpy(steps[batch.bootstrap_rows] + 1)).double().numpy()
         advantages, returns = gae(batch.rewards.reshape(grid), values.reshape(grid),
                                   batch.terminated.reshape(grid), batch.truncated.reshape(grid),
-                                  bootstrap_values.reshape(grid), gamma, lam)
+                                  bootstrap_values.reshape(grid), gamma, lam, bootstrap_timeouts)
         parts.append((batch.observations, batch.actions, batch.log_probs, advantages.reshape(-1),
                       returns.reshape(-1), values, batch.rewards, steps))
     columns = [np.concatenate(column) for column in zip(*parts)]
@@ -316,7 +320,7 @@ def trpo_update(actor: GaussianActor, critic: nn.Module, critic_optimizer: torch
         train/line_search_success, train/explained_variance, train/value_loss, and more.
     """
     # Advantages by GAE over each batch's time-major grid, with the critic before its fit.
-    samples = compute_samples(batch, critic, config.gamma, config.lam)
+    samples = compute_samples(batch, critic, config.gamma, config.lam, config.bootstrap_timeouts)
     stats = policy_step(actor, samples, config)
     stats.update(fit_value(critic, critic_optimizer, samples, config, generator))
     return stats

@@ -17,6 +17,7 @@ Bad requests get ok=false and a one-line reason; the node keeps serving and its 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 import time
 import zlib
@@ -27,12 +28,12 @@ import numpy as np
 
 from goid_curriculum import ros
 from goid_curriculum.common.experience import ExperienceBatch, Outcomes
+from goid_curriculum.common.parameter_fields import one_of, parameter
 from goid_curriculum.common.pointcloud import KNOWN_ATTRIBUTES, cloud_to_goals, goals_to_cloud
 from goid_curriculum.common.policy import GaussianActor, PolicyFormatError, actor_architecture, actor_from_bytes
 from goid_curriculum.common.scene import scene_markers
 from goid_curriculum.common.tasks import MAX_NUM_ENVS, TASKS, Task, make_task
-from goid_curriculum.parameter_fields import one_of
-from goid_curriculum.ros.shell import declare_all, parameter, parameter_parser, run_node_main
+from goid_curriculum.ros.shell import declare_all, parameter_parser, run_node_main
 from sim_node.batched_env import DEFAULT_SHARDS, BatchedEnv, ShardedEnv
 from sim_node.runner import GOAL_ORDERS, RolloutsAborted, collect, evaluate
 
@@ -43,6 +44,7 @@ POLICY_TOPIC = "/learner/policy"
 FRAME_ID = "map"
 # Goals may sit on the goal-space border; float32 round-off must not push them out.
 BOUNDS_TOLERANCE = 1e-5
+MAX_HORIZON = 100_000
 
 
 @dataclass(frozen=True)
@@ -76,8 +78,12 @@ class SimParameters:
                                          "episodes step, so a wide batch costs nothing when episodes end early; "
                                          "0: evaluate on the collect envs",
                                    lambda v: 0 <= v <= MAX_NUM_ENVS or f"must be in 0..{MAX_NUM_ENVS}")
-    horizon: int = parameter(0, "episode length limit in control steps; 0: the env's (400 point mass, 500 ant)",
-                          lambda v: v >= 0 or "must be >= 0")
+    horizon: int = parameter(0, "episode length limit of collects in control steps; 0: the env's (400 point "
+                                "mass, 500 ant)", lambda v: 0 <= v <= MAX_HORIZON or f"must be in 0..{MAX_HORIZON}")
+    evaluate_horizon: int = parameter(0, "episode length limit of evaluations (coverage, rollout labels, the "
+                                         "oracle); 0: the collect horizon. The anchor trains at 500 and measures "
+                                         "coverage at 400",
+                                      lambda v: 0 <= v <= MAX_HORIZON or f"must be in 0..{MAX_HORIZON}")
     goal_order: str = parameter("uniform", "how a collect's episodes pick their goals: uniform (each uniformly "
                                            "from the set) or each_once_first (every goal once, in random order "
                                            "across the iteration's collects, then uniformly: the anchor code's "
@@ -96,6 +102,21 @@ class SimParameters:
     def declare(cls, node: ros.Node) -> SimParameters:
         """Declare every parameter on `node` (overrides applied) and read them into the dataclass."""
         return declare_all(cls, node)
+
+
+@contextlib.contextmanager
+def evaluation_horizon(env: ShardedEnv, horizon: int):
+    """Episodes of `env` time out at `horizon` inside the block (evaluate_envs 0 evaluates on the collect copies)."""
+    saved = env.horizon, [shard.horizon for shard in env.shards]
+    env.horizon = horizon
+    for shard in env.shards:
+        shard.horizon = horizon
+    try:
+        yield
+    finally:
+        env.horizon = saved[0]
+        for shard, kept in zip(env.shards, saved[1]):
+            shard.horizon = kept
 
 
 class RequestError(ValueError):
@@ -120,6 +141,7 @@ class SimNode(ros.Node):
         # Sim nodes side by side (/sim_0, /sim_1) share the seed parameter but must not share episodes.
         self.name_stream = zlib.crc32(self.get_fully_qualified_name().encode())
         horizon = self.params.horizon or self.task.horizon
+        self.evaluate_horizon = self.params.evaluate_horizon or horizon
         num_envs = self.params.num_envs or max(1, self.task.samples_per_update // horizon)
         env_seed = int(np.random.SeedSequence([self.params.seed, self.name_stream]).generate_state(1)[0])
         self.env = ShardedEnv(self.task, num_envs, nthread=self.params.nthread or None, seed=env_seed,
@@ -129,7 +151,8 @@ class SimNode(ros.Node):
         if self.params.evaluate_envs:
             evaluate_seed = int(np.random.SeedSequence([self.params.seed, self.name_stream, 1]).generate_state(1)[0])
             self.evaluate_env = ShardedEnv(self.task, self.params.evaluate_envs, nthread=self.params.nthread or None,
-                                           seed=evaluate_seed, horizon=horizon, shards=self.params.shards)
+                                           seed=evaluate_seed, horizon=self.evaluate_horizon,
+                                           shards=self.params.shards)
         self.control_dt = self.task.frame_skip * self.env.model.opt.timestep
         # Which (iteration, goals) the copies' running episodes belong to; None: restart next collect.
         self.episodes_key: tuple[int, bytes] | None = None
@@ -156,7 +179,8 @@ class SimNode(ros.Node):
         self.create_service(ros.get_type("goid_interfaces/srv/Evaluate"), "evaluate", self.on_evaluate)
         self.get_logger().info(
             f"{self.task.name}: {num_envs} envs in {len(self.env.shards)} shards "
-            f"({self.evaluate_env.num_envs} for evaluations), horizon {horizon}, "
+            f"({self.evaluate_env.num_envs} for evaluations), horizon {horizon} "
+            f"(evaluations {self.evaluate_horizon}), "
             f"{self.env.nthread} threads, "
             f"serving {self.resolve_name('collect')} and {self.resolve_name('evaluate')}")
 
@@ -220,9 +244,10 @@ class SimNode(ros.Node):
         except RequestError as error:
             return self.refuse(response, f"evaluate: {error}")
         try:
-            success = evaluate(self.evaluate_env, actor, goals, rollouts, self.request_seed(int(request.seed)),
-                               deterministic=self.params.deterministic_evaluation, on_step=self.publish_pose,
-                               should_stop=self.shutting_down)
+            with evaluation_horizon(self.evaluate_env, self.evaluate_horizon):
+                success = evaluate(self.evaluate_env, actor, goals, rollouts, self.request_seed(int(request.seed)),
+                                   deterministic=self.params.deterministic_evaluation, on_step=self.publish_pose,
+                                   should_stop=self.shutting_down)
         except RolloutsAborted as error:
             self.forget_episodes_evaluated_on()
             return self.refuse(response, f"evaluate: {error}")

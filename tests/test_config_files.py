@@ -12,7 +12,7 @@ from goid_curriculum.bag.recorder_node import RecorderParams
 from goid_curriculum.cli.main import main as goid_main
 from goid_curriculum.cli.train_commands import params_yaml
 from goid_curriculum.curriculum_node import CurriculumParameters
-from goid_curriculum.train import ENVS
+from goid_curriculum.runs.train import ENVS
 from learner_node.node import LearnerParameters
 from sim_node.node import SimParameters
 
@@ -47,7 +47,7 @@ def test_goid_params_names_a_bad_value(capsys):
 
 def test_params_files_have_no_yaml_aliases_ros_cannot_read():
     """rcl's YAML parameter parser knows no anchors; one list shared by two nodes must be written twice."""
-    from goid_curriculum.train import TrainOptions, params_document
+    from goid_curriculum.runs.train import TrainOptions, params_document
 
     document = params_document(TrainOptions(sim_nodes=3), Path("bags/x"), resume=False, bag_path=Path("bags/x/bag"))
     text = yaml.safe_dump(document, sort_keys=False)

@@ -67,11 +67,23 @@ def test_config_defaults_are_the_paper_values():
         ("uniform", "training", 4, 200)
     assert (config.generator, config.coverage_rollouts, config.coverage_spacing) == ("perturbation", 3, 0.5)
     assert Curriculum(config, SPACE).min_distance == SPACE.success_radius
-    assert set(GENERATORS) == {"perturbation", "goalgan", "trajectory", "uniform"}
+    assert set(GENERATORS) == {"perturbation", "goalgan", "trajectory", "uniform", "oracle"}
     with pytest.raises(ValueError, match="generator"):
         CurriculumConfig(generator="vae")
     with pytest.raises(ValueError, match="unknown goal generator"):
         make_generator("vae", CurriculumConfig(), np.zeros(1), np.ones(1), 0.3, np.random.default_rng(0))
+
+
+def test_curriculum_config_has_every_setting_the_generators_read():
+    """The builders read their settings through GeneratorSettings; the config must carry each, with its type."""
+    import dataclasses
+    import typing
+
+    from goid_curriculum.curriculum import GeneratorSettings
+
+    wanted = typing.get_type_hints(GeneratorSettings)
+    fields = {f.name: f.type for f in dataclasses.fields(CurriculumConfig)}
+    assert wanted and all(fields.get(name) in (kind.__name__, kind) for name, kind in wanted.items()), wanted
 
 
 def test_first_request_without_buffers_serves_visited_or_uniform_as_bootstrap():
@@ -212,8 +224,9 @@ def test_checkpoint_restore_reproduces_the_next_samples(generator, tmp_path):
     curriculum = Curriculum(config, SPACE)
     curriculum.bootstrap(np.random.default_rng(6).uniform(-3, 3, (400, 2)), radial_success(1.0))
     visited = np.random.default_rng(7).uniform(-2, 2, (100, 2))
+    measure = radial_success(1.5)  # only the oracle measures the policy before it serves
     for iteration in (1, 2, 3):
-        curriculum.request_goals(iteration, visited=visited)
+        curriculum.request_goals(iteration, visited=visited, success_of=measure)
         report_all(curriculum, iteration, radial_success(0.5 + 0.5 * iteration), seed=iteration)
     path = str(tmp_path / "curriculum.safetensors")
     curriculum.save_checkpoint(path, extra_metadata={"learner_iteration": "3"})
@@ -221,9 +234,9 @@ def test_checkpoint_restore_reproduces_the_next_samples(generator, tmp_path):
     in_place = Curriculum(config, SPACE)
     assert in_place.load_checkpoint(path) == {"learner_iteration": "3"}
     for iteration in (4, 5):
-        expected = curriculum.request_goals(iteration, visited=visited)
+        expected = curriculum.request_goals(iteration, visited=visited, success_of=measure)
         for other in (restored, in_place):
-            goals, source = other.request_goals(iteration, visited=visited)
+            goals, source = other.request_goals(iteration, visited=visited, success_of=measure)
             np.testing.assert_array_equal(goals, expected[0])
             np.testing.assert_array_equal(source, expected[1])
         for c in (curriculum, restored, in_place):
@@ -265,10 +278,55 @@ def test_any_goal_dimension(generator):
     visited = np.random.default_rng(8).uniform(space.low, space.high, (300, 3))
     curriculum.bootstrap(visited, lambda g: np.clip(1.5 - np.linalg.norm(g, axis=1), 0, 1))
     for iteration in (1, 2, 3):
-        goals, source = curriculum.request_goals(iteration, visited=visited)
+        goals, source = curriculum.request_goals(
+            iteration, visited=visited, success_of=lambda g: np.clip(1.5 - np.linalg.norm(g, axis=1), 0, 1))
         assert goals.shape == (60, 3) and source.shape == (60,)
         assert np.all(goals >= space.low) and np.all(goals <= space.high)
         report_all(curriculum, iteration, lambda g: np.clip(1.5 - np.linalg.norm(g, axis=1), 0, 1))
+
+
+def test_oracle_serves_only_goals_whose_measured_success_is_in_range():
+    """A stub policy's success map: 1 left of x = -1, 0 right of x = 1, a ramp between (the GOID band)."""
+    def success_map(goals):
+        return np.clip((1.0 - goals[:, 0]) / 2.0, 0.0, 1.0)
+
+    measured = []
+
+    def success_of(goals):
+        measured.append(len(goals))
+        return success_map(goals)
+
+    feasible = lambda g: g[:, 1] < 4  # noqa: E731 - the top strip is a wall
+    config = CurriculumConfig(generator="oracle", num_goid=50, num_easy=0, oracle_spacing=0.5)
+    curriculum = Curriculum(config, SPACE, is_feasible=feasible)
+    with pytest.raises(CurriculumInputError, match="oracle.*success_of"):
+        curriculum.request_goals(1, 50, 0)
+    grid_size = len(feasible_grid(grid_over_bounds(SPACE.low, SPACE.high, 0.5), feasible))
+    for iteration in (1, 2):
+        goals, source = curriculum.request_goals(iteration, 50, 0, success_of=success_of)
+        assert measured[-1] == grid_size  # the whole feasible grid, every iteration
+        success = success_map(goals)
+        assert np.all((success >= 0.1) & (success <= 0.9)) and np.all(goals[:, 1] < 4)
+        assert np.all(source == SOURCE_GOID)
+        report_all(curriculum, iteration, success_map)
+    assert len(measured) == 2
+    # Nothing in range: the oracle is not ready and the curriculum falls back to its bootstrap sampler.
+    goals, source = curriculum.request_goals(3, 50, 0, success_of=lambda g: np.ones(len(g)))
+    assert np.all(source == SOURCE_BOOTSTRAP)
+
+
+def test_perturbation_feasible_only_draws_wall_goals_again():
+    feasible = lambda g: np.abs(g[:, 0]) > 0.5  # noqa: E731 - a wall along x = 0
+    buffer_goals = np.array([[0.6, 0.0], [-0.6, 1.0], [0.7, -2.0]])
+    counts = {}
+    for only in (False, True):
+        config = CurriculumConfig(generator="perturbation", perturb_feasible_only=only, noise_variance=0.5)
+        curriculum = Curriculum(config, SPACE, is_feasible=feasible)
+        curriculum.bootstrap(buffer_goals, lambda g: np.full(len(g), 0.5))
+        goals, source = curriculum.request_goals(1, 300, 0)
+        assert np.all(source == SOURCE_GOID)
+        counts[only] = int(np.sum(~feasible(goals)))
+    assert counts[False] > 30 and counts[True] == 0
 
 
 def test_uniform_generator_respects_feasibility():

@@ -363,7 +363,7 @@ def test_replay_publishes_types_the_runtime_did_not_know(ros_env, tmp_path):
         + [("/add_two_ints/_service_event", data) for data in events],
     )
     # The listener knows these types only as the bag defines them (a Humble node, someone's package).
-    from goid_curriculum.bag.types import parse_schema
+    from goid_curriculum.ros.definitions import parse_schema
     from goid_curriculum.ros.typesys import register_definitions
 
     ros.init([])

@@ -27,7 +27,7 @@ from test_cluster import SIDE_A, SIDE_B, VethPair, ip, veth_pair  # noqa: F401 (
 from goid_curriculum.cli.main import main as goid_main
 from goid_curriculum.cli.train_commands import apply_discovery_range
 from goid_curriculum.ros import config
-from goid_curriculum.train import default_discovery_env
+from goid_curriculum.runs.train import default_discovery_env
 
 TRAIN = ("train", *TINY_BUDGET, "--iterations", "1", "--updates-per-iteration", "1", "--threads", "1")
 WILDCARD, LOOPBACK = "0.0.0.0", "127.0.0.1"

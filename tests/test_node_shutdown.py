@@ -273,7 +273,7 @@ def test_ros2_launch_file_stops_nodes_in_checkpoint_order():
 
 
 def test_goid_launch_stops_in_the_same_order():
-    from goid_curriculum.launch import shutdown_order
+    from goid_curriculum.runs.launch import shutdown_order
 
     labels = ["recorder", "curriculum", "sim_0", "sim_1", "learner"]
     assert shutdown_order(labels) == [["learner"], ["curriculum", "sim_0", "sim_1"], ["recorder"]]

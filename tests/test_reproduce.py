@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from e2e_helpers import load_script
 
-from goid_curriculum import plots
+from goid_curriculum.runs import plots
 
 
 @pytest.fixture(scope="module")

@@ -27,7 +27,7 @@ from goid_curriculum import ros
 from goid_curriculum.common import scene
 from goid_curriculum.common.pointcloud import KNOWN_ATTRIBUTES
 from goid_curriculum.common.tasks import TASKS, make_task
-from goid_curriculum.plots import arena_for_env
+from goid_curriculum.runs.plots import arena_for_env
 
 ROOT = Path(__file__).resolve().parents[1]
 RVIZ_FILE = ROOT / "config" / "goid.rviz"
@@ -127,9 +127,11 @@ def test_marker_codes_are_the_message_constants():
 
 
 def test_scene_module_loads_without_the_dds_runtime():
+    # The package's __init__ registers goid_interfaces through the runtime's message definitions (no DDS).
+    allowed = ("goid_curriculum.ros", "goid_curriculum.ros.interface_packages")
     code = ("import sys, goid_curriculum.common.scene; "
-            "bad = sorted(m for m in sys.modules if m.startswith(('cyclonedds', 'goid_curriculum.ros', 'mujoco'))); "
-            "print(bad); sys.exit(1 if bad else 0)")
+            "bad = sorted(m for m in sys.modules if m.startswith(('cyclonedds', 'goid_curriculum.ros', 'mujoco')) "
+            f"and m not in {allowed!r}); print(bad); sys.exit(1 if bad else 0)")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert result.returncode == 0, result.stdout + result.stderr
 

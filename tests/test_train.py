@@ -40,7 +40,7 @@ from goid_curriculum.bag.reader import open_bag
 from goid_curriculum.cli.main import main as goid_main
 from goid_curriculum.cli.train_commands import ProgressBar
 from goid_curriculum.common.pointcloud import cloud_to_goals
-from goid_curriculum.train import TrainError, TrainOptions, node_parameters, prepare_run_dir, resumed_env
+from goid_curriculum.runs.train import TrainError, TrainOptions, node_parameters, prepare_run_dir, resumed_env
 
 UPDATES = 2  # K: TRPO updates per outer iteration in these runs
 INIT_LOG_STD = -1.0  # the trained run's `--param learner.init_log_std` (the default policy starts at std 1)
@@ -393,8 +393,8 @@ def test_horizon_probe_coverage_grows_with_the_horizon_under_the_mean_action(tra
 
 
 def test_plot_draws_label_counts_and_the_logged_policies_success(trained_run, tmp_path, capsys):
-    from goid_curriculum.evaluation import evaluate_logged_policy, success_maps
-    from goid_curriculum.run_data import load_run
+    from goid_curriculum.runs.evaluation import evaluate_logged_policy, success_maps
+    from goid_curriculum.runs.run_data import load_run
 
     run_dir, first, _seconds = trained_run
     assert first.returncode == 0

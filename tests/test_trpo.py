@@ -1,12 +1,20 @@
 """TRPO + GAE math against hand-computed answers and independent computations."""
 
+import math
+
 import numpy as np
 import pytest
 import torch
 from torch.func import functional_call
 
 from goid_curriculum.common.experience import ExperienceBatch, as_experience_batch, stack_envs
-from goid_curriculum.common.policy import GaussianActor, NumpyActor
+from goid_curriculum.common.policy import (
+    ANCHOR_HIDDEN_SIZES,
+    GaussianActor,
+    NumpyActor,
+    actor_from_bytes,
+    actor_to_bytes,
+)
 from learner_node.critic import ValueFunction
 from learner_node.kernels import make_fisher_vector_product, squared_error_grads, tanh_mlp_linears
 from learner_node.trpo import (
@@ -68,6 +76,30 @@ def test_gae_bootstraps_on_truncation_not_on_termination():
     np.testing.assert_allclose(adv_truncated[:, 0], [0.75, 3.0, 7.0], atol=1e-12)
     adv_terminated, _ = gae(rewards, values, ended, none, bootstrap, 0.5, 0.5)
     np.testing.assert_allclose(adv_terminated[:, 0], [-0.5, -2.0, 7.0], atol=1e-12)
+
+
+def test_gae_timeouts_terminal_put_value_zero_after_a_truncation_only():
+    """The same batch as above: a time-out at t = 1 then the batch's cut at t = 2 (not a time-out).
+
+    Time-outs terminal: delta1 = 0 - 2 = -2, delta0 = 0.5 * 2 - 1 = 0, A0 = 0.25 * -2 = -0.5; the cut at
+    t = 2 is still bootstrapped: delta2 = 0.5 * 20 - 3 = 7. With lambda 1 and V 0 the returns are the
+    discounted Monte Carlo returns that end at the time-out, as rllab's sampler computes them.
+    """
+    rewards = np.zeros((3, 1))
+    values = column([1, 2, 3])
+    bootstrap = column([0, 10, 20])
+    ended = column([0, 1, 0]).astype(bool)
+    none = np.zeros_like(ended)
+    advantages, _ = gae(rewards, values, none, ended, bootstrap, 0.5, 0.5, bootstrap_timeouts=False)
+    np.testing.assert_allclose(advantages[:, 0], [-0.5, -2.0, 7.0], atol=1e-12)
+    bootstrapped, _ = gae(rewards, values, none, ended, bootstrap, 0.5, 0.5, bootstrap_timeouts=True)
+    np.testing.assert_allclose(bootstrapped[:, 0], [0.75, 3.0, 7.0], atol=1e-12)
+    # A reward at the time-out's step counts, nothing after it: returns 0.81 0.9 1 (gamma 0.9, lambda 1).
+    rewards = column([0, 0, 1])
+    timeout = column([0, 0, 1]).astype(bool)
+    _, returns = gae(rewards, np.zeros((3, 1)), np.zeros_like(timeout), timeout, column([5, 5, 5]), 0.9, 1.0,
+                     bootstrap_timeouts=False)
+    np.testing.assert_allclose(returns[:, 0], [0.81, 0.9, 1.0], atol=1e-12)
 
 
 def test_gae_envs_are_independent_columns():
@@ -443,3 +475,27 @@ def test_numpy_actor_acts_with_the_torch_actors_distribution():
     with torch.no_grad():
         expected = actor.log_prob(torch.from_numpy(obs[:5]), torch.from_numpy(deterministic[:5])).numpy()
     np.testing.assert_allclose(deterministic_log_probs[:5], expected, atol=1e-4)
+
+
+def test_anchor_actor_is_glorot_uniform_without_output_scaling_and_round_trips():
+    """rllab's GaussianMLPPolicy as the anchor's point mass builds it: (64, 64) tanh, Glorot weights, zero biases."""
+    torch.manual_seed(0)
+    actor = GaussianActor(obs_dim=6, act_dim=2, hidden_sizes=ANCHOR_HIDDEN_SIZES, init="glorot")
+    linears = [layer for layer in actor.mean if isinstance(layer, torch.nn.Linear)]
+    assert [(layer.in_features, layer.out_features) for layer in linears] == [(6, 64), (64, 64), (64, 2)]
+    for layer in linears:
+        bound = math.sqrt(6.0 / (layer.in_features + layer.out_features))
+        weight = layer.weight.detach()
+        assert weight.abs().max() <= bound and weight.abs().max() > 0.9 * bound  # spread over the whole range
+        assert torch.all(layer.bias == 0)
+    # No x0.01 on the output layer: its weights' std is Glorot's bound / sqrt(3), not a hundredth of it.
+    output = linears[-1].weight.detach()
+    assert output.std() > 0.5 * math.sqrt(6.0 / 66) / math.sqrt(3)
+    paper = GaussianActor(obs_dim=6, act_dim=2)
+    assert paper.mean[-1].weight.detach().abs().max() < 0.01
+    restored, version = actor_from_bytes(actor_to_bytes(actor, version=3))
+    assert version == 3 and restored.hidden_sizes == (64, 64)
+    for a, b in zip(actor.state_dict().values(), restored.state_dict().values()):
+        torch.testing.assert_close(a, b)
+    with pytest.raises(ValueError, match="actor init"):
+        GaussianActor(6, 2, init="he")

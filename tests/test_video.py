@@ -21,8 +21,8 @@ from goid_curriculum.bag.writer import BagWriter
 from goid_curriculum.cli.main import main as goid_main
 from goid_curriculum.common.tasks import make_task
 from goid_curriculum.curriculum.labels import LABEL_NAMES
-from goid_curriculum.run_data import POLICY_TOPIC, load_run
-from goid_curriculum.video import (
+from goid_curriculum.runs.run_data import POLICY_TOPIC, load_run
+from goid_curriculum.runs.video import (
     ClipGoal,
     Episode,
     TopdownFrames,

@@ -30,8 +30,8 @@ from mcap.stream_reader import CRCValidationError, StreamReader
 from rosbags.typesys import TypesysError
 from rosbags.typesys.store import Typestore
 
-from goid_curriculum.bag import types
 from goid_curriculum.bag.qos import TopicQos, parse_qos_profiles
+from goid_curriculum.ros import definitions
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 KNOWN_METADATA_VERSIONS = range(1, 10)
@@ -352,8 +352,8 @@ class Bag:
         if schema is None or schema.encoding != "ros2msg" or not schema.data:
             return None
         try:
-            return types.parse_schema(msgtype, bytes(schema.data).decode())
-        except (types.SchemaError, UnicodeDecodeError) as exc:
+            return definitions.parse_schema(msgtype, bytes(schema.data).decode())
+        except (definitions.SchemaError, UnicodeDecodeError) as exc:
             raise BagError(
                 f"the schema of {topic} ({msgtype}) in {self.path} cannot be read: {exc}; "
                 f"export other topics, or re-record with a ROS 2 that writes ros2msg schemas"
@@ -368,28 +368,28 @@ class Bag:
         return found
 
     def _make_decoder(self, topic: str, msgtype: str, schema: Schema | None) -> tuple[Typestore, str]:
-        definitions = self._definitions(topic, msgtype, schema)
-        if definitions is None:
-            if types.known_type(msgtype):
-                return types.shared_typestore(), msgtype
+        stored = self._definitions(topic, msgtype, schema)
+        if stored is None:
+            if definitions.known_type(msgtype):
+                return definitions.shared_typestore(), msgtype
             encoding = f"its schema is {schema.encoding or 'empty'}" if schema is not None else "it has none"
             raise BagError(
                 f"topic {topic} has type {msgtype}, which is not built in, and the bag holds no ros2msg "
                 f"schema for it ({encoding}); export other topics"
             )
-        missing = types.missing_types(types.shared_typestore(), definitions)
+        missing = definitions.missing_types(definitions.shared_typestore(), stored)
         if missing:
             raise BagError(
                 f"the schema of {topic} ({msgtype}) in {self.path} names {missing[0]}, which it does not "
                 f"define and which is not built in; the bag's recorder left it out"
             )
-        if types.fits(types.shared_typestore(), definitions):
-            return types.shared_typestore(), msgtype  # the bag's definitions are the built-in ones
+        if definitions.fits(definitions.shared_typestore(), stored):
+            return definitions.shared_typestore(), msgtype  # the bag's definitions are the built-in ones
         # Unknown types, or other versions of known ones: a store of this bag's own, variants renamed.
         if self._store is None:
-            self._store = types.new_typestore()
+            self._store = definitions.new_typestore()
         try:
-            return self._store, types.add_definitions(self._store, definitions, msgtype).name
+            return self._store, definitions.add_definitions(self._store, stored, msgtype).name
         except TypesysError as exc:
             raise BagError(f"the schema of {topic} ({msgtype}) in {self.path} cannot be used: {exc}") from None
 

@@ -18,9 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from goid_curriculum import ros
-from goid_curriculum.bag import types
 from goid_curriculum.bag.qos import INFINITE_NS, TopicQos, request_qos_for_offers
 from goid_curriculum.bag.writer import BagWriteError, BagWriter
+from goid_curriculum.ros import definitions
 
 TOPIC_PREFIX = "rt/"
 # DDS-side history of the recorder's best-effort readers (reliable ones keep all).
@@ -242,7 +242,7 @@ class Recorder:
             return
         msgtype = ros_type_name(dds_types[0])
         msg_class = self._message_class(msgtype)
-        if msgtype is None or msg_class is None or not types.known_type(msgtype):
+        if msgtype is None or msg_class is None or not definitions.known_type(msgtype):
             self._report_once(topic, f"type {msgtype or dds_types[0]} is unknown")
             return
         request = request_qos_for_offers([qos for _, qos in topic_offers])

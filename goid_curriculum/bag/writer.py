@@ -27,8 +27,8 @@ import yaml
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
-from goid_curriculum.bag import types
 from goid_curriculum.bag.qos import DEFAULT_QOS, TopicQos, dump_qos_profiles, qos_to_dict
+from goid_curriculum.ros import definitions
 
 METADATA_VERSION = 9
 ROS_DISTRO = "jazzy"
@@ -144,10 +144,10 @@ class BagWriter:
                     )
                 return
             if msgdef is None or type_hash is None:
-                if not types.known_type(msgtype):
+                if not definitions.known_type(msgtype):
                     raise BagWriteError(f"type {msgtype} of {name} is unknown; pass its msgdef and type_hash")
-                msgdef = types.msgdef(msgtype) if msgdef is None else msgdef
-                type_hash = types.type_hash(msgtype) if type_hash is None else type_hash
+                msgdef = definitions.msgdef(msgtype) if msgdef is None else msgdef
+                type_hash = definitions.type_hash(msgtype) if type_hash is None else type_hash
             schema_id = self._schema_ids.get(msgtype)
             if schema_id is None:
                 schema_id = self._mcap.register_schema(msgtype, "ros2msg", msgdef.encode())

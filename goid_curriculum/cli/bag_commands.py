@@ -38,7 +38,7 @@ def info_command(bag_path: str, verify: bool = False) -> int:
     With `verify`, every chunk is read and every message decoded first; the first that cannot be is
     one line on stderr and exit status 1.
     """
-    from goid_curriculum.run_data import bag_paths
+    from goid_curriculum.runs.run_data import bag_paths
 
     bags = bag_paths(bag_path)
     if not bags:

@@ -13,7 +13,8 @@ from pathlib import Path
 from typing import TextIO
 
 from goid_curriculum.cli.main import CliError
-from goid_curriculum.train import ENVS, LABELINGS, METHODS, TrainError, TrainOptions
+from goid_curriculum.runs.presets import PRESET_VALUE_BASELINE, PRESETS
+from goid_curriculum.runs.train import ENVS, LABELINGS, METHODS, TrainError, TrainOptions
 
 
 def add_run_options(parser: argparse.ArgumentParser) -> None:
@@ -42,8 +43,13 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
                         help="CPU threads of each sim node (its env shards) and of the learner's policy step "
                              "(default: every core; on a machine shared with other runs, its share)")
     parser.add_argument("--value-baseline", metavar="KIND",
-                        help=f"the learner's critic: mlp or linear (rllab's LinearFeatureBaseline, as the "
-                             f"anchor code; default {defaults.value_baseline})")
+                        help="the learner's critic: mlp or linear (rllab's LinearFeatureBaseline, as the "
+                             "anchor code; default: the preset's, mlp for paper, linear for anchor)")
+    parser.add_argument("--preset", metavar="NAME",
+                        help=f"a whole configuration: {' or '.join(PRESETS)} (the GOID paper's learner, or "
+                             f"GoalGAN's code: horizons 500/400, gamma 0.99, lambda 1, time-outs terminal, "
+                             f"(64, 64) Glorot actor with std 1, linear critic, noise std 0.5; "
+                             f"docs/design.md §5; default {defaults.preset}); --param overrides it")
     parser.add_argument("--coverage-rollouts", type=int,
                         help=f"rollouts per coverage goal (default {defaults.coverage_rollouts})")
     parser.add_argument("--param", dest="params", action="append", metavar="NODE.NAME=VALUE",
@@ -83,8 +89,11 @@ def options_from_args(args: argparse.Namespace) -> tuple[TrainOptions, dict]:
         value = getattr(args, name, None)
         if value is not None:
             given[name] = tuple(value) if isinstance(value, list) else value
+    chosen = dict(given)
+    if "value_baseline" not in chosen and chosen.get("preset") in PRESET_VALUE_BASELINE:
+        chosen["value_baseline"] = PRESET_VALUE_BASELINE[chosen["preset"]]
     try:
-        return TrainOptions(**given).check(), given
+        return TrainOptions(**chosen).check(), given
     except TrainError as error:
         raise CliError(str(error)) from None
 
@@ -206,7 +215,7 @@ def check_ros_environment() -> None:
 
 def cmd_train(args: argparse.Namespace) -> int:
     """Run the whole graph in this process."""
-    from goid_curriculum.train import prepare_run_dir, train
+    from goid_curriculum.runs.train import prepare_run_dir, train
 
     apply_discovery_range(args.discovery_range)
     check_ros_environment()
@@ -242,7 +251,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def cmd_launch(args: argparse.Namespace) -> int:
     """Every node as its own OS process, shut down together."""
-    from goid_curriculum.launch import launch
+    from goid_curriculum.runs.launch import launch
 
     apply_discovery_range(args.discovery_range)
     check_ros_environment()
@@ -262,7 +271,7 @@ def params_yaml(env: str, method: str = "perturbation", labeling: str = "trainin
     """config/<env>.yaml's text: a header saying how to use it, then the graph's params document."""
     import yaml
 
-    from goid_curriculum.train import experiment_params
+    from goid_curriculum.runs.train import experiment_params
 
     document = experiment_params(env, method, labeling, seed, iterations)
     return (f"# {env}: the paper's experiment (appendix A), made by `goid params --env {env}`.\n"
@@ -283,7 +292,7 @@ def cmd_params(args: argparse.Namespace) -> int:
 def cmd_plot(args: argparse.Namespace) -> int:
     """The paper's figures from bags alone."""
     from goid_curriculum.bag.reader import BagError
-    from goid_curriculum.run_data import write_figures
+    from goid_curriculum.runs.run_data import write_figures
 
     for path in args.bags:
         if not path.exists():
@@ -292,7 +301,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
     try:
         written = write_figures(args.bags, out, iterations=args.iterations)
         if args.policy_iterations:
-            from goid_curriculum.evaluation import success_maps
+            from goid_curriculum.runs.evaluation import success_maps
 
             if args.rollouts < 1:
                 raise CliError(f"--rollouts {args.rollouts} must be at least 1")
@@ -309,7 +318,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     """Coverage of a policy logged in a bag."""
     from goid_curriculum.bag.reader import BagError
-    from goid_curriculum.evaluation import evaluate_logged_policy
+    from goid_curriculum.runs.evaluation import evaluate_logged_policy
 
     if not args.bag.exists():
         raise CliError(f"{args.bag} does not exist; give a run directory (bags/NAME) or a bag")

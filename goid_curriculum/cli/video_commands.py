@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from goid_curriculum.train import ENVS
+from goid_curriculum.runs.train import ENVS
 
 
 def ordinal(k: int) -> str:
@@ -20,7 +20,7 @@ def ordinal(k: int) -> str:
 def cmd_video(args: argparse.Namespace) -> int:
     """Parse, read the run, render; a user error is one line on stderr and exit status 1."""
     from goid_curriculum.bag.reader import BagError
-    from goid_curriculum.video import VideoError
+    from goid_curriculum.runs.video import VideoError
 
     try:
         return run_video(args)
@@ -32,7 +32,7 @@ def cmd_video(args: argparse.Namespace) -> int:
 def run_video(args: argparse.Namespace) -> int:
     """`goid video` after parsing: every check that needs no rendering first, then the clips."""
     from goid_curriculum.common.tasks import make_task
-    from goid_curriculum.video import (
+    from goid_curriculum.runs.video import (
         GIVEN,
         ClipGoal,
         VideoError,

@@ -18,6 +18,10 @@ from safetensors.torch import save as save_safetensors
 from torch import nn
 
 HIDDEN_SIZES = (32, 32)
+ANCHOR_HIDDEN_SIZES = (64, 64)  # rllab-curriculum's maze_gan_algo.py GaussianMLPPolicy
+# The actor's initial weights: "paper" torch's default Linear init with the last layer x0.01 (a policy close to
+# zero-mean noise); "glorot" rllab's GaussianMLPPolicy: Glorot-uniform weights (gain 1), zero biases, no scaling.
+ACTOR_INITS = ("paper", "glorot")
 FORMAT = "goid_curriculum.actor.v1"
 
 
@@ -40,14 +44,21 @@ class GaussianActor(nn.Module):
     """pi(a | s, g) = N(mu(s, g), diag(exp(log_std))^2); the log-std is a free parameter."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden_sizes: tuple[int, ...] = HIDDEN_SIZES,
-                 init_log_std: float = 0.0):
+                 init_log_std: float = 0.0, init: str = "paper"):
         super().__init__()
+        if init not in ACTOR_INITS:
+            raise ValueError(f"actor init {init!r}: choose one of {', '.join(ACTOR_INITS)}")
         self.obs_dim, self.act_dim, self.hidden_sizes = obs_dim, act_dim, tuple(hidden_sizes)
         self.mean = mlp(obs_dim, act_dim, self.hidden_sizes)
-        # A small last layer keeps the initial policy close to zero-mean noise.
         with torch.no_grad():
-            self.mean[-1].weight.mul_(0.01)
-            self.mean[-1].bias.zero_()
+            if init == "glorot":
+                for layer in self.mean:
+                    if isinstance(layer, nn.Linear):
+                        nn.init.xavier_uniform_(layer.weight)
+                        layer.bias.zero_()
+            else:  # a small last layer keeps the initial policy close to zero-mean noise
+                self.mean[-1].weight.mul_(0.01)
+                self.mean[-1].bias.zero_()
         self.log_std = nn.Parameter(torch.full((act_dim,), float(init_log_std)))
 
     def distribution(self, obs: torch.Tensor) -> torch.distributions.Normal:

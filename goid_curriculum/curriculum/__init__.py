@@ -16,9 +16,10 @@ from goid_curriculum.curriculum.curriculum import (
     GoalSpace,
     read_checkpoint,
 )
+from goid_curriculum.curriculum.generator_base import GeneratorSettings, GoalGenerator
 from goid_curriculum.curriculum.generators import (
     GENERATORS,
-    GoalGenerator,
+    OracleGenerator,
     PerturbationGenerator,
     TrajectoryGenerator,
     UniformGenerator,
@@ -58,9 +59,11 @@ __all__ = [
     "CurriculumInputError",
     "EasyBuffer",
     "EmptyBufferError",
+    "GeneratorSettings",
     "GoalGenerator",
     "GoalSpace",
     "GoidBuffer",
+    "OracleGenerator",
     "PerturbationGenerator",
     "TrajectoryGenerator",
     "UniformGenerator",

@@ -29,8 +29,10 @@ import numpy as np
 from safetensors import SafetensorError, safe_open
 from safetensors.numpy import load_file, save_file
 
+from goid_curriculum.common.parameter_fields import non_negative, one_of, parameter, positive, probability
 from goid_curriculum.curriculum.buffers import EasyBuffer, as_goal_array
-from goid_curriculum.curriculum.generators import GENERATORS, FeasibilityTest, make_generator
+from goid_curriculum.curriculum.generator_base import FeasibilityTest
+from goid_curriculum.curriculum.generators import GENERATORS, make_generator
 from goid_curriculum.curriculum.labels import (
     DEFAULT_MATCH_TOLERANCE,
     LABEL_EASY,
@@ -44,7 +46,6 @@ from goid_curriculum.curriculum.labels import (
     label_goals,
     success_per_goal,
 )
-from goid_curriculum.parameter_fields import non_negative, one_of, parameter, positive, probability
 
 CHECKPOINT_FORMAT = "goid_curriculum.curriculum.v1"
 LABELINGS = ("training", "rollouts")
@@ -97,6 +98,10 @@ class CurriculumConfig:
                                          "(paper)", non_negative)
     noise_variance: float = parameter(0.5, "variance per component of the Gaussian perturbation (Algorithm 2)",
                                       non_negative)
+    perturb_feasible_only: bool = parameter(False, "draw a perturbation again where it lands in a wall (ours, "
+                                                   "neither the paper's nor the anchor's)")
+    oracle_spacing: float = parameter(0.5, "oracle: spacing in m of the feasible grid measured every iteration",
+                                      positive)
     success_min: float = parameter(0.1, "success probability below which a goal is hard (discarded)", probability)
     success_max: float = parameter(0.9, "success probability above which a goal is easy", probability)
     eviction: str = parameter("uniform", "GOID buffer eviction: uniform (appendix B) or fifo (section 3.1)",
@@ -331,6 +336,11 @@ class Curriculum:
                 success = success_per_goal(self._served_goals, self._report_index, self._report_success)
             self._close(success, visited)
 
+        if self.generator.measures_success:
+            if success_of is None:
+                raise CurriculumInputError(f"generator {self.config.generator!r} needs success_of to measure "
+                                           f"the policy before serving iteration {iteration}")
+            self.generator.measure(success_of)
         goid_goals, goid_source = self._sample_goid_part(num_goid, visited)
         if len(self.easy_buffer):
             easy_goals = self.easy_buffer.sample(num_easy)

@@ -6,93 +6,26 @@ Every generator proposes GOID-part goals for the next iteration and learns from 
 - `goalgan`: Florensa et al. (2018), an LSGAN trained on the labels (see goalgan.py).
 - `trajectory`: goals drawn from the states visited in the last iteration (the paper's Fig. 5 ablation).
 - `uniform`: uniform over the goal-space bounds, or over the feasible region if a test is given.
+- `oracle`: the anchor's `maze_oracle.py`: goals where the current policy's measured success is
+  intermediate, on a dense feasible grid measured again every iteration (an upper bound on what a
+  curriculum can give the learner).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from goid_curriculum.curriculum.buffers import GoidBuffer, as_goal_array
-
-if TYPE_CHECKING:
-    from goid_curriculum.curriculum.curriculum import CurriculumConfig
-
-Tensors = dict[str, np.ndarray]
-Metadata = dict[str, str]
-FeasibilityTest = Callable[[np.ndarray], np.ndarray]
-
-
-class GoalGenerator:
-    """Common interface of the goal generators.
-
-    Subclasses set `name` and implement `sample` and `update`; `bootstrap` defaults to `update`.
-    """
-
-    name = "base"
-
-    def __init__(self, goal_low: tuple[float, ...], goal_high: tuple[float, ...]):
-        self.goal_low = np.asarray(goal_low, dtype=np.float64)
-        self.goal_high = np.asarray(goal_high, dtype=np.float64)
-        if (
-            self.goal_low.ndim != 1
-            or self.goal_low.shape != self.goal_high.shape
-            or np.any(self.goal_low >= self.goal_high)
-        ):
-            raise ValueError(
-                f"goal bounds must be two equal-length vectors with low < high, got {goal_low}, {goal_high}"
-            )
-        self.goal_dim = len(self.goal_low)
-
-    @property
-    def ready(self) -> bool:
-        """Whether `sample` can produce goals now."""
-        return True
-
-    @property
-    def goals(self) -> np.ndarray:
-        """The goals this generator's state holds (N, D), for publishing as the GOID buffer."""
-        return np.zeros((0, self.goal_dim))
-
-    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """Propose n goals (n, D) inside the goal-space bounds."""
-        raise NotImplementedError
-
-    def update(
-        self,
-        goid_goals: np.ndarray,
-        labels: np.ndarray,
-        all_goals: np.ndarray,
-        visited: np.ndarray | None = None,
-    ) -> int:
-        """Learn from one iteration's labeling; returns how many goals entered the generator's store.
-
-        goid_goals: the goals labelled GOID (K, D); labels: codes (N,) of all_goals (N, D), -1 unlabeled;
-        visited: achieved goals (M, D) of the iteration, if known.
-        """
-        raise NotImplementedError
-
-    def bootstrap(
-        self,
-        goid_goals: np.ndarray,
-        labels: np.ndarray,
-        all_goals: np.ndarray,
-        visited: np.ndarray | None = None,
-    ) -> int:
-        """First fill from the initial policy's labelled goals; the same as `update` unless overridden."""
-        return self.update(goid_goals, labels, all_goals, visited)
-
-    def state_dict(self) -> tuple[Tensors, Metadata]:
-        """Arrays and string metadata that restore this generator (no RNG: the caller owns it)."""
-        return {}, {}
-
-    def load_state_dict(self, tensors: Tensors, metadata: Metadata) -> None:
-        """Restore from `state_dict` output."""
-
-    def _clip(self, goals: np.ndarray) -> np.ndarray:
-        return np.clip(goals, self.goal_low, self.goal_high)
+from goid_curriculum.curriculum.coverage import feasible_grid, grid_over_bounds
+from goid_curriculum.curriculum.generator_base import (
+    FeasibilityTest,
+    GeneratorSettings,
+    GoalGenerator,
+    Metadata,
+    Tensors,
+)
 
 
 class PerturbationGenerator(GoalGenerator):
@@ -110,11 +43,13 @@ class PerturbationGenerator(GoalGenerator):
         eviction: str = "uniform",
         noise_variance: float = 0.5,
         rng: np.random.Generator | None = None,
+        is_feasible: FeasibilityTest | None = None,
     ):
         super().__init__(goal_low, goal_high)
         if noise_variance < 0:
             raise ValueError(f"noise_variance must be >= 0, got {noise_variance}")
         self.noise_variance = float(noise_variance)
+        self.is_feasible = is_feasible  # given: perturbations are drawn again where they land in a wall
         self.buffer = GoidBuffer(self.goal_dim, max_size, max_new, min_distance, eviction, rng)
 
     @property
@@ -127,9 +62,24 @@ class PerturbationGenerator(GoalGenerator):
         """The GOID buffer's goals."""
         return self.buffer.goals
 
+    MAX_REDRAWS = 20
+
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """Algorithm 2 on the GOID buffer."""
-        return self.buffer.sample(n, self.noise_variance, (self.goal_low, self.goal_high), rng=rng)
+        """Algorithm 2 on the GOID buffer; with a feasibility test, infeasible draws are drawn again.
+
+        A goal still infeasible after MAX_REDRAWS rounds stays as drawn (a buffer goal whose every
+        perturbation lands in a wall).
+        """
+        bounds = (self.goal_low, self.goal_high)
+        goals = self.buffer.sample(n, self.noise_variance, bounds, rng=rng)
+        if self.is_feasible is None:
+            return goals
+        for _ in range(self.MAX_REDRAWS):
+            bad = np.flatnonzero(~np.asarray(self.is_feasible(goals), dtype=bool))
+            if not len(bad):
+                break
+            goals[bad] = self.buffer.sample(len(bad), self.noise_variance, bounds, rng=rng)
+        return goals
 
     def update(
         self,
@@ -207,6 +157,74 @@ class TrajectoryGenerator(GoalGenerator):
         self._visited = as_goal_array(tensors["visited"], self.goal_dim, "visited").copy()
 
 
+class OracleGenerator(GoalGenerator):
+    """Goals where the current policy's success, measured on a feasible grid each iteration, is in range.
+
+    The anchor's `maze_oracle.py` draws uniform feasible candidates, rolls the policy out on each and
+    keeps those with success in (0.1, 0.9); here the candidates are a fixed dense grid, so every
+    feasible region is measured every iteration. Served goals are the in-range grid points, drawn
+    uniformly with replacement; with none in range the generator is not ready (the curriculum falls back).
+    """
+
+    name = "oracle"
+    measures_success = True
+
+    def __init__(self, goal_low: tuple[float, ...], goal_high: tuple[float, ...], grid: np.ndarray,
+                 success_min: float = 0.1, success_max: float = 0.9):
+        super().__init__(goal_low, goal_high)
+        self.grid = as_goal_array(grid, self.goal_dim, "oracle grid")
+        if not len(self.grid):
+            raise ValueError("the oracle's grid holds no feasible goal")
+        self.success_min, self.success_max = float(success_min), float(success_max)
+        self.success = np.full(len(self.grid), np.nan)
+        self._in_range = np.zeros((0, self.goal_dim))
+
+    @property
+    def ready(self) -> bool:
+        """True once a measurement found grid goals of intermediate success."""
+        return len(self._in_range) > 0
+
+    @property
+    def goals(self) -> np.ndarray:
+        """The grid goals of intermediate success at the last measurement."""
+        return self._in_range.copy()
+
+    def measure(self, success_of: Callable[[np.ndarray], np.ndarray]) -> None:
+        """Roll the current policy out on the whole grid; keep the goals of success in [min, max]."""
+        success = np.asarray(success_of(self.grid), dtype=np.float64).reshape(-1)
+        if success.shape != (len(self.grid),):
+            raise ValueError(f"the oracle's measurement has {success.size} values for {len(self.grid)} grid goals")
+        self.success = success
+        self._in_range = self.grid[(success >= self.success_min) & (success <= self.success_max)]
+
+    def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """N of the in-range grid goals, uniformly with replacement."""
+        if not self.ready:
+            raise ValueError("the oracle has measured no goal of intermediate success yet")
+        return self._in_range[rng.integers(0, len(self._in_range), size=n)].copy()
+
+    def update(
+        self,
+        goid_goals: np.ndarray,
+        labels: np.ndarray,
+        all_goals: np.ndarray,
+        visited: np.ndarray | None = None,
+    ) -> int:
+        """Nothing to learn: the next measurement decides."""
+        return 0
+
+    def state_dict(self) -> tuple[Tensors, Metadata]:
+        """The last measurement."""
+        return {"oracle_success": self.success.copy()}, {}
+
+    def load_state_dict(self, tensors: Tensors, metadata: Metadata) -> None:
+        """Restore the last measurement (and so the in-range goals)."""
+        success = np.asarray(tensors["oracle_success"], dtype=np.float64)
+        if success.shape == (len(self.grid),):
+            self.success = success
+            self._in_range = self.grid[(success >= self.success_min) & (success <= self.success_max)]
+
+
 class UniformGenerator(GoalGenerator):
     """No curriculum: uniform over the bounds, rejection-sampled by `is_feasible` when given."""
 
@@ -250,18 +268,19 @@ class UniformGenerator(GoalGenerator):
         return 0
 
 
-def build_perturbation(config: CurriculumConfig, low: np.ndarray, high: np.ndarray, min_distance: float,
+def build_perturbation(config: GeneratorSettings, low: np.ndarray, high: np.ndarray, min_distance: float,
                        rng: np.random.Generator, is_feasible: FeasibilityTest | None) -> GoalGenerator:
     """The paper's generator from the curriculum's config (Algorithms 1 and 2)."""
     return PerturbationGenerator(low, high, max_size=config.max_size, max_new=config.max_new,
                                  min_distance=min_distance, eviction=config.eviction,
-                                 noise_variance=config.noise_variance, rng=rng)
+                                 noise_variance=config.noise_variance, rng=rng,
+                                 is_feasible=is_feasible if config.perturb_feasible_only else None)
 
 
-def build_goalgan(config: CurriculumConfig, low: np.ndarray, high: np.ndarray, min_distance: float,
+def build_goalgan(config: GeneratorSettings, low: np.ndarray, high: np.ndarray, min_distance: float,
                   rng: np.random.Generator, is_feasible: FeasibilityTest | None) -> GoalGenerator:
-    """Florensa et al. (2018)'s LSGAN from the config's `gan_*` fields (torch is loaded only here)."""
-    from goid_curriculum.curriculum.goalgan import GoalGAN
+    """Florensa et al. (2018)'s LSGAN from the config's `gan_*` fields."""
+    from goid_curriculum.curriculum.goalgan import GoalGAN  # torch loads only when a run uses GoalGAN
 
     return GoalGAN(low, high, noise_dim=config.gan_noise_dim, learning_rate=config.gan_learning_rate,
                    batch_size=config.gan_batch_size, train_iterations=config.gan_train_iterations,
@@ -269,16 +288,25 @@ def build_goalgan(config: CurriculumConfig, low: np.ndarray, high: np.ndarray, m
                    seed=config.seed)
 
 
-def build_trajectory(config: CurriculumConfig, low: np.ndarray, high: np.ndarray, min_distance: float,
+def build_trajectory(config: GeneratorSettings, low: np.ndarray, high: np.ndarray, min_distance: float,
                      rng: np.random.Generator, is_feasible: FeasibilityTest | None) -> GoalGenerator:
     """Goals from the last iteration's visited states (paper Fig. 5); no settings."""
     return TrajectoryGenerator(low, high)
 
 
-def build_uniform(config: CurriculumConfig, low: np.ndarray, high: np.ndarray, min_distance: float,
+def build_uniform(config: GeneratorSettings, low: np.ndarray, high: np.ndarray, min_distance: float,
                   rng: np.random.Generator, is_feasible: FeasibilityTest | None) -> GoalGenerator:
     """No curriculum: uniform over the feasible region."""
     return UniformGenerator(low, high, is_feasible=is_feasible)
+
+
+def build_oracle(config: GeneratorSettings, low: np.ndarray, high: np.ndarray, min_distance: float,
+                 rng: np.random.Generator, is_feasible: FeasibilityTest | None) -> GoalGenerator:
+    """The anchor's oracle on a feasible grid of `oracle_spacing`, the labels' success range."""
+    grid = grid_over_bounds(low, high, config.oracle_spacing)
+    if is_feasible is not None:
+        grid = feasible_grid(grid, is_feasible)
+    return OracleGenerator(low, high, grid, config.success_min, config.success_max)
 
 
 # name -> builder(config, low, high, min_distance, rng, is_feasible): each reads the fields it uses.
@@ -287,10 +315,11 @@ GENERATORS: dict[str, Callable[..., GoalGenerator]] = {
     "goalgan": build_goalgan,
     "trajectory": build_trajectory,
     "uniform": build_uniform,
+    "oracle": build_oracle,
 }
 
 
-def make_generator(name: str, config: CurriculumConfig, low: np.ndarray, high: np.ndarray, min_distance: float,
+def make_generator(name: str, config: GeneratorSettings, low: np.ndarray, high: np.ndarray, min_distance: float,
                    rng: np.random.Generator, is_feasible: FeasibilityTest | None = None) -> GoalGenerator:
     """Build the generator registered as `name` from the curriculum's config."""
     if name not in GENERATORS:

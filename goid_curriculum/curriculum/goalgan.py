@@ -24,7 +24,7 @@ import torch
 from torch import nn
 
 from goid_curriculum.curriculum.buffers import as_goal_array
-from goid_curriculum.curriculum.generators import GoalGenerator, Metadata, Tensors
+from goid_curriculum.curriculum.generator_base import GoalGenerator, Metadata, Tensors
 from goid_curriculum.curriculum.labels import LABEL_GOID, LABEL_UNLABELED
 
 LSGAN_A, LSGAN_B, LSGAN_C = -1.0, 1.0, 0.0

@@ -45,45 +45,73 @@ Arrays: numeric ``T[]`` and ``T[N]`` fields are numpy arrays after deserializati
 arrays, lists or bytes when serializing; a 20 MB response is encoded and decoded in milliseconds.
 """
 
-from goid_curriculum.ros import qos
-from goid_curriculum.ros.arguments import RosArgumentError
-from goid_curriculum.ros.cdr import SerializationError, deserialize, serialize
-from goid_curriculum.ros.config import cyclone_config, loopback_env
-from goid_curriculum.ros.context import get_context, init, ok, shutdown
-from goid_curriculum.ros.executors import (
-    Executor,
-    MultiThreadedExecutor,
-    SingleThreadedExecutor,
-    get_global_executor,
-    spin,
-    spin_after_shutdown,
-    spin_once,
-    spin_until_future_complete,
-)
-from goid_curriculum.ros.futures import Future, ServiceTimeout
-from goid_curriculum.ros.logging import Logger
-from goid_curriculum.ros.node import (
-    Client,
-    MessageInfo,
-    Node,
-    Publisher,
-    Service,
-    SetParametersResult,
-    Subscription,
-    Timer,
-    TopicEndpointInfo,
-)
-from goid_curriculum.ros.parameters import Parameter, ParameterError, ParameterType
-from goid_curriculum.ros.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from goid_curriculum.ros.typesys import (
-    Message,
-    ServiceType,
-    TypeNotFound,
-    get_type,
-    msgdef,
-    register_service_definition,
-    type_hash,
-)
+# Where each public name lives. The package loads a module on first use of one of its names, so the pure
+# pieces (interface_packages, definitions: message definitions, which the bag reader and the package's
+# own __init__ use) load without Cyclone DDS; `ros.Node` and the rest load the runtime as before.
+_EXPORTS = {
+    "qos": "goid_curriculum.ros.qos",
+    "RosArgumentError": "goid_curriculum.ros.arguments",
+    "SerializationError": "goid_curriculum.ros.cdr",
+    "deserialize": "goid_curriculum.ros.cdr",
+    "serialize": "goid_curriculum.ros.cdr",
+    "cyclone_config": "goid_curriculum.ros.config",
+    "loopback_env": "goid_curriculum.ros.config",
+    "get_context": "goid_curriculum.ros.context",
+    "init": "goid_curriculum.ros.context",
+    "ok": "goid_curriculum.ros.context",
+    "shutdown": "goid_curriculum.ros.context",
+    "Executor": "goid_curriculum.ros.executors",
+    "MultiThreadedExecutor": "goid_curriculum.ros.executors",
+    "SingleThreadedExecutor": "goid_curriculum.ros.executors",
+    "get_global_executor": "goid_curriculum.ros.executors",
+    "spin": "goid_curriculum.ros.executors",
+    "spin_after_shutdown": "goid_curriculum.ros.executors",
+    "spin_once": "goid_curriculum.ros.executors",
+    "spin_until_future_complete": "goid_curriculum.ros.executors",
+    "Future": "goid_curriculum.ros.futures",
+    "ServiceTimeout": "goid_curriculum.ros.futures",
+    "Logger": "goid_curriculum.ros.logging",
+    "Client": "goid_curriculum.ros.node",
+    "MessageInfo": "goid_curriculum.ros.node",
+    "Node": "goid_curriculum.ros.node",
+    "Publisher": "goid_curriculum.ros.node",
+    "Service": "goid_curriculum.ros.node",
+    "SetParametersResult": "goid_curriculum.ros.node",
+    "Subscription": "goid_curriculum.ros.node",
+    "Timer": "goid_curriculum.ros.node",
+    "TopicEndpointInfo": "goid_curriculum.ros.node",
+    "Parameter": "goid_curriculum.ros.parameters",
+    "ParameterError": "goid_curriculum.ros.parameters",
+    "ParameterType": "goid_curriculum.ros.parameters",
+    "DurabilityPolicy": "goid_curriculum.ros.qos",
+    "HistoryPolicy": "goid_curriculum.ros.qos",
+    "QoSProfile": "goid_curriculum.ros.qos",
+    "ReliabilityPolicy": "goid_curriculum.ros.qos",
+    "Message": "goid_curriculum.ros.typesys",
+    "ServiceType": "goid_curriculum.ros.typesys",
+    "TypeNotFound": "goid_curriculum.ros.typesys",
+    "get_type": "goid_curriculum.ros.typesys",
+    "msgdef": "goid_curriculum.ros.typesys",
+    "register_service_definition": "goid_curriculum.ros.typesys",
+    "type_hash": "goid_curriculum.ros.typesys",
+}
+
+
+def __getattr__(name: str):
+    """Load the module that defines `name` (PEP 562) and keep the name here."""
+    import importlib
+
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    module = importlib.import_module(_EXPORTS[name])
+    value = module if _EXPORTS[name].endswith("." + name) else getattr(module, name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(list(globals()) + list(_EXPORTS))
+
 
 __all__ = [
     "Client",

@@ -540,7 +540,7 @@ class Node(metaclass=_NodeType):
             self._rosout = self.create_publisher(get_type("rcl_interfaces/msg/Log"), "/rosout", ROSOUT)
             self._logger = Logger(self._logger_name(), self._log_level(), self._publish_log)
         # As rclpy: ~/list_parameters, ~/get_parameters, … so `ros2 param` reaches this node.
-        self._parameter_services = ParameterServices(self) if start_parameter_services else None
+        self._parameter_services = ParameterServices(self, self._parameters) if start_parameter_services else None
         with self.context.lock:
             self.context.nodes.append(self)
         self.context.publish_discovery_info()

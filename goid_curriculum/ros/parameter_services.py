@@ -8,13 +8,19 @@ they start, so a set request is refused with the reason and what to do instead (
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol
 
 from goid_curriculum.ros.parameters import Parameter, ParameterType
 from goid_curriculum.ros.typesys import get_type, register_service_definition
 
-if TYPE_CHECKING:
-    from goid_curriculum.ros.node import Node
+
+class ServiceHost(Protocol):
+    """What the parameter services need of their node (`ros.Node` is one)."""
+
+    def create_service(self, srv_type: Any, srv_name: str, callback: Callable[[Any, Any], Any]) -> Any: ...
+
+    def get_fully_qualified_name(self) -> str: ...
 
 # rcl_interfaces' .srv definitions (Jazzy), without their comments: rosbags' typestore has no services.
 DEFINITIONS = {
@@ -91,18 +97,19 @@ def listed_names(names: list[str], prefixes: list[str], depth: int) -> tuple[lis
 class ParameterServices:
     """The six rcl_interfaces parameter services of one node."""
 
-    def __init__(self, node: Node):
+    def __init__(self, node: ServiceHost, parameters: Mapping[str, Parameter]):
         self.node = node
+        self.parameters = parameters  # the node's declared parameters, read live
         # Each service's handler is the method of its name.
         self.services = [node.create_service(service_type(base), f"~/{name}", getattr(self, name))
                          for name, base in SERVICE_NAMES.items()]
 
     def declared(self, name: str) -> Parameter | None:
         """The node's declared parameter `name`, None if it has none."""
-        return self.node._parameters.get(name)
+        return self.parameters.get(name)
 
     def list_parameters(self, request: Any, response: Any) -> Any:
-        names, prefixes = listed_names(list(self.node._parameters), list(request.prefixes), int(request.depth))
+        names, prefixes = listed_names(list(self.parameters), list(request.prefixes), int(request.depth))
         response.result = get_type("rcl_interfaces/msg/ListParametersResult")(names=names, prefixes=prefixes)
         return response
 

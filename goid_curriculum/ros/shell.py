@@ -1,9 +1,10 @@
 """What every node shell shares: parameters from a dataclass, their flags, the console-script main.
 
-STYLE 10-11: a node's parameters are one dataclass whose fields come from `parameter(default, description,
-validator)`; `declare_all` declares each on the node (overrides from --ros-args, params files and
-flags applied) and reads them back into the dataclass; `parameter_parser` makes `--help` list them;
-`run_node_main` parses, starts ROS, builds the node, spins (or runs it) and shuts down cleanly.
+A node's parameters are one dataclass whose fields carry a ``description`` and a ``validator`` in their
+metadata (the application's `parameter(default, description, validator)` makes such fields);
+`declare_all` declares each on the node (overrides from --ros-args, params files and flags applied)
+and reads them back into the dataclass; `parameter_parser` makes `--help` list them; `run_node_main`
+parses, starts ROS, builds the node, spins (or runs it) and shuts down cleanly.
 """
 
 from __future__ import annotations
@@ -15,15 +16,12 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
-from goid_curriculum.parameter_fields import Validator, non_negative, parameter, positive, probability
 from goid_curriculum.ros.arguments import RosArgumentError, parse_ros_args
 from goid_curriculum.ros.context import init, shutdown
 from goid_curriculum.ros.executors import spin, spin_after_shutdown
 from goid_curriculum.ros.parameters import ParameterError
 
-# The field helpers live beside the pure configs that use them; re-exported for the nodes.
-__all__ = ["Validator", "declare_all", "non_negative", "parameter", "parameter_parser", "positive", "probability",
-           "run_node_main"]
+__all__ = ["declare_all", "parameter_parser", "run_node_main"]
 
 
 def declare_all(cls: type, node: Any) -> Any:

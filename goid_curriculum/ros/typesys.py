@@ -1,7 +1,7 @@
 """ROS 2 message and service types generated from definitions, never written by hand.
 
 Definitions come from the rosbags typestore for ROS 2 Jazzy (all of common_interfaces) and from the
-interface packages the application registers (``goid_curriculum.interface_packages``: a package
+interface packages the application registers (``goid_curriculum.ros.interface_packages``: a package
 name and its ``msg/`` / ``srv/`` folder), parsed by rosbags' ``.msg`` parser. From one
 definition this module builds:
 
@@ -14,7 +14,7 @@ definition this module builds:
 A bag being replayed adds its own definitions (``register_definitions``): a type whose fields differ
 from the one known here (an older ``sensor_msgs/msg/Range``) becomes a variant ``pkg/msg/Type__<hash>``
 with the original's DDS name and the bag's type hash, so both versions coexist in one process.
-Parsing schema text and naming variants live in ``goid_curriculum.bag.types``, shared with the reader.
+Parsing schema text and naming variants live in ``goid_curriculum.ros.definitions``, shared with the reader.
 """
 
 from __future__ import annotations
@@ -28,8 +28,8 @@ import numpy as np
 from rosbags.typesys import Stores, get_typestore
 from rosbags.typesys.base import Nodetype
 
-from goid_curriculum.bag.types import add_definitions, uint8_for_char
-from goid_curriculum.interface_packages import (
+from goid_curriculum.ros.definitions import add_definitions, uint8_for_char
+from goid_curriculum.ros.interface_packages import (
     interface_packages,
     on_interface_package,
     package_types,
@@ -283,7 +283,7 @@ def register_service_definition(name: str, text: str) -> None:
 def register_definitions(definitions: dict, name: str) -> str:
     """Add a bag's definitions of `name` and its dependencies; return the name to ``get_type`` it by.
 
-    `definitions` is ``goid_curriculum.bag.types.parse_schema``'s result. Types not known here are
+    `definitions` is ``goid_curriculum.ros.definitions.parse_schema``'s result. Types not known here are
     added as they are; one that differs from the known type of its name is added as a variant (see
     the module docstring). Raises rosbags' TypesysError if a definition is refused.
     """

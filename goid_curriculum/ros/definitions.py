@@ -2,7 +2,7 @@
 
 The reader decodes and the writer takes schema text and type hashes from here, so a bag's
 `ros2msg` schemas and its decoded messages come from the same definitions. The packages are the
-application's (`goid_curriculum.interface_packages`); this module names none.
+application's (`goid_curriculum.ros.interface_packages`); this module names none.
 
 Other people's bags bring their own definitions: `parse_schema` reads a bag's `ros2msg` schema text
 (service event topics included) and `add_definitions` registers it in a typestore, under a variant
@@ -19,7 +19,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.base import Nodetype
 from rosbags.typesys.store import Typestore
 
-from goid_curriculum.interface_packages import (
+from goid_curriculum.ros.interface_packages import (
     interface_packages,
     on_interface_package,
     package_types,

@@ -11,7 +11,7 @@ import numpy as np
 from goid_curriculum.bag.reader import open_bag
 from goid_curriculum.common.policy import actor_from_bytes, actor_metadata
 from goid_curriculum.common.tasks import logged_task_name
-from goid_curriculum.run_data import CURRICULUM_STATS_TOPIC, POLICY_TOPIC, bag_paths, diagnostic_values
+from goid_curriculum.runs.run_data import CURRICULUM_STATS_TOPIC, POLICY_TOPIC, bag_paths, diagnostic_values
 
 
 @dataclass(frozen=True)
@@ -96,7 +96,7 @@ def grid_success(env: str, policy: bytes, rollouts: int, seed: int, num_envs: in
 def success_maps(path: str | Path, iterations: list[int], out: str | Path, rollouts: int = 3, seed: int = 0,
                  env: str | None = None) -> Path:
     """The logged policies' success per goal over the maze at `iterations`, one panel each (a PNG)."""
-    from goid_curriculum.plots import arena_for_env, success_map_figure
+    from goid_curriculum.runs.plots import arena_for_env, success_map_figure
 
     path = Path(path)
     policies, env = run_policies(path, env)
@@ -122,7 +122,7 @@ def evaluate_logged_policy(path: str | Path, iteration: int | None = None, rollo
     grid, success = grid_success(env, policies[version], rollouts, seed, num_envs)
     drawn = None
     if figure is not None:
-        from goid_curriculum.plots import EvolutionPanel, arena_for_env, goal_evolution_figure
+        from goid_curriculum.runs.plots import EvolutionPanel, arena_for_env, goal_evolution_figure
 
         empty = np.zeros((0, task.goal_dim))
         drawn = goal_evolution_figure(arena_for_env(env), [EvolutionPanel(iteration, grid, success, empty,

@@ -23,7 +23,7 @@ from typing import Any
 
 import yaml
 
-from goid_curriculum.train import (
+from goid_curriculum.runs.train import (
     TrainOptions,
     default_discovery_env,
     params_document,
@@ -151,7 +151,7 @@ def launch(options: TrainOptions, out: Path | None, resume: Path | None, given: 
     finally:
         stop_processes(processes)
     try:
-        from goid_curriculum.run_data import write_figures
+        from goid_curriculum.runs.run_data import write_figures
 
         for figure in write_figures([run_dir], run_dir / "figures"):
             print(f"figure {figure}")

@@ -18,6 +18,7 @@ import numpy as np
 from goid_curriculum.bag.reader import BagError, open_bag
 from goid_curriculum.common.pointcloud import cloud_to_goals
 from goid_curriculum.common.tasks import logged_task_name
+from goid_curriculum.runs.run_dir import RUN_FILE, run_bags
 
 LABELS_TOPIC = "/curriculum/labels"
 COVERAGE_TOPIC = "/curriculum/coverage_map"
@@ -54,7 +55,7 @@ class RunData:
 
     def coverage_series(self):
         """(iterations, samples, coverage) at each iteration whose coverage was logged."""
-        from goid_curriculum.plots import CoverageSeries
+        from goid_curriculum.runs.plots import CoverageSeries
 
         iterations = np.array(sorted(self.coverage_maps), dtype=float)
         coverage = np.array([float(np.mean(self.coverage_maps[int(i)][1])) for i in iterations])
@@ -68,8 +69,6 @@ class RunData:
 
 def bag_paths(path: str | Path) -> list[Path]:
     """A run directory's bags (bag, bag_1, …), or the path itself if it is a bag or an .mcap."""
-    from goid_curriculum.train import RUN_FILE, run_bags
-
     path = Path(path)
     if (path / RUN_FILE).is_file():
         return run_bags(path)
@@ -166,7 +165,7 @@ def pick_iterations(available: Sequence[int], count: int = 4) -> list[int]:
 
 def evolution_panels(run: RunData, iterations: Sequence[int] | None = None):
     """Panels for the goal-evolution figure: each with the coverage map logged nearest before it."""
-    from goid_curriculum.plots import EvolutionPanel
+    from goid_curriculum.runs.plots import EvolutionPanel
 
     # By default, prefer iterations whose coverage was measured: their top panel is a real map.
     measured = [i for i in run.labels if i in run.coverage_maps]
@@ -195,7 +194,7 @@ def write_figures(paths: Sequence[str | Path], out_dir: str | Path,
 def write_run_figures(runs: Sequence[RunData], out_dir: str | Path,
                       iterations: Sequence[int] | None = None) -> list[Path]:
     """`write_figures` of runs already read."""
-    from goid_curriculum.plots import (
+    from goid_curriculum.runs.plots import (
         arena_for_env,
         coverage_figure,
         curriculum_figure,

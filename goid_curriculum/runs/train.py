@@ -23,12 +23,14 @@ from typing import Any
 from goid_curriculum.common.tasks import MAX_NUM_ENVS, TASKS, logged_task_name, make_task
 from goid_curriculum.curriculum.curriculum import LABELINGS, MAX_GOALS_PER_REQUEST
 from goid_curriculum.curriculum.generators import GENERATORS
+from goid_curriculum.runs.presets import PRESETS, preset_parameters
+from goid_curriculum.runs.run_data import load_run, logged_env, write_run_figures
+from goid_curriculum.runs.run_dir import RUN_FILE, bag_name
 from learner_node import VALUE_BASELINES
 
 # The registries' names (tasks, generators, labelings), in their order.
 ENVS = tuple(TASKS)
 METHODS = tuple(GENERATORS)
-RUN_FILE = "run.json"
 
 
 class TrainError(ValueError):
@@ -54,13 +56,15 @@ class TrainOptions:
     sim_nodes: int = 1
     threads: int = 0  # CPU threads of each sim (its env shards) and of the learner's policy step; 0: every core
     value_baseline: str = "mlp"  # the learner's critic: mlp or linear (rllab's LinearFeatureBaseline)
+    preset: str = "paper"  # a whole configuration (runs/presets.py), under the params below
     params: tuple[str, ...] = ()  # NODE.NAME=VALUE overrides of any other node parameter (`--param`)
 
     def check(self) -> TrainOptions:
         """Raise TrainError naming the first bad value."""
         for name, value, allowed in (("env", self.env, ENVS), ("method", self.method, METHODS),
                                      ("labeling", self.labeling, LABELINGS),
-                                     ("value-baseline", self.value_baseline, VALUE_BASELINES)):
+                                     ("value-baseline", self.value_baseline, VALUE_BASELINES),
+                                     ("preset", self.preset, tuple(PRESETS))):
             if value not in allowed:
                 raise TrainError(f"--{name} {value!r} is unknown; choose one of {', '.join(allowed)}")
         for name in ("iterations", "updates_per_iteration", "coverage_every", "coverage_rollouts", "sim_nodes"):
@@ -178,6 +182,10 @@ def node_parameters(options: TrainOptions, run_dir: Path, resume: bool) -> dict[
     }
     if options.threads:
         learner["policy_threads"] = options.threads
+    preset = preset_parameters(options.preset)
+    curriculum.update(preset.get("curriculum", {}))
+    sim.update(preset.get("sim", {}))
+    learner.update(preset.get("learner", {}))
     overrides = parameter_overrides(options)
     curriculum.update(overrides["curriculum"])
     sim.update(overrides["sim"])
@@ -222,8 +230,6 @@ def resumed_env(run_dir: Path, stored: dict[str, Any]) -> str:
     """
     revision = stored.get("env_revision")
     if revision is None:
-        from goid_curriculum.run_data import logged_env
-
         return logged_env(run_dir) or str(stored["env"])
     return logged_task_name(str(stored["env"]), revision)
 
@@ -266,21 +272,6 @@ def prepare_run_dir(out: Path | None, resume: Path | None, options: TrainOptions
     while (run_dir / bag_name(session)).exists():
         session += 1
     return run_dir, options, run_dir / bag_name(session)
-
-
-def bag_name(session: int) -> str:
-    """Bag directory of a run's session: bag, bag_1, bag_2 and so on."""
-    return "bag" if session == 0 else f"bag_{session}"
-
-
-def run_bags(run_dir: Path) -> list[Path]:
-    """The bag directories of a run, oldest first."""
-    bags = []
-    session = 0
-    while (run_dir / bag_name(session)).exists():
-        bags.append(run_dir / bag_name(session))
-        session += 1
-    return bags
 
 
 def default_discovery_env() -> None:
@@ -353,8 +344,6 @@ def train(options: TrainOptions, run_dir: Path, bag_path: Path, resume: bool,
         for node in reversed(nodes):
             node.destroy_node()
         ros.shutdown()
-    from goid_curriculum.run_data import load_run, write_run_figures
-
     figures, coverage = [], None
     try:
         run = load_run(run_dir)

@@ -1,4 +1,4 @@
-"""The paper's figures, drawn from plain arrays (see `goid_curriculum.run_data` for reading a bag).
+"""The paper's figures, drawn from plain arrays (see `goid_curriculum.runs.run_data` for reading a bag).
 
 - `goal_evolution_figure`: Figs. 1, 2 and 4 — coverage maps (top row) and the goals of the same
   iterations coloured easy / GOID / hard (bottom row), over the maze walls.
