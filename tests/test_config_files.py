@@ -54,3 +54,35 @@ def test_params_files_have_no_yaml_aliases_ros_cannot_read():
     assert "&id" not in text and "*id" not in text
     for env in ENVS:
         assert "&id" not in (CONFIG / f"{env}.yaml").read_text()
+
+
+def test_every_preset_value_is_a_valid_parameter_of_its_node_and_params_win():
+    from goid_curriculum.cli.train_commands import options_from_args
+    from goid_curriculum.runs.presets import PRESETS
+    from goid_curriculum.runs.train import TrainOptions, node_parameters
+
+    nodes = {"curriculum": CurriculumParameters, "learner": LearnerParameters, "sim": SimParameters}
+    for preset, values in PRESETS.items():
+        for node, params in values.items():
+            fields = {field.name: field for field in dataclasses.fields(nodes[node])}
+            for name, value in params.items():
+                assert name in fields, f"{preset}: {node} has no parameter {name}"
+                verdict = fields[name].metadata["validator"]
+                assert verdict is None or verdict(value) is True, f"{preset}: {node}.{name}={value!r}"
+    anchor = node_parameters(TrainOptions(preset="anchor", params=("learner.gamma=0.95",)), Path("x"), resume=False)
+    assert anchor["sim"]["horizon"] == 500 and anchor["sim"]["evaluate_horizon"] == 400
+    assert anchor["learner"]["bootstrap_timeouts"] is False and anchor["learner"]["actor_hidden_sizes"] == [64, 64]
+    assert anchor["learner"]["gamma"] == 0.95  # the run's own --param over the preset
+    assert anchor["curriculum"]["noise_variance"] == 0.25
+    assert node_parameters(TrainOptions(), Path("x"), resume=False)["sim"].get("horizon") is None  # paper: defaults
+
+    class Args:  # what argparse gives `goid train --preset anchor` (every other option unset)
+        preset = "anchor"
+
+    options, given = options_from_args(Args())
+    assert options.value_baseline == "linear" and given == {"preset": "anchor"}
+    Args.value_baseline = "mlp"
+    assert options_from_args(Args())[0].value_baseline == "mlp"
+    Args.preset = "rllab"
+    with pytest.raises(Exception, match="--preset 'rllab' is unknown"):
+        options_from_args(Args())

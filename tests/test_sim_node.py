@@ -224,3 +224,46 @@ def test_an_evaluation_between_collects_keeps_their_episodes_on_its_own_copies(r
         assert first_row.tolist() == ([5] * 4 if separate else [0] * 4)
     finally:
         node.destroy_node()
+
+
+def constant_push_policy(force_x: float = 1.0) -> np.ndarray:
+    """An actor whose mean action is (force_x, 0) whatever it sees: straight along +x from the start."""
+    actor = GaussianActor(6, 2, init_log_std=-5.0)
+    with torch.no_grad():
+        for parameter in actor.mean.parameters():
+            parameter.zero_()
+        actor.mean[-1].bias.copy_(torch.tensor([force_x, 0.0]))
+    return np.frombuffer(actor_to_bytes(actor), np.uint8)
+
+
+@pytest.mark.parametrize("evaluate_envs", [1024, 0])
+def test_collects_time_out_at_the_horizon_and_evaluations_at_theirs(ros_env, evaluate_envs):
+    """Full push along +x from the origin reaches (3, 0) (the corridor east of the start) in about 53 steps."""
+    Collect, Evaluate = ros.get_type("goid_interfaces/srv/Collect"), ros.get_type("goid_interfaces/srv/Evaluate")
+    policy = constant_push_policy()
+    reachable = goals_to_cloud(np.array([[3.0, 0.0]]))
+    outcomes = {}
+    for collect_horizon, evaluate_horizon in ((30, 80), (80, 30), (80, 0)):
+        node = SimNode(parameter_overrides={"num_envs": 2, "nthread": 1, "horizon": collect_horizon,
+                                            "evaluate_horizon": evaluate_horizon, "pose_rate": 0.0,
+                                            "evaluate_envs": evaluate_envs, "deterministic_evaluation": True})
+        try:
+            collect = node.on_collect(Collect.Request(policy=policy, iteration=1, goals=reachable, num_samples=120,
+                                                      seed=1), Collect.Response())
+            assert collect.ok, collect.error
+            steps = np.asarray(collect.batch.episode_steps)
+            truncated = np.asarray(collect.batch.truncated, dtype=bool)
+            evaluation = node.on_evaluate(Evaluate.Request(policy=policy, goals=reachable, rollouts_per_goal=2,
+                                                           seed=2), Evaluate.Response())
+            assert evaluation.ok, evaluation.error
+            outcomes[collect_horizon, evaluate_horizon] = (int(steps.max()), bool(truncated.any()),
+                                                           list(np.asarray(evaluation.success)))
+            # The collect copies keep their own horizon after an evaluation on them (evaluate_envs 0).
+            assert all(shard.horizon == collect_horizon for shard in node.env.shards)
+        finally:
+            node.destroy_node()
+    # Horizon 30: every collect episode times out at step 30; 80: the goal is reached (no time-out).
+    assert outcomes[30, 80] == (29, True, [1.0])
+    _steps, any_timeout, success = outcomes[80, 30]
+    assert not any_timeout and success == [0.0]
+    assert outcomes[80, 0][2] == [1.0]  # 0: the collect horizon
