@@ -260,3 +260,122 @@ def test_goid_train_names_a_bad_discovery_range_variable_before_making_a_run(ros
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "ROS_AUTOMATIC_DISCOVERY_RANGE='WIDE'" in err[0] and "LOCALHOST" in err[0]
     assert not (tmp_path / "run").exists()
+
+
+# -- samples other peers may send ------------------------------------------------------------------------
+
+def cyclone_instance(msg, name: str):
+    """The same message as cyclonedds-python's own IDL class of the ROS type (its reference encoder)."""
+    from rosbags.typesys.base import Nodetype
+
+    from goid_curriculum.ros.idl import idl_class
+    from goid_curriculum.ros.typesys import fields_of
+
+    def value(item, desc):
+        kind, detail = desc
+        if kind == Nodetype.NAME:
+            return cyclone_instance(item, detail)
+        if kind in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+            element = detail[0]
+            return [value(x, element) for x in item] if element[0] == Nodetype.NAME else [
+                x.item() if hasattr(x, "item") else x for x in item]
+        return item
+
+    return idl_class(name)(**{field: value(getattr(msg, field), desc) for field, desc in fields_of(name)})
+
+
+def sample_messages():
+    from goid_curriculum.common.pointcloud import goals_to_cloud as cloud
+
+    Dim = ros.get_type("std_msgs/msg/MultiArrayDimension")
+    policy = ros.get_type("std_msgs/msg/UInt8MultiArray")()
+    policy.layout.dim = [Dim(label="safetensors v3", size=7, stride=1), Dim(label="x", size=2, stride=9)]
+    policy.layout.data_offset = 3
+    policy.data = np.frombuffer(policy_bytes(), np.uint8)
+    Status = ros.get_type("diagnostic_msgs/msg/DiagnosticStatus")
+    KeyValue = ros.get_type("diagnostic_msgs/msg/KeyValue")
+    stats = ros.get_type("diagnostic_msgs/msg/DiagnosticArray")()
+    stats.header.stamp.sec, stats.header.frame_id = 17, "map"
+    stats.status = [Status(level=1, name="curriculum", message="ok", hardware_id="point_mass_multipath",
+                           values=[KeyValue(key="coverage", value="0.5"), KeyValue(key="iteration", value="3")])]
+    reports = cloud(np.array([[1.0, -2.0], [3.5, 0.25]], dtype=np.float32),
+                    {"success": np.array([1.0, 0.0]), "iteration": np.array([2.0, 2.0]),
+                     "goal_index": np.array([0, 1])})
+    return {"std_msgs/msg/UInt8MultiArray": policy, "diagnostic_msgs/msg/DiagnosticArray": stats,
+            "sensor_msgs/msg/PointCloud2": reports}
+
+
+@pytest.mark.parametrize("version_2, big_endian", [(True, False), (True, True), (False, True)])
+def test_samples_in_xcdr2_or_big_endian_decode_as_the_same_message(ros_env, version_2, big_endian):
+    """What a plain cyclonedds writer sends (PLAIN_CDR2 00 07 / 00 06, XCDR1 BE 00 00) reads as our XCDR1 does."""
+    from cyclonedds.idl._support import Endianness
+
+    from goid_curriculum.ros import cdr
+
+    for name, msg in sample_messages().items():
+        wire = cyclone_instance(msg, name).serialize(use_version_2=version_2,
+                                                     endianness=Endianness.Big if big_endian else Endianness.Little)
+        assert wire[:2] == bytes([0, {(True, False): 7, (True, True): 6, (False, True): 0}[version_2, big_endian]])
+        decoded = cdr.deserialize(wire, ros.get_type(name))
+        assert cdr.serialize(decoded) == cdr.serialize(msg), name
+
+
+@pytest.mark.parametrize("data, says", [
+    (b"", "encapsulation none"), (b"\x00\x09\x00\x00\x00\x00\x00\x00", "D_CDR2_LE"),
+    (b"\x00\x03\x00\x00", "PL_CDR_LE"), (b"\x12\x34\x00\x00", "unknown"),
+    (b"\x00\x01\x00\x00\xff\xff\xff\x7f", "do not decode"), (b"\x00\x07\x00\x00\x01", "do not decode"),
+])
+def test_a_sample_that_does_not_decode_is_a_serialization_error(data, says):
+    from goid_curriculum.ros import cdr
+
+    for name in sample_messages():
+        with pytest.raises(cdr.SerializationError, match=says):
+            cdr.deserialize(data, ros.get_type(name))
+
+
+def test_a_foreign_or_broken_sample_is_dropped_with_a_warning_and_the_node_goes_on(ros_env, caplog):
+    """A sim node keeps its latest policy from an XCDR2 sample and drops one that does not decode."""
+    from cyclonedds.core import Policy, Qos
+    from cyclonedds.pub import DataWriter
+
+    from goid_curriculum.ros.context import write_raw
+    from goid_curriculum.ros.typesys import type_hash
+
+    sim = SimNode(parameter_overrides={"env": "point_mass_multipath", "num_envs": 2, "nthread": 1, "horizon": 10,
+                                       "pose_rate": 0.0})
+    peer = ros.Node("foreign_peer")
+    executor = ros.SingleThreadedExecutor()
+    executor.add_node(sim)
+    threading.Thread(target=executor.spin, daemon=True).start()
+    warnings = []
+    sim.get_logger().warning = lambda text: warnings.append(text) or True
+    try:
+        # A plain cyclonedds writer that may use XCDR2 as well as XCDR1, as a non-ROS peer's may.
+        name = "std_msgs/msg/UInt8MultiArray"
+        writer = DataWriter(peer.context.participant, peer.context.topic("rt/learner/policy", name), Qos(
+            Policy.DataRepresentation(use_cdrv0_representation=True, use_xcdrv2_representation=True),
+            Policy.Reliability.Reliable(10**9), Policy.Durability.TransientLocal, Policy.History.KeepLast(1),
+            Policy.Userdata(f"typehash={type_hash(name)};".encode())))
+        deadline = time.monotonic() + 10.0
+        while not writer.get_matched_subscriptions() and time.monotonic() < deadline:
+            time.sleep(0.02)
+        subscription = next(e for e in sim._entities
+                            if isinstance(e, ros.Subscription) and e.topic_name == "/learner/policy")
+        # Cyclone checks what a writer writes against its type: a sequence count past the end is refused there.
+        with pytest.raises(RuntimeError, match="code -3"):
+            write_raw(writer, b"\x00\x01\x00\x00\xff\xff\xff\x7f")
+        policy = ros.get_type(name)(data=np.frombuffer(policy_bytes(), np.uint8))
+        policy.layout.dim = [ros.get_type("std_msgs/msg/MultiArrayDimension")(label="safetensors v5", size=1)]
+        # ... but not that a string is UTF-8: this one passes Cyclone and does not decode here.
+        not_utf8 = ros.serialize(policy).replace(b"safetensors v5", b"safetensors \xff\xfe")
+        write_raw(writer, not_utf8)
+        write_raw(writer, cyclone_instance(policy, name).serialize(use_version_2=True))
+        deadline = time.monotonic() + 10.0
+        while sim.latest_policy is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert sim.latest_policy is not None and subscription.dropped == 1
+        assert len(warnings) == 1 and "/learner/policy" in warnings[0] and "do not decode" in warnings[0]
+    finally:
+        executor.shutdown()
+        sim.destroy_node()
+        peer.destroy_node()

@@ -1,11 +1,16 @@
 """XCDR1 little-endian codec for the generated message classes, with a numpy fast path.
 
-The bytes are exactly what rmw_cyclonedds_cpp (and rosbags' ``serialize_cdr``) produce: a 4-byte
-header ``00 01 00 00``, then the fields with natural alignment counted from after the header. Numeric
-``T[]`` / ``T[N]`` fields are written from and read into numpy arrays in one copy, so a 20 MB
+The bytes written are exactly what rmw_cyclonedds_cpp (and rosbags' ``serialize_cdr``) produce: a
+4-byte header ``00 01 00 00``, then the fields with natural alignment counted from after the header.
+Numeric ``T[]`` / ``T[N]`` fields are written from and read into numpy arrays in one copy, so a 20 MB
 experience batch costs milliseconds instead of the seconds an element-by-element path takes.
 
-One encoder and one decoder function is generated per type from its field definitions and cached.
+Reading also takes what other ROS 2 peers may send for these final types: XCDR1 big endian
+(``00 00``) and PLAIN_CDR2 in either byte order (``00 07`` little, ``00 06`` big endian; XTypes 1.3
+§7.4.3: 8-byte values aligned to 4, a DHEADER before every collection of non-primitive elements).
+Any sample that does not decode raises SerializationError with the reason, never another error.
+
+One encoder and one decoder function is generated per type (and wire variant) and cached.
 """
 
 from __future__ import annotations
@@ -24,7 +29,11 @@ _PADDING = [b"\x00" * n for n in range(8)]
 
 _lock = threading.RLock()
 _encoders: dict[str, Any] = {}
-_decoders: dict[str, Any] = {}
+_decoders: dict[tuple[str, bool, bool], Any] = {}
+# Encapsulation identifier (the header's second byte) -> (big endian, XCDR2) of the variants read here.
+ENCAPSULATIONS = {0x01: (False, False), 0x00: (True, False), 0x07: (False, True), 0x06: (True, True)}
+ENCAPSULATION_NAMES = {0x02: "PL_CDR_BE", 0x03: "PL_CDR_LE", 0x08: "D_CDR2_BE", 0x09: "D_CDR2_LE",
+                       0x0A: "PL_CDR2_BE", 0x0B: "PL_CDR2_LE"}
 
 
 class SerializationError(ValueError):
@@ -132,9 +141,14 @@ def _gen_encoder(name: str):
     return scope["encode"]
 
 
-def _gen_decoder(name: str):
-    """Generate ``decode(data, pos) -> (msg, pos)``; positions count from after the 4-byte header."""
+def _gen_decoder(name: str, big_endian: bool = False, xcdr2: bool = False):
+    """Generate ``decode(data, pos) -> (msg, pos)``; positions count from after the 4-byte header.
+
+    The default is rmw_cyclonedds's XCDR1 little endian; `big_endian` and `xcdr2` give the other
+    encodings a peer may use (XCDR2: alignment at most 4, a DHEADER before non-primitive collections).
+    """
     cls = message_class(name)
+    order = ">" if big_endian else "<"
     lines = ["def decode(data, pos):", "    msg = new(cls)"]
     scope: dict[str, Any] = {
         "new": object.__new__,
@@ -142,47 +156,58 @@ def _gen_decoder(name: str):
         "unpack": struct.unpack_from,
         "frombuffer": np.frombuffer,
     }
+
+    def align(size: int) -> int:
+        return min(size, 4) if xcdr2 else size
+
+    def fmt_of(fmt: str) -> str:
+        return order + fmt.lstrip("<")
+
     for index, (field, (kind, detail)) in enumerate(fields_of(name)):
         target = f"msg.{field}"
         if kind == Nodetype.BASE:
             base = detail[0]
             if base == "string":
-                lines += _string_lines(target)
+                lines += _string_lines(target, order)
             elif base in PRIMITIVES:
                 _dtype, fmt, size = PRIMITIVES[base]
                 if size > 1:
-                    lines.append(f"    pos += (-pos) % {size}")
-                lines.append(f"    {target}, = unpack({fmt!r}, data, pos + 4)")
+                    lines.append(f"    pos += (-pos) % {align(size)}")
+                lines.append(f"    {target}, = unpack({fmt_of(fmt)!r}, data, pos + 4)")
                 lines.append(f"    pos += {size}")
             else:
                 raise NotImplementedError(f"{name}.{field}: {base} is not supported")
         elif kind == Nodetype.NAME:
-            scope[f"dec_{index}"] = decoder(detail)
+            scope[f"dec_{index}"] = decoder(detail, big_endian, xcdr2)
             lines.append(f"    {target}, pos = dec_{index}(data, pos)")
         else:
             (sub_kind, sub_detail), length = detail
+            primitive = sub_kind == Nodetype.BASE and sub_detail[0] in PRIMITIVES
+            if xcdr2 and not primitive:
+                lines.append("    pos += (-pos) % 4 + 4")  # the DHEADER: the collection's size in bytes
             if kind == Nodetype.SEQUENCE:
                 lines.append("    pos += (-pos) % 4")
-                lines.append("    count, = unpack('<I', data, pos + 4)")
+                lines.append(f"    count, = unpack('{order}I', data, pos + 4)")
                 lines.append("    pos += 4")
             else:
                 lines.append(f"    count = {length}")
-            if sub_kind == Nodetype.BASE and sub_detail[0] in PRIMITIVES:
+            if primitive:
                 dtype = np.dtype(PRIMITIVES[sub_detail[0]][0])
-                scope[f"dtype_{index}"] = dtype
+                scope[f"dtype_{index}"] = dtype.newbyteorder(order) if dtype.itemsize > 1 else dtype
+                scope[f"native_{index}"] = dtype
                 if dtype.itemsize > 1:
                     lines.append("    if count:")
-                    lines.append(f"        pos += (-pos) % {dtype.itemsize}")
-                lines.append(f"    {target} = frombuffer(data, dtype_{index}, count, pos + 4).copy()")
+                    lines.append(f"        pos += (-pos) % {align(dtype.itemsize)}")
+                lines.append(f"    {target} = frombuffer(data, dtype_{index}, count, pos + 4).astype(native_{index})")
                 lines.append(f"    pos += count * {dtype.itemsize}")
             elif sub_kind == Nodetype.BASE and sub_detail[0] == "string":
                 lines.append("    values = []")
                 lines.append("    for _ in range(count):")
-                lines += ["    " + line for line in _string_lines("item")]
+                lines += ["    " + line for line in _string_lines("item", order)]
                 lines.append("        values.append(item)")
                 lines.append(f"    {target} = values")
             elif sub_kind == Nodetype.NAME:
-                scope[f"dec_{index}"] = decoder(sub_detail)
+                scope[f"dec_{index}"] = decoder(sub_detail, big_endian, xcdr2)
                 lines.append("    values = []")
                 lines.append("    for _ in range(count):")
                 lines.append(f"        item, pos = dec_{index}(data, pos)")
@@ -195,10 +220,12 @@ def _gen_decoder(name: str):
     return scope["decode"]
 
 
-def _string_lines(target: str) -> list[str]:
+def _string_lines(target: str, order: str = "<") -> list[str]:
     return [
         "    pos += (-pos) % 4",
-        "    size, = unpack('<I', data, pos + 4)",
+        f"    size, = unpack('{order}I', data, pos + 4)",
+        "    if size > len(data) - pos - 8 + 1:",
+        "        raise ValueError(f'a string of {size} bytes runs past the sample\\'s end')",
         f"    {target} = bytes(data[pos + 8:pos + 7 + size]).decode() if size else ''",
         "    pos += 4 + size",
     ]
@@ -214,13 +241,13 @@ def encoder(name: str):
         return function
 
 
-def decoder(name: str):
-    """The cached generated decoder of a message type."""
-    name = normalize_name(name)
+def decoder(name: str, big_endian: bool = False, xcdr2: bool = False):
+    """The cached generated decoder of a message type, for one wire variant."""
+    key = (normalize_name(name), big_endian, xcdr2)
     with _lock:
-        function = _decoders.get(name)
+        function = _decoders.get(key)
         if function is None:
-            function = _decoders[name] = _gen_decoder(name)
+            function = _decoders[key] = _gen_decoder(*key)
         return function
 
 
@@ -242,9 +269,19 @@ def serialize_to_buffer(msg: Any, prefix: bytes = b"") -> bytearray:
 
 
 def deserialize(data: bytes | memoryview, msg_type: Any, offset: int = 0) -> Any:
-    """A message from CDR bytes (header included); ``offset`` skips a prefix after the header."""
+    """A message from CDR bytes (header included); ``offset`` skips a prefix after the header.
+
+    XCDR1 and PLAIN_CDR2 in either byte order; SerializationError naming the reason otherwise.
+    """
     data = memoryview(data)
-    if len(data) < 4 or data[1] != 1:
-        raise SerializationError(f"not little-endian XCDR1 data (header {bytes(data[:4]).hex()})")
-    msg, _pos = decoder(type_name_of(msg_type))(data, offset)
+    if len(data) < 4 or data[0] != 0 or data[1] not in ENCAPSULATIONS:
+        header = bytes(data[:4]).hex(" ") or "none"
+        kind = ENCAPSULATION_NAMES.get(data[1], "unknown") if len(data) >= 2 and data[0] == 0 else "unknown"
+        raise SerializationError(f"encapsulation {header} ({kind}) is not XCDR1 or PLAIN_CDR2 of a final type")
+    big_endian, xcdr2 = ENCAPSULATIONS[data[1]]
+    try:
+        msg, _pos = decoder(type_name_of(msg_type), big_endian, xcdr2)(data, offset)
+    except (struct.error, ValueError, UnicodeDecodeError, IndexError, OverflowError, MemoryError) as error:
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise SerializationError(f"{len(data)} bytes do not decode as {type_name_of(msg_type)}: {reason}") from None
     return msg

@@ -157,6 +157,9 @@ class Subscription(_Entity):
         self.qos_profile = qos
         self.raw = raw
         self.with_info = with_info
+        self.dropped = 0  # samples that did not decode (each dropped, WARNed at most every DROP_WARN_S)
+        self._dropped_since_warning = 0
+        self._last_drop_warning = -float("inf")
         ros_type = type_name_of(msg_type)
         dds_topic = node.context.topic("rt" + topic, ros_type)
         self._reader = DataReader(
@@ -169,11 +172,33 @@ class Subscription(_Entity):
         self.node._enqueue(lambda: self._deliver(data, info, received))
 
     def _deliver(self, data: bytes, info: Any, received_ns: int) -> None:
-        msg = data if self.raw else cdr.deserialize(data, self.msg_type)
+        try:
+            msg = data if self.raw else cdr.deserialize(data, self.msg_type)
+        except cdr.SerializationError as error:
+            self._drop(info, error)
+            return
         if self.with_info:
             self.callback(msg, MessageInfo(info.source_timestamp, received_ns, info.publication_handle))
         else:
             self.callback(msg)
+
+    DROP_WARN_S = 5.0
+
+    def _drop(self, info: Any, error: Exception) -> None:
+        """A sample that does not decode is dropped, with one WARN per DROP_WARN_S naming topic, writer and why."""
+        self.dropped += 1
+        self._dropped_since_warning += 1
+        now = time.monotonic()
+        if now - self._last_drop_warning < self.DROP_WARN_S:
+            return
+        try:
+            writer = str(self._reader.get_matched_publication_data(info.publication_handle).key)
+        except Exception:  # noqa: BLE001 - the writer may be gone already; the drop is reported anyway
+            writer = f"handle {getattr(info, 'publication_handle', '?')}"
+        count = self._dropped_since_warning
+        self._dropped_since_warning, self._last_drop_warning = 0, now
+        more = f" ({count} dropped since the last warning)" if count > 1 else ""
+        self.node.get_logger().warning(f"dropped a sample on {self.topic_name} from writer {writer}: {error}{more}")
 
     def get_publisher_count(self) -> int:
         """Number of matched publishers."""
