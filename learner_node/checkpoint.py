@@ -15,10 +15,14 @@ Layout of a checkpoint directory:
 
 A run killed at any moment leaves either the old manifest (pointing at a complete directory) or the
 new one; `load_checkpoint` follows the manifest only, so it resumes at the last complete iteration.
+The manifest holds the SHA-256 of every file of its directory; `latest_checkpoint` checks them, so a
+changed byte is named before anything loads (manifests from before the sums are read as they are).
+A write that fails (a full disk, no permission) leaves no `.tmp` and the previous checkpoint in force.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -28,6 +32,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
 from goid_curriculum.common.policy import GaussianActor
@@ -96,6 +101,15 @@ def load_optimizer_tensors(optimizer: torch.optim.Optimizer | None, tensors: dic
     optimizer.load_state_dict({"state": state, "param_groups": param_groups})
 
 
+def file_sha256(path: Path) -> str:
+    """The SHA-256 of a file's bytes, in hex."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def save_checkpoint(checkpoint_dir: str | Path, state: LearnerState,
                     before_commit: Any = None) -> Path:
     """Write iteration `state.iteration` into checkpoint_dir atomically; returns its directory.
@@ -103,11 +117,34 @@ def save_checkpoint(checkpoint_dir: str | Path, state: LearnerState,
     `before_commit(tmp_dir)` runs after the learner's files are written into the temporary directory
     and before it is renamed into place (the learner node asks the curriculum to save there).
     The manifest is replaced last, so a crash anywhere leaves the previous checkpoint in force.
+    CheckpointError (one line) when a file cannot be written; nothing of the attempt is left.
     """
     root = Path(checkpoint_dir)
-    root.mkdir(parents=True, exist_ok=True)
     final = root / iteration_dir_name(state.iteration)
     tmp = root / (final.name + ".tmp")
+    try:
+        return _save(root, final, tmp, state, before_commit)
+    except (OSError, SafetensorError) as error:
+        shutil.rmtree(tmp, ignore_errors=True)
+        for partial in (root / (MANIFEST + ".tmp"), tmp / (LEARNER_JSON + ".tmp")):
+            partial.unlink(missing_ok=True)
+        reason = getattr(error, "strerror", None) or str(error).splitlines()[0]
+        kept = latest_iteration(root)
+        raise CheckpointError(f"cannot write the checkpoint of iteration {state.iteration} in {root} ({reason}); "
+                              + (f"the checkpoint of iteration {kept} is kept" if kept else "none is kept yet")
+                              ) from None
+
+
+def latest_iteration(root: Path) -> int | None:
+    """The iteration the manifest names, None without a readable one."""
+    try:
+        return int(json.loads((root / MANIFEST).read_text())["iteration"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _save(root: Path, final: Path, tmp: Path, state: LearnerState, before_commit: Any) -> Path:
+    root.mkdir(parents=True, exist_ok=True)
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir()
 
@@ -139,11 +176,12 @@ def save_checkpoint(checkpoint_dir: str | Path, state: LearnerState,
     write_json_atomic(tmp / LEARNER_JSON, meta)
     if before_commit is not None:
         before_commit(tmp)
+    sums = {path.name: file_sha256(path) for path in sorted(tmp.iterdir()) if path.is_file()}
     fsync_dir(tmp)
     shutil.rmtree(final, ignore_errors=True)
     os.replace(tmp, final)
     write_json_atomic(root / MANIFEST, {"format": FORMAT, "iteration": state.iteration,
-                                        "directory": final.name})
+                                        "directory": final.name, "sha256": sums})
     # Keep the newest KEEP complete directories; everything older (and stale .tmp dirs) goes.
     complete = sorted(p for p in root.glob("iteration_*") if p.is_dir() and not p.name.endswith(".tmp"))
     for old in complete[:-KEEP]:
@@ -191,13 +229,29 @@ def latest_checkpoint(checkpoint_dir: str | Path) -> Path | None:
         return None
     try:
         content = json.loads(manifest.read_text())
-    except json.JSONDecodeError as error:
-        raise CheckpointError(f"{manifest}: not JSON ({error})") from None
-    if content.get("format") != FORMAT:
-        raise CheckpointError(f"{manifest}: format {content.get('format')!r} is not {FORMAT!r}")
-    directory = root / str(content["directory"])
-    if not (directory / LEARNER_TENSORS).is_file() or not (directory / LEARNER_JSON).is_file():
-        raise CheckpointError(f"{manifest} points at {directory}, which lacks the learner's files")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise CheckpointError(f"{manifest}: cannot be read as JSON ({error})") from None
+    if not isinstance(content, dict) or content.get("format") != FORMAT:
+        raise CheckpointError(f"{manifest}: not a {FORMAT} manifest")
+    name = content.get("directory")
+    if not isinstance(name, str) or not name.startswith("iteration_") or "/" in name or name.endswith(".tmp"):
+        raise CheckpointError(f"{manifest}: directory {name!r} is not an iteration directory of it")
+    directory = root / name
+    for needed in (LEARNER_TENSORS, LEARNER_JSON):
+        if not (directory / needed).is_file():
+            raise CheckpointError(f"{manifest} points at {directory}, which has no {needed}")
+    sums = content.get("sha256")
+    if isinstance(sums, dict):
+        for file_name, expected in sorted(sums.items()):
+            if not isinstance(file_name, str) or "/" in file_name or file_name in ("", ".", ".."):
+                raise CheckpointError(f"{manifest}: {file_name!r} is not a file name of its directory")
+            path = directory / file_name
+            if not path.is_file():
+                raise CheckpointError(f"{path} is missing (the manifest lists it)")
+            if file_sha256(path) != expected:
+                raise CheckpointError(f"{path} has changed since it was written (its SHA-256 is not the "
+                                      f"manifest's); resume from a copy of the run, or delete the manifest "
+                                      f"to start the run again")
     return directory
 
 
@@ -207,13 +261,33 @@ def load_checkpoint(directory: str | Path, optimizer_factory: Any) -> LearnerSta
     `optimizer_factory(critic)` makes the critic's optimiser before its state is loaded.
     """
     directory = Path(directory)
+    meta, tensors = read_learner_files(directory)
     try:
-        meta = json.loads((directory / LEARNER_JSON).read_text())
-        tensors = load_file(str(directory / LEARNER_TENSORS))
-    except (OSError, json.JSONDecodeError, ValueError) as error:
-        raise CheckpointError(f"{directory}: cannot read the learner's files ({error})") from None
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"{directory / LEARNER_JSON}: format {meta.get('format')!r} is not {FORMAT!r}")
+        return _state_from(directory, meta, tensors, optimizer_factory)
+    except (KeyError, TypeError, ValueError, RuntimeError) as error:  # a learner.json or tensor of the wrong shape
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise CheckpointError(f"{directory}: the learner's files do not fit together ({reason[:200]})") from None
+
+
+def read_learner_files(directory: Path) -> tuple[dict, dict[str, torch.Tensor]]:
+    """learner.json and the tensors of learner.safetensors; CheckpointError naming the file that does not read."""
+    path = directory / LEARNER_JSON
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise CheckpointError(f"{path}: cannot be read as JSON ({error})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a {FORMAT} file")
+    path = directory / LEARNER_TENSORS
+    try:
+        tensors = load_file(str(path))
+    except (OSError, SafetensorError, ValueError) as error:
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise CheckpointError(f"{path}: not a readable safetensors file ({reason[:160]})") from None
+    return meta, tensors
+
+
+def _state_from(directory: Path, meta: dict, tensors: dict[str, torch.Tensor], optimizer_factory: Any) -> LearnerState:
     actor = GaussianActor(meta["obs_dim"], meta["act_dim"], tuple(meta["actor_hidden_sizes"]))
     actor.load_state_dict({k[len("actor."):]: v for k, v in tensors.items() if k.startswith("actor.")})
     # Checkpoints without value_baseline are from before the linear baseline: an MLP critic.

@@ -421,7 +421,7 @@ class Trainer:
 
         try:
             path = save_checkpoint(self.config.checkpoint_dir, self.learner_state(), save_curriculum)
-        except (LearnerError, OSError) as error:
+        except (LearnerError, CheckpointError, OSError) as error:
             self.log.error(f"checkpoint of iteration {self.iteration} not written: {error}")
             for directory in unfinished:
                 shutil.rmtree(directory, ignore_errors=True)
@@ -442,7 +442,10 @@ class Trainer:
         if directory is None:
             self.log.warning(f"resume: no complete checkpoint in {self.config.checkpoint_dir}; starting from scratch")
             return False
-        state = load_checkpoint(directory, lambda critic: make_critic_optimizer(critic, self.config.trpo))
+        try:
+            state = load_checkpoint(directory, lambda critic: make_critic_optimizer(critic, self.config.trpo))
+        except CheckpointError as error:
+            raise LearnerError(f"resume: {error}") from None
         if critic_kind(state.critic) != self.config.trpo.value_baseline:
             raise LearnerError(f"resume: {directory} holds a {critic_kind(state.critic)} critic, value_baseline is "
                                f"{self.config.trpo.value_baseline}; resume with value_baseline "

@@ -40,6 +40,7 @@ from goid_curriculum.bag.reader import open_bag
 from goid_curriculum.cli.main import main as goid_main
 from goid_curriculum.cli.train_commands import ProgressBar
 from goid_curriculum.common.pointcloud import cloud_to_goals
+from goid_curriculum.common.tasks import make_task
 from goid_curriculum.runs.train import TrainError, TrainOptions, node_parameters, prepare_run_dir, resumed_env
 
 UPDATES = 2  # K: TRPO updates per outer iteration in these runs
@@ -440,3 +441,168 @@ def test_a_resumed_run_keeps_the_task_revision_it_ran(trained_run, tmp_path):
     assert resumed_env(tmp_path, {"env": "free_ant", "env_revision": 1}) == "free_ant_20hz"
     assert resumed_env(tmp_path, {"env": "maze_ant", "env_revision": 2}) == "maze_ant"
     assert resumed_env(tmp_path / "nothing", {"env": "maze_ant"}) == "maze_ant"
+
+
+# -- damaged runs: every --resume problem is one line before the graph starts ------------------------------
+
+def edit_json(path: Path, **changes) -> None:
+    content = json.loads(path.read_text())
+    content.update(changes)
+    path.write_text(json.dumps(content))
+
+
+def last_iteration_dir(run_dir: Path) -> Path:
+    return run_dir / "checkpoint" / json.loads((run_dir / "checkpoint" / "manifest.json").read_text())["directory"]
+
+
+def without_sums(run_dir: Path) -> None:
+    """A manifest as written before checksums: the files themselves are read then."""
+    manifest = run_dir / "checkpoint" / "manifest.json"
+    content = json.loads(manifest.read_text())
+    content.pop("sha256")
+    manifest.write_text(json.dumps(content))
+
+
+def truncate(path: Path, size: int) -> None:
+    path.write_bytes(path.read_bytes()[:size])
+
+
+def flip_byte(path: Path, offset: int = -100) -> None:
+    data = bytearray(path.read_bytes())
+    data[offset] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+DAMAGES = {
+    "truncated learner tensors": (lambda d: truncate(last_iteration_dir(d) / "learner.safetensors", 500),
+                                  "learner.safetensors has changed since it was written"),
+    "flipped byte in the curriculum": (lambda d: flip_byte(last_iteration_dir(d) / "curriculum.safetensors"),
+                                       "curriculum.safetensors has changed since it was written"),
+    "truncated, an old manifest": (lambda d: (without_sums(d), truncate(last_iteration_dir(d) / "learner.safetensors",
+                                                                          500)), "not a readable safetensors file"),
+    "empty learner tensors": (lambda d: (without_sums(d), truncate(last_iteration_dir(d) / "learner.safetensors", 0)),
+                              "not a readable safetensors file"),
+    "huge header": (lambda d: (without_sums(d), (last_iteration_dir(d) / "learner.safetensors").write_bytes(
+        (1 << 40).to_bytes(8, "little") + b"{}")), "not a readable safetensors file"),
+    "learner.json gone": (lambda d: (last_iteration_dir(d) / "learner.json").unlink(), "has no learner.json"),
+    "curriculum file gone": (lambda d: (last_iteration_dir(d) / "curriculum.safetensors").unlink(),
+                             "curriculum.safetensors is missing"),
+    "manifest not JSON": (lambda d: (d / "checkpoint" / "manifest.json").write_text("{"), "cannot be read as JSON"),
+    "manifest points outside": (lambda d: edit_json(d / "checkpoint" / "manifest.json", directory="../../etc"),
+                                "is not an iteration directory"),
+    "no manifest": (lambda d: (d / "checkpoint" / "manifest.json").unlink(), "no complete checkpoint"),
+    "run.json not JSON": (lambda d: (d / "run.json").write_text("{\"env\": "), "is not readable JSON"),
+    "run.json a list": (lambda d: (d / "run.json").write_text("[1, 2]"), "holds a list"),
+    "iterations a text": (lambda d: edit_json(d / "run.json", iterations="abc"), "field iterations is 'abc'"),
+    "params not a list": (lambda d: edit_json(d / "run.json", params=3), "field params is not a list"),
+    "method edited": (lambda d: edit_json(d / "run.json", method="goalgan"),
+                      "is a method 'perturbation' curriculum, run.json says method 'goalgan'"),
+    "labeling edited": (lambda d: edit_json(d / "run.json", labeling="rollouts"), "labeling 'training' curriculum"),
+    "critic edited": (lambda d: edit_json(d / "run.json", value_baseline="linear"), "holds a mlp critic"),
+    "env edited to the ant": (lambda d: edit_json(d / "run.json", env="free_ant",
+                                                  env_revision=make_task("free_ant").revision),
+                              "holds a policy for obs_dim 6, act_dim 2; free_ant"),
+    "env unknown": (lambda d: edit_json(d / "run.json", env="moon_ant"), "--env 'moon_ant' is unknown"),
+    "method unknown": (lambda d: edit_json(d / "run.json", method="vae"), "--method 'vae' is unknown"),
+}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGES))
+def test_a_damaged_run_is_refused_in_one_line_naming_the_problem(trained_run, tmp_path, damage):
+    source, first, _seconds = trained_run
+    assert first.returncode == 0
+    run_dir = tmp_path / "run"
+    shutil.copytree(source, run_dir)
+    harm, says = DAMAGES[damage]
+    harm(run_dir)
+    run_json = (run_dir / "run.json").read_text()
+    with pytest.raises(TrainError) as error:
+        prepare_run_dir(None, run_dir, TrainOptions(), {})
+    message = str(error.value)
+    assert says in message and "\n" not in message and str(run_dir) in message, message
+    assert (run_dir / "run.json").read_text() == run_json  # nothing rewritten before the refusal
+
+
+def test_goid_train_resume_of_a_damaged_run_is_rc_2_and_one_line(trained_run, tmp_path, capsys):
+    source, _first, _seconds = trained_run
+    run_dir = tmp_path / "run"
+    shutil.copytree(source, run_dir)
+    flip_byte(last_iteration_dir(run_dir) / "learner.safetensors")
+    assert goid_main(["train", "--resume", str(run_dir)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "learner.safetensors has changed" in err[0] and not (run_dir / "bag_1").exists()
+
+
+def test_a_run_directory_in_use_is_refused_naming_its_process_and_free_once_it_ends(trained_run, tmp_path):
+    source, _first, _seconds = trained_run
+    run_dir = tmp_path / "run"
+    shutil.copytree(source, run_dir)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from pathlib import Path; "
+         "from goid_curriculum.runs.train import lock_run_dir; lock_run_dir(Path(sys.argv[1])); print('held', "
+         "flush=True); time.sleep(60)", str(run_dir)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(TrainError, match=rf"in use by process {holder.pid} "):
+            prepare_run_dir(None, run_dir, TrainOptions(), {})
+    finally:
+        holder.kill()
+        holder.wait()
+    # The holder died without unlocking: the kernel let the lock go, the run resumes.
+    run, options, bag = prepare_run_dir(None, run_dir, TrainOptions(), {})
+    assert bag == run_dir / "bag_1" and options.iterations == 2
+
+
+def test_a_checkpoint_that_cannot_be_written_leaves_no_tmp_and_keeps_the_last(trained_run, tmp_path, monkeypatch):
+    """A full disk during the tensors' write (safetensors raises its own error type): one line, nothing left."""
+    import errno
+
+    from safetensors import SafetensorError
+
+    from learner_node import checkpoint
+    from learner_node.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint, save_checkpoint
+
+    source, _first, _seconds = trained_run
+    run_dir = tmp_path / "run"
+    shutil.copytree(source, run_dir)
+    root = run_dir / "checkpoint"
+    state = load_checkpoint(latest_checkpoint(root), lambda critic: None)
+    state.iteration = 3
+    for failure in (SafetensorError("Error while serializing: IoError(Os { code: 28, kind: StorageFull })"),
+                    OSError(errno.ENOSPC, "No space left on device")):
+        def full_disk(*args, failure=failure, **kwargs):
+            raise failure
+
+        monkeypatch.setattr(checkpoint, "save_file", full_disk)
+        with pytest.raises(CheckpointError) as error:
+            save_checkpoint(root, state)
+        assert "iteration 3" in str(error.value) and "iteration 2 is kept" in str(error.value)
+        assert "\n" not in str(error.value)
+        assert sorted(p.name for p in root.iterdir()) == ["iteration_000001", "iteration_000002", "manifest.json"]
+        assert latest_checkpoint(root).name == "iteration_000002"
+
+
+def test_a_full_disk_during_a_checkpoint_leaves_no_tmp_and_keeps_the_last(trained_run, tmp_path):
+    """The same on a real full file system: a tmpfs with room for one checkpoint and a half."""
+    from learner_node.checkpoint import CheckpointError, latest_checkpoint, load_checkpoint, save_checkpoint
+
+    source, _first, _seconds = trained_run
+    state = load_checkpoint(latest_checkpoint(source / "checkpoint"), lambda critic: None)
+    probe = save_checkpoint(tmp_path / "probe", state)
+    size = sum(-(-path.stat().st_size // 4096) * 4096 for path in probe.iterdir()) + 4096  # tmpfs counts pages
+    mount = tmp_path / "small_disk"
+    mount.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={int(size * 1.5) + 16384}", "tmpfs", str(mount)],
+                             capture_output=True, text=True)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here ({mounted.stderr.strip() or 'not permitted'})")
+    try:
+        root = mount / "checkpoint"
+        save_checkpoint(root, state)
+        state.iteration += 1
+        with pytest.raises(CheckpointError, match=rf"No space left on device.*iteration {state.iteration - 1} is kept"):
+            save_checkpoint(root, state)
+        assert not [p for p in root.iterdir() if p.name.endswith(".tmp")]
+        assert latest_checkpoint(root).name == f"iteration_{state.iteration - 1:06d}"
+    finally:
+        subprocess.run(["umount", str(mount)], capture_output=True)

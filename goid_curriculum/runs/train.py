@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -234,25 +235,150 @@ def resumed_env(run_dir: Path, stored: dict[str, Any]) -> str:
     return logged_task_name(str(stored["env"]), revision)
 
 
+def stored_options(run_dir: Path) -> dict[str, Any]:
+    """run.json of a run as TrainOptions fields, each checked for its type; TrainError naming the bad one."""
+    run_file = run_dir / RUN_FILE
+    if not run_file.is_file():
+        raise TrainError(f"--resume {run_dir}: no {RUN_FILE} there; give the directory a run wrote")
+    try:
+        stored = json.loads(run_file.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise TrainError(f"--resume {run_dir}: {run_file} is not readable JSON ({error})") from None
+    if not isinstance(stored, dict):
+        raise TrainError(f"--resume {run_dir}: {run_file} holds a {type(stored).__name__}, not the run's options")
+    stored.setdefault("value_baseline", "mlp")  # runs from before the option had the MLP critic
+    stored.setdefault("preset", "paper")  # runs from before presets had the paper's configuration
+    params = stored.get("params", ())
+    if not isinstance(params, (list, tuple)) or not all(isinstance(p, str) for p in params):
+        raise TrainError(f"--resume {run_dir}: {run_file} field params is not a list of NODE.NAME=VALUE texts")
+    stored["params"] = tuple(params)
+    for option in fields(TrainOptions):
+        if option.name in stored and option.name != "params":
+            wanted = type(option.default)
+            value = stored[option.name]
+            if not isinstance(value, wanted) or (wanted is int and isinstance(value, bool)):
+                kind = {int: "an integer", str: "a text"}.get(wanted, wanted.__name__)
+                raise TrainError(f"--resume {run_dir}: {run_file} field {option.name} is {value!r}, not {kind}")
+    if "env" in stored:
+        stored["env"] = resumed_env(run_dir, stored)
+    known = {f.name for f in fields(TrainOptions)}
+    return {k: v for k, v in stored.items() if k in known}
+
+
+def check_resumable(run_dir: Path, options: TrainOptions) -> None:
+    """The run's last complete checkpoint reads and fits its run.json: TrainError naming the file otherwise.
+
+    Everything a resume would load is checked here, before any node starts: the manifest and its
+    checksums, the learner's files, the policy's dimensions against the env, the critic, and the
+    curriculum's file against the run's method and labeling.
+    """
+    from goid_curriculum.curriculum.curriculum import (
+        CurriculumInputError,
+        read_checkpoint,
+        stored_config_and_space,
+    )
+    from learner_node.checkpoint import CheckpointError, latest_checkpoint, read_learner_files
+
+    checkpoint_dir = run_dir / "checkpoint"
+    if not checkpoint_dir.is_dir():
+        raise TrainError(f"--resume {run_dir}: no checkpoint/ yet (the run ended before iteration 1)")
+    try:
+        directory = latest_checkpoint(checkpoint_dir)
+        if directory is None:
+            raise TrainError(f"--resume {run_dir}: no complete checkpoint in {checkpoint_dir} (no manifest.json); "
+                             f"start the run again with --out")
+        meta, _tensors = read_learner_files(directory)
+    except CheckpointError as error:
+        raise TrainError(f"--resume {run_dir}: {error}") from None
+    task = make_task(options.env)
+    where = directory / "learner.json"
+    dims = (meta.get("obs_dim"), meta.get("act_dim"))
+    if dims != (task.obs_dim, task.act_dim):
+        raise TrainError(f"--resume {run_dir}: {where} holds a policy for obs_dim {dims[0]}, act_dim {dims[1]}; "
+                         f"{options.env} (run.json's env) needs {task.obs_dim}, {task.act_dim}")
+    critic = meta.get("value_baseline", "mlp")
+    if critic != options.value_baseline:
+        raise TrainError(f"--resume {run_dir}: {where} holds a {critic} critic, run.json says value_baseline "
+                         f"{options.value_baseline}")
+    curriculum_file = directory / "curriculum.safetensors"
+    if not curriculum_file.is_file():
+        raise TrainError(f"--resume {run_dir}: {curriculum_file} is missing")
+    try:
+        config, space = stored_config_and_space(read_checkpoint(str(curriculum_file))[1])
+    except CurriculumInputError as error:
+        raise TrainError(f"--resume {run_dir}: {curriculum_file}: {error}") from None
+    for name, stored, wanted in (("method", config.generator, options.method),
+                                 ("labeling", config.labeling, options.labeling)):
+        if stored != wanted:
+            raise TrainError(f"--resume {run_dir}: {curriculum_file} is a {name} {stored!r} curriculum, run.json "
+                             f"says {name} {wanted!r}")
+    if len(space.low) != task.goal_dim:
+        raise TrainError(f"--resume {run_dir}: {curriculum_file} has {len(space.low)}-dimensional goals, "
+                         f"{options.env} has {task.goal_dim}")
+
+
+_LOCKS: dict[Path, Any] = {}  # run directory -> its open lock file, held until the process ends
+LOCK_FILE = ".lock"
+
+
+def lock_run_dir(run_dir: Path) -> None:
+    """Keep other processes off a run directory while this one uses it (an flock the kernel drops at exit).
+
+    A lock left by a process that died is free again at once; TrainError names a live holder.
+    """
+    import fcntl
+
+    key = run_dir.resolve()
+    if key in _LOCKS:
+        return
+    path = run_dir / LOCK_FILE
+    try:
+        handle = open(path, "a+")
+    except OSError as error:
+        raise TrainError(f"{run_dir}: cannot open its lock file {path} ({error.strerror or error})") from None
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.seek(0)
+        holder = handle.read().strip() or "another process"
+        handle.close()
+        raise TrainError(f"{run_dir} is in use by {holder}; wait for it to end, or stop it first") from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"process {os.getpid()} ({' '.join(sys.argv[:2]) or 'python'})\n")
+    handle.flush()
+    _LOCKS[key] = handle
+
+
+def unlock_run_dir(run_dir: Path) -> None:
+    """Let the run directory go (the process's exit does it too)."""
+    handle = _LOCKS.pop(run_dir.resolve(), None)
+    if handle is not None:
+        handle.close()
+
+
 def prepare_run_dir(out: Path | None, resume: Path | None, options: TrainOptions,
                     overrides: dict[str, Any]) -> tuple[Path, TrainOptions, Path]:
-    """Create or reopen the run directory; returns (run_dir, options, new bag path)."""
+    """Create or reopen (and lock) the run directory; returns (run_dir, options, new bag path).
+
+    A resume is checked whole first (`check_resumable`): every problem is one TrainError line.
+    """
     if resume is not None:
         run_dir = Path(resume)
-        run_file = run_dir / RUN_FILE
-        if not run_file.is_file():
-            raise TrainError(f"--resume {run_dir}: no {RUN_FILE} there; give the directory a run wrote")
-        stored = json.loads(run_file.read_text())
-        stored.setdefault("value_baseline", "mlp")  # runs from before the option had the MLP critic
-        stored["params"] = tuple(stored.get("params", ()))
-        if "env" in stored:
-            stored["env"] = resumed_env(run_dir, stored)
-        known = {f.name for f in fields(TrainOptions)}
-        options = TrainOptions(**{k: v for k, v in stored.items() if k in known})
+        if not run_dir.is_dir():
+            raise TrainError(f"--resume {run_dir}: no such directory; give the directory a run wrote")
+        try:
+            options = TrainOptions(**stored_options(run_dir))
+        except TypeError as error:
+            raise TrainError(f"--resume {run_dir}: {run_dir / RUN_FILE} does not hold a run's options ({error})"
+                             ) from None
         # Only the budget and the machine's threads may change on resume; the rest defines the run.
-        options = replace(options, **{k: v for k, v in overrides.items() if k in RESUME_OPTIONS}).check()
-        if not (run_dir / "checkpoint").is_dir():
-            raise TrainError(f"--resume {run_dir}: no checkpoint/ yet (the run ended before iteration 1)")
+        try:
+            options = replace(options, **{k: v for k, v in overrides.items() if k in RESUME_OPTIONS}).check()
+        except TrainError as error:
+            raise TrainError(f"--resume {run_dir}: {run_dir / RUN_FILE}: {error}") from None
+        lock_run_dir(run_dir)
+        check_resumable(run_dir, options)
     else:
         run_dir = Path(out)
         if run_dir.exists() and not run_dir.is_dir():
@@ -263,6 +389,7 @@ def prepare_run_dir(out: Path | None, resume: Path | None, options: TrainOptions
             run_dir.mkdir(parents=True, exist_ok=True)
         except OSError as error:
             raise TrainError(f"--out {run_dir}: cannot create it ({error.strerror or error})") from None
+        lock_run_dir(run_dir)
     try:
         record = {**asdict(options), "env_revision": env_revision(options.env)}
         (run_dir / RUN_FILE).write_text(json.dumps(record, indent=2) + "\n")
