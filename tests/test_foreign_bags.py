@@ -501,3 +501,45 @@ def test_info_verify_names_the_first_unreadable_chunk(tmp_path, capsys):
 def test_info_verify_on_a_real_rosbag2_bag(capsys):
     assert goid_main(["info", "--verify", str(TALKER)]) == 0
     assert "verified: every chunk read and all 20 messages decoded" in capsys.readouterr().out
+
+
+KEYWORDS = "int32 class\nstring self\nfloat64 lambda\nint32[] None\nint8 import\n"
+TREE = "int32 value\nmy_pkg/Tree[] children\n"
+
+
+def test_replay_plays_fields_named_like_python_keywords_and_names_a_type_that_refers_to_itself(ros_env, tmp_path):
+    from goid_curriculum import ros
+    from goid_curriculum.ros.definitions import parse_schema
+    from goid_curriculum.ros.typesys import register_definitions
+
+    odd_store = oracle({"my_pkg/msg/Odd": KEYWORDS})
+    # Positional: rosbags renames such fields in its own classes (class_, self_ ...).
+    odd = odd_store.types["my_pkg/msg/Odd"](7, "me", 2.5, np.array([1, 2], np.int32), -3)
+    odd_data = bytes(odd_store.serialize_cdr(odd, "my_pkg/msg/Odd"))
+    tree = b"\x00\x01\x00\x00" + (5).to_bytes(4, "little") + (0).to_bytes(4, "little")  # no children
+    bag_file = write_mcap(tmp_path / "odd.mcap", {"/odd": ("my_pkg/msg/Odd", KEYWORDS),
+                                                   "/tree": ("my_pkg/msg/Tree", TREE)},
+                          [("/odd", odd_data), ("/tree", tree)])
+    ros.init([])
+    node = ros.Node("odd_listener")
+    received: list = []
+    odd_class = ros.get_type(register_definitions(parse_schema("my_pkg/msg/Odd", KEYWORDS), "my_pkg/msg/Odd"))
+    node.create_subscription(odd_class, "/odd", received.append, 10)
+    replay = subprocess.Popen([*GOID, "replay", str(bag_file), "--rate", "5", "--wait-for-subscribers", "10"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ros_env)
+    try:
+        deadline = time.monotonic() + 60
+        while not received and time.monotonic() < deadline:
+            ros.spin_once(node, timeout_sec=0.1)
+        _, err = replay.communicate(timeout=30)
+    finally:
+        if replay.poll() is None:
+            replay.kill()
+            replay.wait()
+        node.destroy_node()
+    assert replay.returncode == 0 and "Traceback" not in err, err
+    (got,) = received
+    assert (getattr(got, "class"), got.self, getattr(got, "lambda"), getattr(got, "import")) == (7, "me", 2.5, -3)
+    assert list(getattr(got, "None")) == [1, 2]
+    (line,) = [line for line in err.splitlines() if "/tree" in line]
+    assert "not replaying /tree" in line and "refers to itself" in line and "my_pkg/msg/Tree" in line

@@ -606,3 +606,46 @@ def test_a_full_disk_during_a_checkpoint_leaves_no_tmp_and_keeps_the_last(traine
         assert latest_checkpoint(root).name == f"iteration_{state.iteration - 1:06d}"
     finally:
         subprocess.run(["umount", str(mount)], capture_output=True)
+
+
+@pytest.mark.parametrize("command, says", [
+    (["plot", "{run}", "--out", "{file}"], "--out {file} is a file; give a directory"),
+    (["plot", "{run}", "--out", "{file}/figures"], "is a file, so the directory cannot be made"),
+    (["eval", "{run}", "--figure", "{dir}"], "--figure {dir}: the name must end in"),
+    (["eval", "{run}", "--figure", "{dir}/missing/map.png"], "the directory {dir}/missing does not exist"),
+    (["eval", "{run}", "--figure", "{dir}/sub.png"], "--figure {dir}/sub.png is a directory"),
+    (["video", "{run}", "--iteration", "1", "-o", "{dir}/missing/clip.mp4"], "does not exist"),
+    (["video", "{run}", "--iteration", "1", "-o", "{file}/clip.mp4"], "does not exist"),
+    (["video", "{run}", "--iteration", "1", "-o", "{dir}/sub.mp4"], "-o {dir}/sub.mp4 is a directory"),
+    (["export", "{run}/bag", "--topic", "/learner/stats", "-o", "{dir}"], "--output {dir} is a directory"),
+    (["export", "{run}/bag", "--topic", "/learner/stats", "-o", "{file}/x.csv"], "is a file, not a directory"),
+])
+def test_every_output_path_is_checked_before_work_in_one_line(trained_run, tmp_path, capsys, command, says):
+    run_dir, first, _seconds = trained_run
+    assert first.returncode == 0
+    (tmp_path / "taken").write_text("")
+    (tmp_path / "sub.png").mkdir()
+    (tmp_path / "sub.mp4").mkdir()
+    values = {"run": str(run_dir), "file": str(tmp_path / "taken"), "dir": str(tmp_path)}
+    argv = [part.format(**values) for part in command]
+    assert goid_main(argv) == (1 if command[0] == "video" else 2)  # goid video's own errors end with 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says.format(**values) in err[0], err
+    assert not list((tmp_path / "sub.mp4").iterdir()) and not list((tmp_path / "sub.png").iterdir())
+
+
+def test_a_failed_export_leaves_no_file(trained_run, tmp_path, capsys, monkeypatch):
+    from goid_curriculum.bag import export
+    from goid_curriculum.bag.reader import BagError
+
+    run_dir, _first, _seconds = trained_run
+
+    def broken(bag, topic, out, fmt):
+        out.write("a,b\n")
+        raise BagError("chunk 3 of the file cannot be read")
+
+    monkeypatch.setattr("goid_curriculum.cli.bag_commands.export_topic", broken)
+    assert export is not None
+    out = tmp_path / "stats.csv"
+    assert goid_main(["export", str(run_dir / "bag"), "--topic", "/learner/stats", "-o", str(out)]) == 2
+    assert "chunk 3" in capsys.readouterr().err and not out.exists() and not list(tmp_path.iterdir())

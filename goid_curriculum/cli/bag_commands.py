@@ -17,6 +17,7 @@ from goid_curriculum.bag.export import FORMATS, export_topic
 from goid_curriculum.bag.info import describe_bag
 from goid_curriculum.bag.reader import Bag, BagError, open_bag
 from goid_curriculum.cli.main import CliError
+from goid_curriculum.cli.paths import checked_output_file
 
 
 def _open(path: str) -> Bag:
@@ -65,8 +66,9 @@ def export_command(bag_path: str, topic: str, fmt: str, output: str | None) -> i
         )
     if fmt not in FORMATS:
         raise CliError(f"format {fmt!r} is unknown; use one of {', '.join(FORMATS)}")
+    out_path = checked_output_file(output, "--output") if output is not None else None
     try:
-        if output is None:
+        if out_path is None:
             try:
                 count = export_topic(bag, topic, sys.stdout, fmt)
                 sys.stdout.flush()
@@ -75,13 +77,18 @@ def export_command(bag_path: str, topic: str, fmt: str, output: str | None) -> i
                 sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - replaces the closed stdout for exit
                 return 0
         else:
-            out_path = Path(output)
-            if not out_path.parent.is_dir():
-                raise CliError(f"{out_path.parent} is not a directory; create it or choose another --output")
-            with open(out_path, "w", newline="") as out:
-                count = export_topic(bag, topic, out, fmt)
+            # Written under a temporary name and renamed when complete: a failed export leaves no file.
+            partial = out_path.with_name(f".{out_path.name}.partial")
+            try:
+                with open(partial, "w", newline="") as out:
+                    count = export_topic(bag, topic, out, fmt)
+                os.replace(partial, out_path)
+            finally:
+                partial.unlink(missing_ok=True)
     except BagError as exc:
         raise CliError(str(exc)) from None
+    except OSError as exc:
+        raise CliError(f"--output {output}: {exc.strerror or exc}") from None
     print(f"exported {count} rows of {topic}", file=sys.stderr)
     return 0
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import TextIO
 
 from goid_curriculum.cli.main import CliError
+from goid_curriculum.cli.paths import checked_output_dir, checked_output_file
 from goid_curriculum.runs.presets import PRESET_VALUE_BASELINE, PRESETS
 from goid_curriculum.runs.train import ENVS, LABELINGS, METHODS, TrainError, TrainOptions
 
@@ -297,7 +298,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
     for path in args.bags:
         if not path.exists():
             raise CliError(f"{path} does not exist; give a run directory (bags/NAME) or a bag")
-    out = args.out or (args.bags[0] / "figures" if len(args.bags) == 1 else Path("figures"))
+    out = checked_output_dir(args.out or (args.bags[0] / "figures" if len(args.bags) == 1 else Path("figures")),
+                             "--out")
     try:
         written = write_figures(args.bags, out, iterations=args.iterations)
         if args.policy_iterations:
@@ -310,6 +312,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
                                             rollouts=args.rollouts))
     except (BagError, ValueError) as error:
         raise CliError(str(error).splitlines()[0]) from None
+    except OSError as error:
+        raise CliError(f"--out {out}: {error.strerror or error}") from None
     for path in written:
         print(path)
     return 0
@@ -324,12 +328,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise CliError(f"{args.bag} does not exist; give a run directory (bags/NAME) or a bag")
     if args.rollouts < 1:
         raise CliError(f"--rollouts {args.rollouts} must be at least 1")
+    if args.figure is not None:
+        checked_output_file(args.figure, "--figure", suffixes=(".png", ".pdf", ".svg"))
     start = time.perf_counter()
     try:
         result = evaluate_logged_policy(args.bag, args.iteration, rollouts=args.rollouts, seed=args.seed,
                                         env=args.env, figure=args.figure)
     except (BagError, ValueError) as error:
         raise CliError(str(error).splitlines()[0]) from None
+    except OSError as error:
+        raise CliError(f"--figure {args.figure}: {error.strerror or error}") from None
     print(f"{result.env}: policy version {result.version} (iteration {result.iteration}) coverage "
           f"{result.coverage:.3f} over {result.grid_size} goals x {args.rollouts} rollouts "
           f"in {time.perf_counter() - start:.1f} s")

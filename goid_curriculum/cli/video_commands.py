@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from goid_curriculum.cli.main import CliError
+from goid_curriculum.cli.paths import checked_output_file
 from goid_curriculum.runs.train import ENVS
 
 
@@ -53,6 +55,10 @@ def run_video(args: argparse.Namespace) -> int:
     goal = parse_goal(args.goal) if args.goal is not None else None
     labels = parse_labels(args.goals) if goal is None else []
     check_output(args.output, args.width, args.height, args.fps)
+    try:
+        checked_output_file(args.output, "-o")
+    except CliError as error:
+        raise VideoError(str(error)) from None
 
     policy = policy_of_iteration(args.run, args.iteration, env=args.env)
     task = make_task(policy.env)
@@ -80,9 +86,12 @@ def run_video(args: argparse.Namespace) -> int:
               f"{stats.frames} frames (every {ordinal(stats.stride)}step of {episode.control_dt:g} s) rendered in "
               f"{stats.seconds:.2f} s ({stats.fps:.1f} frames/s)", flush=True)
 
-    result = make_video(task, policy, goals, args.output, width=args.width, height=args.height, fps=args.fps,
-                        every=args.every, topdown=args.topdown, seed=args.seed, sample=args.sample,
-                        on_start=on_start, on_clip=on_clip)
+    try:
+        result = make_video(task, policy, goals, args.output, width=args.width, height=args.height, fps=args.fps,
+                            every=args.every, topdown=args.topdown, seed=args.seed, sample=args.sample,
+                            on_start=on_start, on_clip=on_clip)
+    except OSError as error:  # the encoder's pipe, a disk that fills while writing
+        raise VideoError(f"-o {args.output}: the video could not be written ({error.strerror or error})") from None
     print(f"total: {result.frames} frames rendered in {result.render_seconds:.2f} s "
           f"({result.render_fps:.1f} frames/s); episodes {result.episode_seconds:.2f} s, "
           f"all {result.total_seconds:.2f} s")

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from rosbags.typesys.base import Nodetype
 
-from goid_curriculum.ros.typesys import PRIMITIVES, fields_of, message_class, normalize_name, type_name_of
+from goid_curriculum.ros.typesys import PRIMITIVES, fields_of, message_class, normalize_name, plain_name, type_name_of
 
 CDR_HEADER = b"\x00\x01\x00\x00"
 _PADDING = [b"\x00" * n for n in range(8)]
@@ -96,7 +96,7 @@ def _gen_encoder(name: str):
         "Error": SerializationError,
     }
     for index, (field, (kind, detail)) in enumerate(fields_of(name)):
-        value = f"msg.{field}"
+        value = f"msg.{field}" if plain_name(field) else f"getattr(msg, {field!r})"
         if kind == Nodetype.BASE:
             base = detail[0]
             if base == "string":
@@ -164,7 +164,8 @@ def _gen_decoder(name: str, big_endian: bool = False, xcdr2: bool = False):
         return order + fmt.lstrip("<")
 
     for index, (field, (kind, detail)) in enumerate(fields_of(name)):
-        target = f"msg.{field}"
+        target = f"msg.{field}" if plain_name(field) else "value"  # set with setattr below
+        start = len(lines)
         if kind == Nodetype.BASE:
             base = detail[0]
             if base == "string":
@@ -215,6 +216,8 @@ def _gen_decoder(name: str, big_endian: bool = False, xcdr2: bool = False):
                 lines.append(f"    {target} = values")
             else:
                 raise NotImplementedError(f"{name}.{field}: {sub_detail} elements are not supported")
+        if not plain_name(field) and len(lines) > start:
+            lines.append(f"    setattr(msg, {field!r}, value)")
     lines.append("    return msg, pos")
     exec("\n".join(lines), scope)  # noqa: S102 - generated from type definitions
     return scope["decode"]

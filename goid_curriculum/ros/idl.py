@@ -12,7 +12,7 @@ from cyclonedds.idl import IdlStruct, make_idl_struct
 from cyclonedds.idl import types as t
 from rosbags.typesys.base import Nodetype
 
-from goid_curriculum.ros.typesys import dds_type_name, fields_of
+from goid_curriculum.ros.typesys import dds_type_name, fields_of, plain_name
 
 _IDL_PRIMITIVES = {
     "bool": bool,
@@ -69,7 +69,10 @@ def _struct(name: str, *, request_header: bool) -> type[IdlStruct]:
             fields = {}
             if request_header:
                 fields = {"_client_guid": t.uint64, "_sequence_number": t.int64}
-            fields.update({field: _idl_field(desc) for field, desc in fields_of(name)})
+            # A member named like a Python keyword gets a trailing underscore (cyclonedds builds a dataclass);
+            # samples travel as our own bytes, so only the registered type information sees the name.
+            fields.update({field if plain_name(field) else field + "_": _idl_field(desc)
+                           for field, desc in fields_of(name)})
             typename = dds_type_name(name).replace("::", ".")
             cls = make_idl_struct(typename.split(".")[-1], typename, fields)
             _classes[(name, request_header)] = cls

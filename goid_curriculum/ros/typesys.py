@@ -19,13 +19,14 @@ Parsing schema text and naming variants live in ``goid_curriculum.ros.definition
 
 from __future__ import annotations
 
+import keyword
 import threading
 from functools import cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, TypesysError, get_typestore
 from rosbags.typesys.base import Nodetype
 
 from goid_curriculum.ros.definitions import add_definitions, uint8_for_char
@@ -201,21 +202,37 @@ def message_class(name: str) -> type:
         return cls
 
 
+def plain_name(field: str) -> bool:
+    """True if a field name can be written as a Python argument and attribute (not `class`, `lambda`, `self`)."""
+    return field.isidentifier() and not keyword.iskeyword(field) and field != "self"
+
+
 def _make_message_class(name: str) -> type:
     fields = fields_of(name)
     field_names = tuple(field for field, _ in fields)
     factories = {field: default_factory(desc) for field, desc in fields}
-    # Generated __init__ so construction is as cheap as a hand-written class.
-    params = ", ".join(f"{field}=None" for field in field_names)
-    body = "\n".join(
-        f"    self.{field} = _f_{field}() if {field} is None else {field}" for field in field_names
-    )
-    source = f"def __init__(self, *, {params}):\n{body or '    pass'}\n"
-    scope: dict[str, Any] = {f"_f_{field}": factory for field, factory in factories.items()}
-    exec(source, scope)  # noqa: S102 - code generated from type definitions, not user input
+    if all(plain_name(field) for field in field_names):
+        # Generated __init__ so construction is as cheap as a hand-written class.
+        params = ", ".join(f"{field}=None" for field in field_names)
+        body = "\n".join(
+            f"    self.{field} = _f_{field}() if {field} is None else {field}" for field in field_names
+        )
+        source = f"def __init__(self, *, {params}):\n{body or '    pass'}\n"
+        scope: dict[str, Any] = {f"_f_{field}": factory for field, factory in factories.items()}
+        exec(source, scope)  # noqa: S102 - code generated from type definitions, not user input
+        init = scope["__init__"]
+    else:  # a foreign type with fields named like Python keywords: the same, without generated code
+        def init(*instance, **values):  # positional-only instance: a field may be called `self`
+            (this,) = instance
+            unknown = sorted(set(values) - set(field_names))
+            if unknown:
+                raise TypeError(f"{name} has no field {unknown[0]!r}")
+            for field in field_names:
+                value = values.get(field)
+                setattr(this, field, factories[field]() if value is None else value)
     namespace: dict[str, Any] = {
         "__slots__": field_names,
-        "__init__": scope["__init__"],
+        "__init__": init,
         "__msgtype__": name,
         "_fields": field_names,
         "__module__": "goid_curriculum.ros.generated",
@@ -287,6 +304,9 @@ def register_definitions(definitions: dict, name: str) -> str:
     added as they are; one that differs from the known type of its name is added as a variant (see
     the module docstring). Raises rosbags' TypesysError if a definition is refused.
     """
+    circle = referring_to_itself(definitions, name)
+    if circle:
+        raise TypesysError(f"type {circle[0]} refers to itself ({' -> '.join(circle)}), which no ROS 2 type may")
     with _lock:
         added = add_definitions(typestore(), definitions, name)
         _variants.update(added.variants)
@@ -294,6 +314,38 @@ def register_definitions(definitions: dict, name: str) -> str:
         _hash_store_cache.clear()
         type_hash.cache_clear()
     return added.name
+
+
+def referring_to_itself(definitions: dict, name: str) -> list[str]:
+    """A chain of type names from a type of `definitions` back to itself, empty if there is none."""
+    def named(desc: tuple) -> list[str]:
+        kind, detail = desc
+        if kind == Nodetype.NAME:
+            return [detail]
+        if kind in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+            return named(detail[0])
+        return []
+
+    free: set[str] = set()  # types already walked without coming back to themselves
+
+    def walk(current: str, path: list[str]) -> list[str]:
+        if current in path:
+            return path[path.index(current):] + [current]
+        if current not in definitions or current in free:
+            return []
+        for _field, desc in definitions[current][1]:
+            for inner in named(desc):
+                found = walk(inner, path + [current])
+                if found:
+                    return found
+        free.add(current)
+        return []
+
+    for start in [name, *sorted(definitions)]:
+        found = walk(start, [])
+        if found:
+            return found
+    return []
 
 
 def _register(types: dict) -> None:
