@@ -227,11 +227,11 @@ def write_figure(curves_of: dict[str, list[dict]], out: Path, iterations: int) -
     ax.set_ylim(0, 1)
     ax.set_xlabel("outer iteration (100,000 samples each)")
     ax.set_ylabel("coverage of the 272 grid goals")
-    ax.set_title("Point-mass maze: the anchor's settings one at a time (perturbation, training labels)")
+    ax.set_title("Point-mass maze: the anchor's settings one at a time\n"
+                 "(perturbation, training labels; band: min-max over seeds)", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, title="arm (runs)")
-    figure.tight_layout()
-    figure.savefig(out)
+    figure.savefig(out, bbox_inches="tight")
     plt.close(figure)
 
 
