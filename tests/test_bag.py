@@ -599,3 +599,60 @@ def test_damaged_chunk_in_a_finished_file_is_an_error_when_read(tmp_path, capsys
         list(bag)
     assert goid_main(["export", str(tmp_path / "run"), "--topic", "/curriculum/stats"]) == 2
     assert "is damaged" in capsys.readouterr().err
+
+
+# -- metadata.yaml of the wrong shape or size ---------------------------------------------------------------
+
+def _talker_with(directory: Path, edit) -> Path:
+    """The real talker bag with its metadata.yaml's information block changed by `edit(info)` (or text)."""
+    bag = directory / "edited"
+    shutil.copytree(TALKER, bag)
+    path = bag / "metadata.yaml"
+    path.chmod(0o644)
+    if callable(edit):
+        document = yaml.safe_load(path.read_text())
+        edit(document["rosbag2_bagfile_information"])
+        path.write_text(yaml.safe_dump(document))
+    else:
+        path.write_text(edit)
+    return bag
+
+
+@pytest.mark.parametrize("edit, text", [
+    (lambda info: info.update(topics_with_message_count=[1, 2, 3]), "topics_with_message_count is not a list of"),
+    (lambda info: info.update(topics_with_message_count={"a": 1}), "topics_with_message_count is not a list"),
+    (lambda info: info.update(relative_file_paths="talker.mcap"), "relative_file_paths is not a list"),
+    (lambda info: info.update(ros_distro=["jazzy"]), "ros_distro is not a text"),
+    (lambda info: info["topics_with_message_count"][0]["topic_metadata"].update(type=5), "the type of topic"),
+    (lambda info: info.update(relative_file_paths=["../outside.mcap"]), "outside the bag directory"),
+    (lambda info: info.update(relative_file_paths=["/etc/passwd"]), "outside the bag directory"),
+    ("rosbag2_bagfile_information: &info\n  version: 4\nother: *info\n", "it uses a YAML alias"),
+])
+def test_metadata_of_the_wrong_shape_is_one_line(tmp_path, capsys, edit, text):
+    (tmp_path / "outside.mcap").write_bytes((TALKER / "talker.mcap").read_bytes())
+    bag = _talker_with(tmp_path, edit)
+    with pytest.raises(BagFormatError, match=text) as info:
+        open_bag(bag)
+    assert "\n" not in str(info.value)
+    assert goid_main(["info", str(bag)]) == 2
+    assert text in capsys.readouterr().err
+
+
+def test_a_huge_metadata_file_is_refused_before_it_is_parsed(tmp_path, monkeypatch):
+    from goid_curriculum.bag import reader
+
+    monkeypatch.setattr(reader, "METADATA_MAX_BYTES", 1000)  # the talker's metadata.yaml is about 1.3 kB
+    bag = _talker_with(tmp_path, lambda info: None)
+    with pytest.raises(BagFormatError, match=r"more than a rosbag2 metadata file can be"):
+        open_bag(bag)
+
+
+def test_a_file_cut_inside_its_trailing_magic_is_not_called_complete(tmp_path, capsys):
+    data = (TALKER / "talker.mcap").read_bytes()
+    for cut in (1, 4, 7):
+        bag = tmp_path / f"cut{cut}.mcap"
+        bag.write_bytes(data[:-cut])
+        opened = open_bag(bag)
+        assert opened.recovered and not opened.summary_only
+        assert goid_main(["info", str(bag)]) == 0
+        assert "Recovered:" in capsys.readouterr().out

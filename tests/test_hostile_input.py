@@ -379,3 +379,44 @@ def test_a_foreign_or_broken_sample_is_dropped_with_a_warning_and_the_node_goes_
         executor.shutdown()
         sim.destroy_node()
         peer.destroy_node()
+
+
+@pytest.mark.parametrize("namespace, says", [
+    ("//", "repeated '/'"), ("/a//b", "repeated '/'"), ("/a/", "must not end with '/'"),
+    ("/1abc", "must not start with a digit"), ("/a b", "' ' is not allowed"), ("/ümlaut_ns", "'ü' is not allowed"),
+    ("/" + "n" * 300, "at most 245"), ("/a/~/b", "'~' is not allowed"),
+])
+def test_namespaces_ros_refuses_are_refused_in_one_line(ros_env, namespace, says):
+    from goid_curriculum.ros.names import InvalidNameError
+
+    with pytest.raises(InvalidNameError, match=says) as error:
+        ros.Node("checker", namespace=namespace)
+    assert "\n" not in str(error.value)
+
+
+@pytest.mark.parametrize("name, says", [
+    ("", "must not be empty"), ("1node", "must not start with a digit"), ("a-b", "'-' is not allowed"),
+    ("n" * 300, "at most 255"), ("wörd", "'ö' is not allowed"),
+])
+def test_node_names_ros_refuses_are_refused_in_one_line(ros_env, name, says):
+    from goid_curriculum.ros.names import InvalidNameError
+
+    with pytest.raises(InvalidNameError, match=says):
+        ros.Node(name)
+
+
+def test_names_ros_accepts_still_work(ros_env):
+    for namespace, expected in (("/", "/"), ("/sim_0", "/sim_0"), ("robot/arm_2", "/robot/arm_2")):
+        node = ros.Node("n_1", namespace=namespace)
+        try:
+            assert node.get_namespace() == expected
+        finally:
+            node.destroy_node()
+
+
+def test_a_node_process_with_a_bad_namespace_is_one_line_and_exit_2(ros_env):
+    result = subprocess.run([sys.executable, "-m", "sim_node.node", "--ros-args", "-r", "__ns:=/ümlaut_ns"],
+                            env=ros_env, capture_output=True, text=True, timeout=60)
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and len(lines) == 1, result.stderr
+    assert "ümlaut_ns" in lines[0] and "not allowed" in lines[0]

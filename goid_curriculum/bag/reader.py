@@ -13,6 +13,7 @@ built-in (Jazzy) definition is used only for a type whose schema is missing.
 from __future__ import annotations
 
 import io
+import os
 import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
@@ -199,6 +200,10 @@ class Bag:
             with open(file, "rb") as stream:
                 if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
                     return None
+                # A file is complete only with its trailing magic: one cut inside it is read record by record.
+                stream.seek(-len(MCAP_MAGIC), os.SEEK_END)
+                if stream.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                    return None
                 stream.seek(0)
                 summary = make_reader(stream).get_summary()
         except (*_STREAM_ERRORS, OSError):
@@ -218,6 +223,14 @@ class Bag:
             scan.start_ns, scan.end_ns = stats.message_start_time, stats.message_end_time
         return scan
 
+    def _ends_with_magic(self, file: Path) -> bool:
+        with self._open_stream(file) as stream:
+            stream.seek(0, os.SEEK_END)
+            if stream.tell() < 2 * len(MCAP_MAGIC):
+                return False
+            stream.seek(-len(MCAP_MAGIC), os.SEEK_END)
+            return stream.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+
     def _full_scan(self, file: Path) -> _FileScan:
         scan = _FileScan()
         summary_stats: Statistics | None = None
@@ -236,6 +249,8 @@ class Bag:
                 summary_stats = record
             elif isinstance(record, Footer):
                 scan.complete = True
+        # A footer without the trailing magic after it: the file was cut at its very end.
+        scan.complete = scan.complete and self._ends_with_magic(file)
         if scan.complete and summary_stats is not None and summary_stats.message_count != scan.message_count:
             raise BagFormatError(
                 f"{file} is damaged: its summary counts {summary_stats.message_count} messages "
@@ -433,14 +448,33 @@ class _Damaged:
     reason: str
 
 
+METADATA_MAX_BYTES = 16 << 20  # rosbag2 writes a few KB; a bag of 10,000 topics stays well below this
+
+
+class _NoAliasLoader(yaml.SafeLoader):
+    """YAML without anchors and aliases: rosbag2 never writes them, and a value may not stand for a tree."""
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(None, None, "it uses a YAML alias", event.start_mark)
+        return super().compose_node(parent, index)
+
+
 def _load_metadata(path: Path) -> dict[str, Any]:
+    size = path.stat().st_size
+    if size > METADATA_MAX_BYTES:
+        raise BagFormatError(f"{path} is {size / 1e6:.0f} MB, more than a rosbag2 metadata file can be "
+                             f"({METADATA_MAX_BYTES >> 20} MB); delete it to read the .mcap files directly")
     try:
-        document = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as exc:
+        document = yaml.load(path.read_text(), Loader=_NoAliasLoader)  # noqa: S506 - a SafeLoader
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
         line = getattr(getattr(exc, "problem_mark", None), "line", None)
         where = f" at line {line + 1}" if line is not None else ""
+        problem = getattr(exc, "problem", None)
+        why = f" ({problem})" if problem == "it uses a YAML alias" else ""
         raise BagFormatError(
-            f"{path} is not valid YAML{where}; restore it, or delete it to read the .mcap files directly"
+            f"{path} is not valid rosbag2 YAML{where}{why}; restore it, or delete it to read the .mcap files directly"
         ) from None
     info = document.get("rosbag2_bagfile_information") if isinstance(document, dict) else None
     if not isinstance(info, dict):
@@ -456,7 +490,49 @@ def _load_metadata(path: Path) -> dict[str, Any]:
         raise BagVersionError(
             f"{path.parent} uses storage {storage!r}; only mcap is read (convert with `ros2 bag convert`)"
         )
+    _check_metadata_fields(path, info)
     return info
+
+
+def _check_metadata_fields(path: Path, info: dict[str, Any]) -> None:
+    """Every key this reader uses has the type rosbag2 writes; BagFormatError naming the first that does not."""
+    def bad(key: str, what: str) -> BagFormatError:
+        return BagFormatError(f"{path}: {key} is not {what}; the file is damaged (delete it to read the "
+                              f".mcap files directly)")
+
+    for key in ("ros_distro", "compression_format", "compression_mode"):
+        if info.get(key) is not None and not isinstance(info[key], str):
+            raise bad(key, "a text")
+    files = info.get("relative_file_paths")
+    if files is not None and (not isinstance(files, list) or not all(isinstance(f, str) and f for f in files)):
+        raise bad("relative_file_paths", "a list of file names")
+    topics = info.get("topics_with_message_count")
+    if topics is not None:
+        if not isinstance(topics, list):
+            raise bad("topics_with_message_count", "a list")
+        for item in topics:
+            topic = item.get("topic_metadata") if isinstance(item, dict) else None
+            if not isinstance(topic, dict) or not isinstance(topic.get("name", ""), str):
+                raise bad("topics_with_message_count", "a list of topic_metadata entries")
+            for key in ("type", "serialization_format", "type_description_hash"):
+                if topic.get(key) is not None and not isinstance(topic[key], str):
+                    raise bad(f"the {key} of topic {topic.get('name')!r}", "a text")
+            if topic.get("offered_qos_profiles") is not None and not isinstance(topic["offered_qos_profiles"],
+                                                                                 (str, list)):
+                raise bad(f"the offered_qos_profiles of topic {topic.get('name')!r}", "a YAML text or list")
+
+
+def _bag_files(path: Path, metadata_path: Path, names: list[str]) -> list[Path]:
+    """The bag's files as metadata.yaml lists them, each inside the bag directory (no `..`, no absolute path)."""
+    root = path.resolve()
+    files = []
+    for name in names:
+        file = (path / name).resolve()
+        if Path(name).is_absolute() or os.path.commonpath([root, file]) != str(root):
+            raise BagFormatError(f"{metadata_path} lists {name!r}, which is outside the bag directory {path}; "
+                                 f"a bag's files lie in its directory")
+        files.append(path / name)
+    return files
 
 
 def open_bag(path: str | Path) -> Bag:
@@ -474,7 +550,7 @@ def open_bag(path: str | Path) -> Bag:
     metadata_path = path / "metadata.yaml"
     if metadata_path.is_file():
         metadata = _load_metadata(metadata_path)
-        files = [path / name for name in metadata.get("relative_file_paths") or []]
+        files = _bag_files(path, metadata_path, metadata.get("relative_file_paths") or [])
         missing = [file for file in files if not file.is_file()]
         if missing:
             raise BagNotFoundError(f"{missing[0]} is listed in {metadata_path} but missing")

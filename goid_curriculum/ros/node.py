@@ -22,13 +22,13 @@ from goid_curriculum.ros.arguments import RosArguments, parameter_overrides, par
 from goid_curriculum.ros.context import Context, get_context, write_raw
 from goid_curriculum.ros.futures import Future, ServiceTimeout
 from goid_curriculum.ros.logging import Logger, level_number
+from goid_curriculum.ros.names import validate_namespace, validate_node_name
 from goid_curriculum.ros.parameter_services import ParameterServices
 from goid_curriculum.ros.parameters import Parameter, ParameterError, validate
 from goid_curriculum.ros.qos import ROSOUT, SERVICES, QoSProfile, as_profile, from_dds
 from goid_curriculum.ros.typesys import Message, ServiceType, get_type, type_hash, type_name_of
 
 _REQUEST_HEADER = struct.Struct("<Qq")  # client guid, sequence number
-_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _U64 = (1 << 64) - 1
 # How long a server waits for a client's reply reader to be matched (rmw_cyclonedds waits 100 ms).
 REPLY_READER_WAIT_S = 1.0
@@ -544,11 +544,9 @@ class Node(metaclass=_NodeType):
             elif source == "__ns":
                 ns = replacement
         if not ns.startswith("/"):
-            ns = "/" + ns
-        if not _NAME.match(name):
-            raise ValueError(f"invalid node name {name!r}: letters, digits and underscores only")
-        self._name = name
-        self._namespace = ns.rstrip("/") or "/"
+            ns = "/" + ns  # as rclpy's Node: a relative namespace is taken from the root
+        self._name = validate_node_name(name)
+        self._namespace = validate_namespace(ns)
         self._lock = threading.RLock()
         self._queue: deque[Callable[[], None]] = deque()
         self._entities: list[Any] = []
