@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import os
 import sys
 import threading
@@ -40,6 +41,7 @@ from goid_curriculum.curriculum import (
     LABEL_GOID,
     LABEL_HARD,
     MAX_GOALS_PER_REQUEST,
+    MAX_REPORTS_PER_ITERATION,
     Curriculum,
     CurriculumConfig,
     CurriculumInputError,
@@ -97,6 +99,7 @@ class CurriculumParameters(CurriculumConfig):
 
 
 MAX_COVERAGE_GOALS = 100_000  # a coverage grid this large already takes minutes of rollouts per measurement
+SEEN_REPORTS = 10_000  # report digests kept to drop repeats: far more than one iteration's collects
 
 
 def check_coverage_spacing(task: Any, spacing: float) -> None:
@@ -152,6 +155,8 @@ class CurriculumNode(ros.Node):
         self.coverage_grid = self.task.coverage_grid(self.params.coverage_spacing)
         self.last_coverage = float("nan")
         self.rejected_reports = 0
+        self.duplicate_reports = 0
+        self.seen_reports: dict[bytes, None] = {}  # digests of the last SEEN_REPORTS reports, oldest first
         # (iteration, num_goid, num_easy) of the last request served: the one request that may come again.
         self.last_request: tuple[int, int, int] | None = None
         self.evaluate_calls = 0
@@ -214,7 +219,16 @@ class CurriculumNode(ros.Node):
             self.rejected_reports += 1
             self.get_logger().warning(f"/curriculum/reports: {error}")
             return
+        # The same report twice (a replayed bag, a peer that repeats itself) counts once.
+        digest = hashlib.sha1(f"{msg.header.stamp.sec}.{msg.header.stamp.nanosec}".encode()
+                              + bytes(msg.data)).digest()
         with self.lock:
+            if digest in self.seen_reports:
+                self.duplicate_reports += len(goals)
+                return
+            self.seen_reports[digest] = None
+            while len(self.seen_reports) > SEEN_REPORTS:
+                self.seen_reports.pop(next(iter(self.seen_reports)))
             for iteration in np.unique(iterations):
                 rows = iterations == iteration
                 if iteration == 0:
@@ -223,10 +237,18 @@ class CurriculumNode(ros.Node):
                     continue
                 try:
                     indices = attributes["goal_index"][rows] if "goal_index" in attributes else None
-                    self.curriculum.add_reports(int(iteration), goals[rows], attributes["success"][rows], indices)
+                    recorded = self.curriculum.add_reports(int(iteration), goals[rows], attributes["success"][rows],
+                                                           indices, drop_unserved=True)
                 except CurriculumInputError as error:
                     self.rejected_reports += int(rows.sum())
                     self.get_logger().warning(f"/curriculum/reports: {error}")
+                    continue
+                if recorded < rows.sum():
+                    self.rejected_reports += int(rows.sum()) - recorded
+                    self.get_logger().warning(
+                        f"/curriculum/reports: {int(rows.sum()) - recorded} of {int(rows.sum())} episodes of "
+                        f"iteration {int(iteration)} dropped (goals not served, or past the "
+                        f"{MAX_REPORTS_PER_ITERATION:,} episodes an iteration keeps)")
 
     def on_request_goals(self, request: Any, response: Any) -> Any:
         """Close the previous iteration, publish, and serve this iteration's goals.
@@ -458,6 +480,7 @@ class CurriculumNode(ros.Node):
         stats = self.curriculum.stats()
         stats["coverage"] = self.last_coverage
         stats["reports/rejected"] = float(self.rejected_reports)
+        stats["reports/duplicates"] = float(self.duplicate_reports)
         values = [self.key_value_type(key=key, value=f"{value:g}") for key, value in stats.items()]
         values.append(self.key_value_type(key="generator", value=self.params.generator))
         values.append(self.key_value_type(key="env_revision", value=str(self.task.revision)))

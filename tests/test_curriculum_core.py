@@ -381,3 +381,21 @@ def test_reports_by_goal_index_count_per_index_and_pool_duplicates():
     restored = Curriculum(CurriculumConfig(eviction="fifo"), SPACE)
     restored.load_state_dict(tensors, metadata)
     np.testing.assert_array_equal(restored._report_index, indices)
+
+
+def test_reports_of_unserved_goals_are_dropped_one_by_one_and_an_iteration_keeps_a_bounded_number(monkeypatch):
+    from goid_curriculum.curriculum import curriculum as core
+
+    curriculum = Curriculum(CurriculumConfig(), SPACE)
+    goals, _ = curriculum.request_goals(1, 4, 2)
+    served = goals.astype(np.float32)
+    mixed = np.concatenate([served[:3], [[3.9, -3.9]]]).astype(np.float32)  # the last was not served
+    with pytest.raises(CurriculumInputError, match="were not served"):
+        curriculum.add_reports(1, mixed, np.ones(4))
+    assert curriculum.add_reports(1, mixed, np.ones(4), drop_unserved=True) == 3
+    monkeypatch.setattr(core, "MAX_REPORTS_PER_ITERATION", 10)
+    flood = np.repeat(served, 5, axis=0)
+    assert curriculum.add_reports(1, flood, np.zeros(len(flood)), drop_unserved=True) == 7  # 3 + 7 = the cap
+    assert curriculum.add_reports(1, flood, np.zeros(len(flood)), drop_unserved=True) == 0
+    _, success, _ = curriculum.request_goals(2, 4, 2) and curriculum.last_labeling
+    assert len(success) == 6  # the labeling used the 10 kept episodes, per goal

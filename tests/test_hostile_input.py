@@ -420,3 +420,30 @@ def test_a_node_process_with_a_bad_namespace_is_one_line_and_exit_2(ros_env):
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1, result.stderr
     assert "ümlaut_ns" in lines[0] and "not allowed" in lines[0]
+
+
+def test_the_same_report_twice_counts_once_and_unserved_episodes_are_dropped_alone(ros_env):
+    from goid_curriculum.common.pointcloud import cloud_to_goals
+    from goid_curriculum.curriculum_node import CurriculumNode
+
+    node = CurriculumNode(parameter_overrides={"coverage_every": 0})
+    try:
+        RequestGoals = ros.get_type("goid_interfaces/srv/RequestGoals")
+        response = node.on_request_goals(RequestGoals.Request(iteration=1, num_goid=4, num_easy=2),
+                                         RequestGoals.Response())
+        assert response.ok, response.error
+        goals, _ = cloud_to_goals(response.goals)
+        report = goals_to_cloud(goals, {"success": np.ones(6), "iteration": np.ones(6),
+                                        "goal_index": np.arange(6)})
+        node.on_reports(report)
+        node.on_reports(report)  # a peer replaying it, or a bag played back into the run
+        assert node.duplicate_reports == 6 and len(node.curriculum._report_index) == 6
+        stranger = goals_to_cloud(np.vstack([goals[:2], [[3.9, -3.9]]]),
+                                  {"success": np.zeros(3), "iteration": np.ones(3), "goal_index": [0, 1, 5]})
+        rejected = node.rejected_reports
+        node.on_reports(stranger)
+        assert node.rejected_reports == rejected + 1 and len(node.curriculum._report_index) == 8
+        values = {kv.key: kv.value for kv in node.stats_message().status[0].values}
+        assert float(values["reports/duplicates"]) == 6
+    finally:
+        node.destroy_node()

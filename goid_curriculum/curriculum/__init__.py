@@ -10,6 +10,7 @@ from goid_curriculum.curriculum.coverage import coverage, evaluate_coverage, fea
 from goid_curriculum.curriculum.curriculum import (
     CHECKPOINT_FORMAT,
     MAX_GOALS_PER_REQUEST,
+    MAX_REPORTS_PER_ITERATION,
     Curriculum,
     CurriculumConfig,
     CurriculumInputError,
@@ -50,6 +51,7 @@ __all__ = [
     "LABEL_NAMES",
     "LABEL_UNLABELED",
     "MAX_GOALS_PER_REQUEST",
+    "MAX_REPORTS_PER_ITERATION",
     "SOURCE_BOOTSTRAP",
     "SOURCE_EASY",
     "SOURCE_GOID",

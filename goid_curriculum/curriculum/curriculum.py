@@ -50,6 +50,9 @@ from goid_curriculum.curriculum.labels import (
 CHECKPOINT_FORMAT = "goid_curriculum.curriculum.v1"
 LABELINGS = ("training", "rollouts")
 MAX_GOALS_PER_REQUEST = 100_000
+# Episodes one iteration keeps for its labels: far above any run's (5 x 20,000 samples of episodes of
+# 1 step or more for the ant: 500,000 at worst), so only a flood is cut; about 40 MB of 2-D goals.
+MAX_REPORTS_PER_ITERATION = 1_000_000
 SuccessOf = Callable[[np.ndarray], np.ndarray]
 
 
@@ -355,12 +358,14 @@ class Curriculum:
         return self.served
 
     def add_reports(self, iteration: int, goals: np.ndarray, success: np.ndarray,
-                    goal_indices: np.ndarray | None = None) -> int:
+                    goal_indices: np.ndarray | None = None, drop_unserved: bool = False) -> int:
         """Record episode outcomes (goal (E, D), success (E,) in [0, 1]) of the open iteration.
 
         `goal_indices` (E,): the row of the served goal set each episode chased (the sims report it);
         without them each goal is looked up among the served ones. Every goal must be the served goal
-        of its index (within `match_tolerance`). Returns the number of episodes recorded.
+        of its index (within `match_tolerance`); with `drop_unserved` the episodes whose goal was not
+        served are left out instead of refusing the whole report. At most `MAX_REPORTS_PER_ITERATION`
+        episodes are kept per iteration (the rest are left out). Returns the number recorded.
         """
         if self.iteration == 0 or iteration != self.iteration:
             raise CurriculumInputError(
@@ -377,12 +382,17 @@ class Curriculum:
         else:
             indices = self._checked_indices(goal_indices, goals)
         unmatched = indices < 0
-        if np.any(unmatched):
+        if np.any(unmatched) and not drop_unserved:
             first = goals[np.flatnonzero(unmatched)[0]]
             raise CurriculumInputError(
                 f"{int(unmatched.sum())} report goals (first {first.tolist()}) were not "
                 f"served in iteration {iteration}"
             )
+        keep = ~unmatched
+        room = MAX_REPORTS_PER_ITERATION - len(self._report_index)
+        if keep.sum() > room:
+            keep &= np.cumsum(keep) <= max(room, 0)
+        goals, success, indices = goals[keep], success[keep], indices[keep]
         self._report_goals = np.concatenate([self._report_goals, goals])
         self._report_index = np.concatenate([self._report_index, indices])
         self._report_success = np.concatenate([self._report_success, success])
