@@ -241,7 +241,7 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1])
     parser.add_argument("--iterations", type=int, default=200)
     parser.add_argument("--jobs", type=int, default=2)
-    parser.add_argument("--domain-base", type=int, default=60)
+    parser.add_argument("--domain-base", type=int, default=150)  # benchmarks use 100 and up; the tests 1..99
     parser.add_argument("--root", type=Path, default=Path("bags/ablation"))
     parser.add_argument("--results", type=Path, default=Path("results"))
     parser.add_argument("--table-only", action="store_true")

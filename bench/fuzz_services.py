@@ -15,7 +15,11 @@ requests, one at a time, from a client in this process:
 - the six parameter services of both nodes (`/sim/sim_node/get_parameters`, `/curriculum/set_parameters`,
   ...): unknown, empty and huge names, values of every type (NaN, inf, huge arrays, unknown type codes);
 - topics: `/learner/policy` (UInt8MultiArray) with the bad policies, `/curriculum/reports`
-  (PointCloud2) with bad clouds and bad success / iteration / goal_index values.
+  (PointCloud2) with bad clouds and bad success / iteration / goal_index values;
+- samples as other peers encode them, through a plain cyclonedds writer that may use XCDR2: the same
+  messages in PLAIN_CDR2 (either byte order) and XCDR1 big endian (which must be taken as the
+  message), strings that are not UTF-8, other encapsulations and truncated bytes (which must be
+  dropped, or which Cyclone itself refuses to write: counted as `dds_refused`).
 
 Every 20th request (and some at random) is a valid one: it must succeed and its answer must make
 sense. Each request is one of three kinds: bad (must get ok=false), good (must get ok=true) or
@@ -65,6 +69,9 @@ from typing import Any
 
 import numpy as np
 import torch
+from cyclonedds.core import Policy, Qos
+from cyclonedds.idl._support import Endianness
+from cyclonedds.pub import DataWriter
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -72,6 +79,8 @@ from goid_curriculum import ros  # noqa: E402
 from goid_curriculum.common.pointcloud import cloud_to_goals, goals_to_cloud  # noqa: E402
 from goid_curriculum.common.policy import FORMAT, GaussianActor, actor_to_bytes  # noqa: E402
 from goid_curriculum.common.tasks import make_task  # noqa: E402
+from goid_curriculum.ros.context import write_raw  # noqa: E402
+from goid_curriculum.ros.idl import idl_instance  # noqa: E402
 from goid_curriculum.ros.parameter_services import service_type  # noqa: E402
 
 DEFAULT_DOMAIN = 190
@@ -95,6 +104,8 @@ LAUNCH = ("import ctypes, runpy, sys; ctypes.CDLL(None).prctl(1, 9); module = sy
           "runpy.run_module(module, run_name='__main__', alter_sys=True)")
 
 BAD, GOOD, ANY = "bad", "good", "either"
+SAMPLE_SHARE = 0.3  # of topic messages sent as another peer's sample (another encoding, or broken bytes)
+SAMPLE_KINDS = ("xcdr2_le", "xcdr2_be", "xcdr1_be", "not_utf8", "encapsulation", "truncated")
 U32 = 2**32 - 1
 
 SERVICES = {  # name -> (type, node)
@@ -507,6 +518,15 @@ class Fuzzer:
                 POINT_CLOUD, "/curriculum/reports",
                 ros.QoSProfile(depth=1, reliability=ros.ReliabilityPolicy.RELIABLE,
                                history=ros.HistoryPolicy.KEEP_ALL))}
+        # A plain cyclonedds writer per topic that may write XCDR2 too, as a non-ROS peer's may.
+        self.raw_writers = {topic: DataWriter(self.client_node.context.participant,
+                                              self.client_node.context.topic("rt" + topic, msgtype), Qos(
+            Policy.DataRepresentation(use_cdrv0_representation=True, use_xcdrv2_representation=True),
+            Policy.Reliability.Reliable(10**9),
+            Policy.Durability.TransientLocal if topic == "/learner/policy" else Policy.Durability.Volatile,
+            Policy.History.KeepLast(1) if topic == "/learner/policy" else Policy.History.KeepAll,
+            Policy.Userdata(f"typehash={ros.type_hash(msgtype)};".encode())))
+            for topic, (msgtype, _node) in TOPICS.items()}
         self.publish_good_policy()
         for node in self.nodes.values():
             node.start()
@@ -612,7 +632,13 @@ class Fuzzer:
         start = time.monotonic()
         if case.target in TOPICS:
             self.last_topic_case[node] = case
-            self.publishers[case.target].publish(case.message)
+            if isinstance(case.message, bytes):  # a sample as another peer encodes it
+                try:
+                    write_raw(self.raw_writers[case.target], case.message)
+                except RuntimeError:  # Cyclone checks written bytes against the type: it never left here
+                    stats["dds_refused"] += 1
+            else:
+                self.publishers[case.target].publish(case.message)
             # A service made after the node's subscription: its requests are taken after the topic's samples.
             sync = "/sim/evaluate" if node == "sim" else "/curriculum/request_goals"
             future = self.clients[sync].call_async(self.types[sync].Request())
@@ -924,7 +950,31 @@ class Fuzzer:
                            size=r.randrange(U32), stride=r.randrange(U32)) for _ in range(r.randint(0, 3))],
             data_offset=r.randrange(U32))
         message = ros.get_type(TOPICS[target][0])(layout=layout, data=np.frombuffer(data, np.uint8))
+        if r.random() < SAMPLE_SHARE:
+            return self.sample_case(target, f"policy:{name}", expect, message)
         return Case(target, f"policy:{name}", expect, message, f"/learner/policy data {describe_policy(data)}")
+
+    def sample_case(self, target: str, label: str, expect: str, message: Any) -> Case:
+        """`message` as bytes another peer may send: another encoding of it, or bytes that do not decode."""
+        r = self.rng
+        kind = r.choice(SAMPLE_KINDS)
+        instance = idl_instance(message, TOPICS[target][0])
+        if kind == "xcdr2_le":
+            data = instance.serialize(use_version_2=True)
+        elif kind == "xcdr2_be":
+            data = instance.serialize(use_version_2=True, endianness=Endianness.Big)
+        elif kind == "xcdr1_be":
+            data = instance.serialize(endianness=Endianness.Big)
+        else:
+            data = bytearray(ros.serialize(message))
+            if kind == "not_utf8" and (hit := data.find(b"map")) >= 0:
+                data[hit:hit + 3] = b"\xff\xfe\xfd"
+            elif kind == "encapsulation":
+                data[1] = r.choice([0x02, 0x03, 0x08, 0x09, 0x0A, 0x0B, 0x40])
+            else:  # truncated
+                data = data[:r.randrange(4, max(5, len(data) - 1))]
+            data, expect = bytes(data), BAD
+        return Case(target, f"sample:{kind}:{label}", expect, data, f"{target} {kind} sample of {len(data)} bytes")
 
     def reports_case(self, target: str, good: bool) -> Case:
         r = self.rng
@@ -952,6 +1002,8 @@ class Fuzzer:
                     attributes[key][r.randrange(len(rows))] = value
                 label, expect = f"{key}:{value}", BAD
             cloud = goals_to_cloud(goals, attributes=attributes)
+        if r.random() < SAMPLE_SHARE:
+            return self.sample_case(target, label, expect, cloud)
         return Case(target, label, expect, cloud, f"/curriculum/reports {describe_cloud(cloud)}")
 
     # -- the end --------------------------------------------------------------------------------------
@@ -1090,6 +1142,7 @@ def summary(fuzzer: Fuzzer, elapsed: float, fuzzing: float, stopped_by: str) -> 
         "refused_bad": total["refused_bad"], "ok_good": total["ok_good"], "ok_bad": total["ok_bad"],
         "refused_good": total["refused_good"], "either": total["either"],
         "crashes": total["crashes"], "hangs": total["hangs"], "wrong_answers": total["wrong"],
+        "samples_refused_by_dds": total["dds_refused"],
         "unhandled": total["unhandled"], "tracebacks": sum(tracebacks.values()),
         "tracebacks_per_node": tracebacks, "traceback_exceptions": exceptions,
         "node_starts": {name: len(node.logs) for name, node in fuzzer.nodes.items()},

@@ -405,6 +405,14 @@ def included_rows(paths: list[Path], present: list[dict]) -> list[dict]:
     return rows
 
 
+def shown(path: Path) -> str:
+    """A path as the results file records it: relative to the working directory where it lies inside it."""
+    try:
+        return str(Path(path).resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def write_results(cells: list[Cell], args: argparse.Namespace) -> None:
     """Write RESULTS/<name>.md, .json and .png from the runs there are (and the --include rows)."""
     from goid_curriculum.runs.plots import coverage_figure
@@ -416,11 +424,11 @@ def write_results(cells: list[Cell], args: argparse.Namespace) -> None:
     figure = coverage_figure(series, args.results / f"{args.name}.png",
                              title=f"{args.env}: coverage ({args.iterations} iterations x "
                                    f"{args.updates_per_iteration} updates budget)") if series else None
-    summary = {"rows": rows, "figure": str(figure) if figure else None}
+    summary = {"rows": rows, "figure": shown(figure) if figure else None}
     markdown = table_markdown(summary, args)
     (args.results / f"{args.name}.md").write_text(markdown)
-    budget = {k: ([str(p) for p in v] if isinstance(v, list) and v and isinstance(v[0], Path)
-                  else str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    budget = {k: ([shown(p) for p in v] if isinstance(v, list) and v and isinstance(v[0], Path)
+                  else shown(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
     (args.results / f"{args.name}.json").write_text(json.dumps({"budget": budget, **summary}, indent=2) + "\n")
     print(markdown)
 

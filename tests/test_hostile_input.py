@@ -266,22 +266,9 @@ def test_goid_train_names_a_bad_discovery_range_variable_before_making_a_run(ros
 
 def cyclone_instance(msg, name: str):
     """The same message as cyclonedds-python's own IDL class of the ROS type (its reference encoder)."""
-    from rosbags.typesys.base import Nodetype
+    from goid_curriculum.ros.idl import idl_instance
 
-    from goid_curriculum.ros.idl import idl_class
-    from goid_curriculum.ros.typesys import fields_of
-
-    def value(item, desc):
-        kind, detail = desc
-        if kind == Nodetype.NAME:
-            return cyclone_instance(item, detail)
-        if kind in (Nodetype.ARRAY, Nodetype.SEQUENCE):
-            element = detail[0]
-            return [value(x, element) for x in item] if element[0] == Nodetype.NAME else [
-                x.item() if hasattr(x, "item") else x for x in item]
-        return item
-
-    return idl_class(name)(**{field: value(getattr(msg, field), desc) for field, desc in fields_of(name)})
+    return idl_instance(msg, name)
 
 
 def sample_messages():
@@ -369,8 +356,10 @@ def test_a_foreign_or_broken_sample_is_dropped_with_a_warning_and_the_node_goes_
         # ... but not that a string is UTF-8: this one passes Cyclone and does not decode here.
         not_utf8 = ros.serialize(policy).replace(b"safetensors v5", b"safetensors \xff\xfe")
         write_raw(writer, not_utf8)
-        write_raw(writer, cyclone_instance(policy, name).serialize(use_version_2=True))
         deadline = time.monotonic() + 10.0
+        while subscription.dropped < 1 and time.monotonic() < deadline:  # keep last 1: one sample at a time
+            time.sleep(0.02)
+        write_raw(writer, cyclone_instance(policy, name).serialize(use_version_2=True))
         while sim.latest_policy is None and time.monotonic() < deadline:
             time.sleep(0.02)
         assert sim.latest_policy is not None and subscription.dropped == 1
@@ -447,3 +436,48 @@ def test_the_same_report_twice_counts_once_and_unserved_episodes_are_dropped_alo
         assert float(values["reports/duplicates"]) == 6
     finally:
         node.destroy_node()
+
+
+# -- a run's graph is its own --------------------------------------------------------------------------------
+
+def test_a_second_goid_train_on_the_same_domain_refuses_in_one_line_and_the_first_goes_on(ros_env, tmp_path):
+    from e2e_helpers import TINY_BUDGET, finish, run_goid, start_goid, wait_for
+
+    first_dir, second_dir = tmp_path / "first", tmp_path / "second"
+    first = start_goid(ros_env, "train", *TINY_BUDGET, "--iterations", "3", "--out", str(first_dir),
+                       stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    try:
+        wait_for(lambda: (first_dir / "bag").exists(), 60, "the first run's bag", first)
+        second = run_goid(ros_env, "train", *TINY_BUDGET, "--iterations", "1", "--out", str(second_dir))
+        lines = second.stderr.strip().splitlines()
+        assert second.returncode == 2 and len(lines) == 1, second.stderr
+        assert "already holds a run's graph" in lines[0] and "/curriculum" in lines[0] and "ROS_DOMAIN_ID" in lines[0]
+        assert not second_dir.exists()  # refused before its run directory was made
+        out, err = first.communicate(timeout=180)
+        assert first.returncode == 0, err[-2000:]
+    finally:
+        finish(first)
+
+
+def test_a_second_node_of_a_name_on_the_graph_refuses_to_start(ros_env):
+    command = [sys.executable, "-m", "goid_curriculum.curriculum_node", "--ros-args", "-p", "coverage_every:=0"]
+    holder = subprocess.Popen(command, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        node = ros.Node("graph_watcher")
+        deadline = time.monotonic() + 30
+        while not any(name == "curriculum" for _ns, name, _ in node.context.discovered_nodes()):
+            assert time.monotonic() < deadline and holder.poll() is None, "the first curriculum node never showed up"
+            time.sleep(0.05)
+        # In this process, where the graph is known already: refused at construction.
+        with pytest.raises(ros.DuplicateNodeError, match="node /curriculum is already on the graph"):
+            ros.Node("curriculum")
+        # A process of its own, which learns of the first only after it started: refused within moments.
+        second = subprocess.run(command, env=ros_env, capture_output=True, text=True, timeout=60)
+        errors = [line for line in second.stderr.splitlines() if "error" in line.lower()]
+        assert second.returncode == 2, second.stderr
+        assert errors and all("already on the graph" in line for line in errors), second.stderr
+        assert holder.poll() is None  # the first one serves on
+        node.destroy_node()
+    finally:
+        holder.terminate()
+        holder.communicate(timeout=20)

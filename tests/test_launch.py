@@ -189,3 +189,19 @@ def test_launch_sim_killed_mid_collect_costs_no_iteration(ros_env, tmp_path):
     stats = learner_stats(run_dir / "bag")
     assert [(s["iteration"], s["update"]) for s in stats] == [("1", "1"), ("1", "2")]
     assert all(int(s["samples"]) >= 40000 and s["sim_nodes"] == "1" for s in stats), stats
+
+
+def test_launch_names_a_learner_that_was_killed(ros_env, tmp_path):
+    run_dir = tmp_path / "run"
+    process, output = start_launch(ros_env, *launch_args(run_dir, "--samples-per-update", "1000", "--num-envs", "100",
+                                                          "--iterations", "50"))
+    try:
+        pids = wait_for_nodes(process)
+        time.sleep(3.0)
+        os.kill(pids["learner"], signal.SIGKILL)
+        status = process.wait(timeout=60)
+    finally:
+        finish(process)
+    text = output.text()
+    assert status == 128 + signal.SIGKILL, text[-2000:]
+    assert f"goid launch: the learner was ended by SIGKILL; see {run_dir / 'logs' / 'learner'}.log" in text

@@ -24,6 +24,7 @@ from goid_curriculum.common.cores import available_cores, torch_threads
 from goid_curriculum.common.policy import GaussianActor, actor_from_bytes
 from learner_node.checkpoint import (
     MANIFEST,
+    CheckpointError,
     LearnerState,
     latest_checkpoint,
     load_checkpoint,
@@ -127,8 +128,9 @@ def test_crash_before_the_manifest_leaves_the_previous_checkpoint(tmp_path):
     def crash(_directory):
         raise OSError("killed while the curriculum was saving")
 
-    with pytest.raises(OSError):
+    with pytest.raises(CheckpointError, match="killed while the curriculum was saving.*iteration 1 is kept"):
         save_checkpoint(tmp_path, make_state(2, seed=9), before_commit=crash)
+    assert not list(tmp_path.glob("*.tmp"))  # nothing of the failed attempt is left
     assert json.loads((tmp_path / MANIFEST).read_text())["iteration"] == 1
     assert latest_checkpoint(tmp_path).name == "iteration_000001"
     # Later iterations keep the newest two complete directories.

@@ -77,9 +77,20 @@ def tx_packets(pair: VethPair, side: str) -> int:
     return int(json.loads(result.stdout)[0]["stats64"]["tx"]["packets"])
 
 
-def udp_addresses(pid: int) -> set[str]:
-    """Local IPv4 addresses of the UDP sockets in the network namespace of process `pid`."""
+def namespace_inode(namespace: str) -> int:
+    """The inode that identifies a named network namespace (what /proc/PID/ns/net of its processes points at)."""
+    return os.stat(f"/var/run/netns/{namespace}").st_ino
+
+
+def udp_addresses(pid: int, namespace: int | None = None) -> set[str]:
+    """Local IPv4 addresses of the UDP sockets in the network namespace of process `pid`.
+
+    With `namespace` (an inode) only once the process is inside it: `ip netns exec` starts in the
+    machine's namespace, whose sockets (other programs' on the real interface) are not the test's.
+    """
     try:
+        if namespace is not None and os.stat(f"/proc/{pid}/ns/net").st_ino != namespace:
+            return set()
         lines = Path(f"/proc/{pid}/net/udp").read_text().splitlines()[1:]
     except OSError:
         return set()  # the process has ended
@@ -91,10 +102,11 @@ def run_watching(pair: VethPair, argv: list[str], env: dict[str, str], log: Path
                  timeout_s: float = 180.0) -> tuple[int, set[str]]:
     """Run `argv` in side A's namespace; its exit status and every UDP address bound there meanwhile."""
     process = pair.run_in(SIDE_A, argv, env, log)
+    inside = namespace_inode(pair.namespaces[SIDE_A])
     seen: set[str] = set()
     deadline = time.monotonic() + timeout_s
     while process.poll() is None and time.monotonic() < deadline:
-        seen |= udp_addresses(process.pid)
+        seen |= udp_addresses(process.pid, inside)
         time.sleep(0.1)
     if process.poll() is None:
         process.kill()
@@ -123,8 +135,9 @@ def test_default_goid_train_sends_nothing_beyond_loopback(quiet_veth_pair, ros_e
     assert status == 0 and "done after iteration 1" in log, log[-3000:]
     assert manifest_iteration(tmp_path / "run") == 1
     assert tx_packets(pair, SIDE_A) == before, "the default graph sent packets on the non-loopback veth"
-    # Jazzy's LOCALHOST: Cyclone may advertise the veth's address, but sends only to this machine's addresses.
-    assert bound <= {LOOPBACK, WILDCARD, pair.addresses[SIDE_A]}, bound
+    # Jazzy's LOCALHOST: Cyclone receives on 0.0.0.0 and may advertise the veth's address, but sends only to
+    # this machine's addresses (pinning lo as well would lose a Jazzy node started first: the test below).
+    assert bound and bound <= {LOOPBACK, WILDCARD, pair.addresses[SIDE_A]}, bound
 
 
 def test_discovery_range_subnet_widens_it_on_purpose(quiet_veth_pair, ros_env, tmp_path):
@@ -219,3 +232,14 @@ def test_a_bad_discovery_range_is_one_line_naming_it(command, tmp_path, capsys, 
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--discovery-range 'WIDE'" in err[0] and "SUBNET" in err[0], err
     assert not (tmp_path / "run").exists()
+
+
+def test_udp_addresses_read_only_inside_the_namespace(quiet_veth_pair):
+    """A process still in the machine's namespace (as `ip netns exec` starts) shows none of its sockets."""
+    here = os.stat("/proc/self/ns/net").st_ino
+    inside = namespace_inode(quiet_veth_pair.namespaces[SIDE_A])
+    assert here != inside
+    assert udp_addresses(os.getpid(), inside) == set()
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind((LOOPBACK, 0))
+        assert LOOPBACK in udp_addresses(os.getpid(), here)

@@ -216,13 +216,14 @@ def check_ros_environment() -> None:
 
 def cmd_train(args: argparse.Namespace) -> int:
     """Run the whole graph in this process."""
-    from goid_curriculum.runs.train import prepare_run_dir, train
+    from goid_curriculum.runs.train import check_no_other_run, prepare_run_dir, train
 
     apply_discovery_range(args.discovery_range)
     check_ros_environment()
     options, given = options_from_args(args)
     out = None if args.resume else (args.out or default_out(options))
     try:
+        check_no_other_run()  # before the run directory is touched: a refused run leaves nothing behind
         run_dir, options, bag_path = prepare_run_dir(out, args.resume, options, given)
     except TrainError as error:
         raise CliError(str(error)) from None

@@ -72,6 +72,7 @@ _EXPORTS = {
     "ServiceTimeout": "goid_curriculum.ros.futures",
     "Logger": "goid_curriculum.ros.logging",
     "Client": "goid_curriculum.ros.node",
+    "DuplicateNodeError": "goid_curriculum.ros.node",
     "MessageInfo": "goid_curriculum.ros.node",
     "Node": "goid_curriculum.ros.node",
     "Publisher": "goid_curriculum.ros.node",
@@ -115,6 +116,7 @@ def __dir__() -> list[str]:
 
 __all__ = [
     "Client",
+    "DuplicateNodeError",
     "DurabilityPolicy",
     "Executor",
     "Future",

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -49,6 +50,7 @@ from goid_curriculum.ros.typesys import get_type, type_hash
 ANY_STATE = SampleState.Any | ViewState.Any | InstanceState.Any
 _TAKE_BATCH = 64
 DISCOVERY_TOPIC = "ros_discovery_info"
+DUPLICATE_WINDOW_S = 10.0  # a node this young that finds its name taken is the newcomer, and stops
 DISCOVERY_TYPE = "rmw_dds_common/msg/ParticipantEntitiesInfo"
 DISCOVERY_QOS = QoSProfile(depth=1, durability="transient_local")
 # How long after a first SIGINT / SIGTERM a repeated one counts as the same stop request: a terminal's
@@ -202,9 +204,63 @@ class Context:
                 ReadCondition(reader, SampleState.Any | ViewState.Any | InstanceState.Alive))
 
     def _on_discovery(self, data: bytes, _info: Any) -> None:
-        sample = cdr.deserialize(data, get_type(DISCOVERY_TYPE))
+        try:
+            sample = cdr.deserialize(data, get_type(DISCOVERY_TYPE))
+        except cdr.SerializationError:
+            return  # a peer's broken announcement: its nodes stay out of the graph
+        gid = bytes(sample.gid.data)
         with self.lock:
-            self._discovery_samples[bytes(sample.gid.data)] = sample
+            self._discovery_samples[gid] = sample
+            nodes = list(self.nodes)
+        if gid == bytes(self.gid):
+            return
+        # A node of ours that started moments ago under a name another participant already has stops.
+        announced = {(n.node_namespace, n.node_name) for n in sample.node_entities_info_seq}
+        now = time.monotonic()
+        for node in nodes:
+            young = now - getattr(node, "created_at", now) < DUPLICATE_WINDOW_S
+            if young and not node.get_name().startswith("_") and (node.get_namespace(), node.get_name()) in announced:
+                node.refuse_as_duplicate(gid)
+
+    def node_elsewhere(self, namespace: str, name: str) -> bytes | None:
+        """The GID of another live participant that announces the node `namespace`/`name`, None if none does."""
+        if name.startswith("_"):
+            return None  # hidden nodes (the ros2 daemon's) may repeat
+        alive = self.participants_alive() - self.dead_local_participants()
+        with self.lock:
+            samples = [(gid, s) for gid, s in self._discovery_samples.items()
+                       if gid != bytes(self.gid) and gid in alive]
+        for gid, sample in samples:
+            if any((n.node_namespace, n.node_name) == (namespace, name) for n in sample.node_entities_info_seq):
+                return gid
+        return None
+
+    def dead_local_participants(self) -> set[bytes]:
+        """Participants of processes on this host that have ended (a SIGKILLed node's lingers until its lease ends).
+
+        Cyclone announces each participant's ``__Hostname`` and ``__Pid``; a node restarted at once under
+        its old name must not be refused for the lease's 10 s.
+        """
+        host = socket.gethostname()
+        dead = set()
+        for sample in self._alive("participants"):
+            properties = {policy.key: policy.value for policy in sample.qos if isinstance(policy, Policy.Property)}
+            pid = properties.get("__Pid", "")
+            if properties.get("__Hostname") != host or not pid.isdigit() or int(pid) == os.getpid():
+                continue
+            try:
+                os.kill(int(pid), 0)
+            except ProcessLookupError:
+                dead.add(sample.key.bytes)
+            except PermissionError:
+                pass  # another user's process: alive
+        return dead
+
+    def duplicate_message(self, fully_qualified_name: str, holder: bytes) -> str:
+        """One line: which node is taken, by whom, and how to start this one anyway."""
+        return (f"node {fully_qualified_name} is already on the graph (participant {holder.hex()[:12]} on "
+                f"ROS_DOMAIN_ID {self.domain_id}); start this one under another name (-r __node:=NAME), "
+                f"namespace (-r __ns:=/NS) or ROS_DOMAIN_ID")
 
     def publish_discovery_info(self) -> None:
         """Publish this participant's nodes and their reader / writer GIDs (``ros2 node list``)."""
@@ -254,7 +310,7 @@ class Context:
 
     def discovered_nodes(self) -> list[tuple[str, str, Any]]:
         """``(namespace, name, NodeEntitiesInfo)`` of every node announced by a live participant."""
-        alive = self.participants_alive() | {self.gid}
+        alive = (self.participants_alive() - self.dead_local_participants()) | {self.gid}
         with self.lock:
             samples = [s for gid, s in self._discovery_samples.items() if gid in alive]
         return [(n.node_namespace, n.node_name, n) for s in samples for n in s.node_entities_info_seq]

@@ -7,12 +7,13 @@ codec (``cdr.py``), so the element-by-element sequence path of cyclonedds-python
 from __future__ import annotations
 
 import threading
+from typing import Any
 
 from cyclonedds.idl import IdlStruct, make_idl_struct
 from cyclonedds.idl import types as t
 from rosbags.typesys.base import Nodetype
 
-from goid_curriculum.ros.typesys import dds_type_name, fields_of, plain_name
+from goid_curriculum.ros.typesys import dds_type_name, fields_of, plain_name, type_name_of
 
 _IDL_PRIMITIVES = {
     "bool": bool,
@@ -77,3 +78,26 @@ def _struct(name: str, *, request_header: bool) -> type[IdlStruct]:
             cls = make_idl_struct(typename.split(".")[-1], typename, fields)
             _classes[(name, request_header)] = cls
         return cls
+
+
+def idl_instance(msg: Any, name: str | None = None) -> IdlStruct:
+    """The same message as an instance of its cyclonedds-python IDL class (cyclonedds' own encoder).
+
+    What a plain cyclonedds peer would write: `idl_instance(msg).serialize(use_version_2=True)` gives
+    the PLAIN_CDR2 sample a non-ROS writer sends; tests and the fuzzer send such samples.
+    """
+    name = name or type_name_of(msg)
+
+    def value(item: Any, desc: tuple) -> Any:
+        kind, detail = desc
+        if kind == Nodetype.NAME:
+            return idl_instance(item, detail)
+        if kind in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+            element = detail[0]
+            if element[0] == Nodetype.NAME:
+                return [idl_instance(x, element[1]) for x in item]
+            return [x.item() if hasattr(x, "item") else x for x in item]
+        return item
+
+    return idl_class(name)(**{field if plain_name(field) else field + "_": value(getattr(msg, field), desc)
+                              for field, desc in fields_of(name)})

@@ -137,6 +137,10 @@ class Publisher(_Entity):
         self._writer.__del__()
 
 
+class DuplicateNodeError(ValueError):
+    """A node whose fully qualified name another participant of the graph already has."""
+
+
 class Subscription(_Entity):
     """Calls ``callback(msg)`` (or ``callback(msg, info)``) for every message, in an executor."""
 
@@ -547,6 +551,11 @@ class Node(metaclass=_NodeType):
             ns = "/" + ns  # as rclpy's Node: a relative namespace is taken from the root
         self._name = validate_node_name(name)
         self._namespace = validate_namespace(ns)
+        self.created_at = time.monotonic()
+        self.refusal: str | None = None  # why this node stopped: a node of its name was already on the graph
+        holder = self.context.node_elsewhere(self._namespace, self._name)
+        if holder is not None:
+            raise DuplicateNodeError(self.context.duplicate_message(self.get_fully_qualified_name(), holder))
         self._lock = threading.RLock()
         self._queue: deque[Callable[[], None]] = deque()
         self._entities: list[Any] = []
@@ -567,6 +576,14 @@ class Node(metaclass=_NodeType):
         with self.context.lock:
             self.context.nodes.append(self)
         self.context.publish_discovery_info()
+
+    def refuse_as_duplicate(self, holder: bytes) -> None:
+        """Another participant announced this node's name first: say so once and stop the process's graph."""
+        if self.refusal is not None:
+            return
+        self.refusal = self.context.duplicate_message(self.get_fully_qualified_name(), holder)
+        self.get_logger().error(self.refusal)
+        self.context.request_shutdown()
 
     # -- names -------------------------------------------------------------------------------------
 

@@ -99,6 +99,15 @@ def run_node_main(prog: str, parser: argparse.ArgumentParser, make_node: Callabl
     return status
 
 
+def _refused(prog: str, node: Any) -> int:
+    """2 with one line on stderr when the node stopped because its name was taken, else 0."""
+    refusal = getattr(node, "refusal", None)
+    if refusal:
+        print(f"{prog}: error: {refusal}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def _run_node(prog: str, parser: argparse.ArgumentParser, make_node: Callable[[dict[str, Any]], Any],
               argv: list[str] | None, run: Callable[[Any], int] | None,
               setup_errors: tuple[type[BaseException], ...], linger_while: Callable[[Any], bool] | None,
@@ -120,8 +129,11 @@ def _run_node(prog: str, parser: argparse.ArgumentParser, make_node: Callable[[d
         return 2
     try:
         if run is not None:
-            return run(node)
+            status = run(node)
+            return _refused(prog, node) or status
         spin(node)
+        if _refused(prog, node):
+            return 2
         if linger_while is not None and node.context.shutdown_requested:
             remaining = linger_s - node.context.seconds_since_shutdown()
             if remaining > 0:

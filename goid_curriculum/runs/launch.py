@@ -25,7 +25,7 @@ import yaml
 
 from goid_curriculum.runs.train import (
     TrainOptions,
-    default_discovery_env,
+    check_no_other_run,
     params_document,
     prepare_run_dir,
     sim_namespaces,
@@ -114,8 +114,8 @@ def stop_processes(processes: list[tuple[str, subprocess.Popen]]) -> None:
 
 def launch(options: TrainOptions, out: Path | None, resume: Path | None, given: dict[str, Any]) -> int:
     """Start the graph's processes, wait for the learner, stop the rest; returns the learner's status."""
+    check_no_other_run(keep_context=False)  # before the run directory is touched
     run_dir, options, bag_path = prepare_run_dir(out, resume, options, given)
-    default_discovery_env()
     params_file = run_dir / "params.yaml"
     params_file.write_text(yaml.safe_dump(params_document(options, run_dir, resume is not None, bag_path),
                                           sort_keys=False))
@@ -146,6 +146,12 @@ def launch(options: TrainOptions, out: Path | None, resume: Path | None, given: 
                     break
             time.sleep(0.5)
         status = learner.returncode
+        if status < 0:  # ended by a signal nobody here sent: say which, and where its log is
+            name = signal.Signals(-status).name if -status in signal.Signals._value2member_map_ else str(-status)
+            print(f"goid launch: the learner was ended by {name}; see {logs / 'learner'}.log", file=sys.stderr)
+            status = 128 - status
+        elif status not in (0, 130):
+            print(f"goid launch: the learner exited with {status}; see {logs / 'learner'}.log", file=sys.stderr)
     except KeyboardInterrupt:
         status = 130
     finally:

@@ -413,6 +413,35 @@ def default_discovery_env() -> None:
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 
+RUN_NODES = ("/recorder", "/curriculum", "/learner")  # every run's graph has them, whatever its sims
+DISCOVERY_SETTLE_S = 1.0  # long enough for a new participant on loopback to see the ones already there
+
+
+def check_no_other_run(settle_s: float = DISCOVERY_SETTLE_S, keep_context: bool = True) -> None:
+    """TrainError in one line when this domain already holds another run's graph, before anything is made.
+
+    Two runs on one ROS_DOMAIN_ID would take each other's reports and checkpoint calls, and each bag
+    would record both; a run's graph is its own, so the second refuses to start and names the first.
+    """
+    from goid_curriculum import ros
+
+    default_discovery_env()
+    ros.init([], install_signal_handlers=False)
+    context = ros.get_context()
+    try:
+        time.sleep(max(0.0, settle_s))
+        own = {node.get_fully_qualified_name() for node in context.nodes}
+        present = {namespace.rstrip("/") + "/" + name for namespace, name, _info in context.discovered_nodes()}
+        taken = sorted(name for name in present - own if name in RUN_NODES or name.startswith("/sim"))
+    finally:
+        if not keep_context:
+            ros.shutdown()
+    if taken:
+        raise TrainError(f"ROS_DOMAIN_ID {context.domain_id} already holds a run's graph ({', '.join(taken)}); "
+                         f"start this run with another ROS_DOMAIN_ID (export ROS_DOMAIN_ID=N, 1 to 101), "
+                         f"or stop that run first")
+
+
 @dataclass
 class TrainResult:
     """What a finished or interrupted run left."""
