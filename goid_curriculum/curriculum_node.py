@@ -99,6 +99,7 @@ class CurriculumParameters(CurriculumConfig):
 
 
 MAX_COVERAGE_GOALS = 100_000  # a coverage grid this large already takes minutes of rollouts per measurement
+ON_POLICY_GOALS = 300  # uniform feasible goals the on-policy collect's episodes draw from
 SEEN_REPORTS = 10_000  # report digests kept to drop repeats: far more than one iteration's collects
 
 
@@ -191,6 +192,16 @@ class CurriculumNode(ros.Node):
         self.evaluate_clients = {f"{ns.rstrip('/')}/evaluate": self.create_client(self.evaluate_type,
                                                                                   f"{ns.rstrip('/')}/evaluate")
                                  for ns in namespaces}
+        # GoalGAN's add_on_policy: the latest policy's visited states toward uniform goals, by a sim's collect.
+        self.latest_policy: bytes | None = None
+        self.collect_clients: dict[str, Any] = {}
+        if getattr(self.curriculum.generator, "on_policy_steps", 0):
+            self.collect_type = ros.get_type("goid_interfaces/srv/Collect")
+            self.collect_clients = {f"{ns.rstrip('/')}/collect": self.create_client(self.collect_type,
+                                                                                    f"{ns.rstrip('/')}/collect")
+                                    for ns in namespaces}
+            self.create_subscription(ros.get_type("std_msgs/msg/UInt8MultiArray"), "/learner/policy",
+                                     self.on_policy, ros.qos.LATCHED)
         self.create_service(
             ros.get_type("goid_interfaces/srv/RequestGoals"),
             "/curriculum/request_goals",
@@ -279,8 +290,9 @@ class CurriculumNode(ros.Node):
                         self.curriculum.bootstrap(visited, self.evaluate_success)
                     measures = self.params.labeling == "rollouts" or self.curriculum.generator.measures_success
                     success_of = self.evaluate_success if measures else None
+                    on_policy = self.on_policy_states if self.collect_clients else None
                     goals, source = self.curriculum.request_goals(
-                        iteration, num_goid, num_easy, visited if len(visited) else None, success_of
+                        iteration, num_goid, num_easy, visited if len(visited) else None, success_of, on_policy
                     )
                     self.last_request = (iteration, num_goid, num_easy)
         except (CurriculumInputError, EvaluateError) as error:
@@ -381,6 +393,42 @@ class CurriculumNode(ros.Node):
                 return success
             failures.append(f"{name} returned {success.size} values for {len(goals)} goals")
         raise EvaluateError("; ".join(failures))
+
+    def on_policy(self, msg: Any) -> None:
+        """Keep the latest /learner/policy: GoalGAN's on-policy states are that policy's."""
+        self.latest_policy = bytes(msg.data)
+
+    def on_policy_states(self, steps: int) -> np.ndarray:
+        """States the latest policy visits in `steps` steps toward uniform feasible goals (one sim's collect).
+
+        Reports of this collect carry iteration 0, which labels nothing. With no policy or no sim that
+        answers, no states (a warning): the replay then grows from the GOID goals alone that iteration.
+        """
+        if self.latest_policy is None:
+            self.get_logger().warning("on-policy states: no /learner/policy received yet; none this iteration")
+            return np.zeros((0, self.curriculum.goal_dim))
+        goals = self.curriculum.uniform_goals(ON_POLICY_GOALS)
+        self.evaluate_calls += 1
+        request = self.collect_type.Request(policy=np.frombuffer(self.latest_policy, np.uint8), iteration=0,
+                                            goals=self.goals_cloud(goals), num_samples=int(steps),
+                                            seed=(self.params.seed * 1_000_003 + self.evaluate_calls) % 2**32)
+        failures = []
+        for name, client in self.collect_clients.items():
+            if not client.wait_for_service(timeout_sec=5.0):
+                failures.append(f"{name} is not available")
+                continue
+            try:
+                response = client.call(request, timeout_sec=self.params.evaluate_timeout)
+            except ros.ServiceTimeout as error:
+                failures.append(f"{name}: {error}")
+                continue
+            if not response.ok:
+                failures.append(f"{name} refused: {response.error}")
+                continue
+            states = np.asarray(response.batch.achieved_goals, dtype=np.float64)
+            return states.reshape(-1, self.curriculum.goal_dim)
+        self.get_logger().warning(f"on-policy states: {'; '.join(failures)}; none this iteration")
+        return np.zeros((0, self.curriculum.goal_dim))
 
     def evaluate_with(self, name: str, client: Any, request: Any) -> np.ndarray:
         """One sim's answer, or EvaluateError (not there, gone during the call, timed out, refused)."""

@@ -54,6 +54,7 @@ MAX_GOALS_PER_REQUEST = 100_000
 # 1 step or more for the ant: 500,000 at worst), so only a flood is cut; about 40 MB of 2-D goals.
 MAX_REPORTS_PER_ITERATION = 1_000_000
 SuccessOf = Callable[[np.ndarray], np.ndarray]
+OnPolicyStates = Callable[[int], np.ndarray]  # steps -> (M, D) states the current policy visited
 
 
 class CurriculumInputError(ValueError):
@@ -126,6 +127,12 @@ class CurriculumConfig:
                                           non_negative)
     gan_sample_noise_std: float = parameter(0.5, "GoalGAN: std (m) of the Gaussian noise on samples", non_negative)
     gan_label_buffer_size: int = parameter(300, "GoalGAN: labelled goals kept for its training", positive)
+    gan_replay_distance: float = parameter(0.0, "GoalGAN: serve its old goals from a replay of the GOID goals and "
+                                                "on-policy states at least this far apart (the anchor's coll_eps "
+                                                "0.3); 0: old goals from the easy buffer", non_negative)
+    gan_on_policy_steps: int = parameter(0, "GoalGAN with a replay: steps of the current policy toward uniform "
+                                            "feasible goals per iteration whose visited states join the replay "
+                                            "(the anchor's add_on_policy: 10,000); 0: none", non_negative)
     seed: int = parameter(0, "seed of the curriculum's random numbers", non_negative)
 
     def __post_init__(self) -> None:
@@ -209,6 +216,7 @@ class Curriculum:
                                         self.rng, is_feasible)
         self._fallback = make_generator("uniform", config, space.low, space.high, self.min_distance, self.rng,
                                         is_feasible)
+        self._uniform_draws = 0  # calls of uniform_goals: its stream's position
         self.easy_buffer = EasyBuffer(
             self.goal_dim, self.min_distance, self.rng, config.easy_max_size or None
         )
@@ -306,12 +314,15 @@ class Curriculum:
         num_easy: int | None = None,
         visited: np.ndarray | None = None,
         success_of: SuccessOf | None = None,
+        on_policy: OnPolicyStates | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Close iteration - 1 (label, update buffers), then serve goals (N, D) and sources (N,).
 
         `visited`: achieved goals of the last iteration (the `trajectory` generator learns from
         them; the fallback samples them). `success_of`: required in rollouts labeling, to label the
-        closing iteration's goals. Defaults of the counts come from the config.
+        closing iteration's goals. `on_policy(steps)`: the states the current policy visits in that
+        many steps toward uniform feasible goals, for a generator that asks for them (GoalGAN's
+        `add_on_policy`). Defaults of the counts come from the config.
         """
         num_goid = self.config.num_goid if num_goid is None else int(num_goid)
         num_easy = self.config.num_easy if num_easy is None else int(num_easy)
@@ -338,6 +349,9 @@ class Curriculum:
             else:
                 success = success_per_goal(self._served_goals, self._report_index, self._report_success)
             self._close(success, visited)
+            steps = getattr(self.generator, "on_policy_steps", 0)
+            if steps and on_policy is not None:
+                self.generator.add_states(self._checked_goals(on_policy(steps), "on-policy states"))
 
         if self.generator.measures_success:
             if success_of is None:
@@ -345,7 +359,10 @@ class Curriculum:
                                            f"the policy before serving iteration {iteration}")
             self.generator.measure(success_of)
         goid_goals, goid_source = self._sample_goid_part(num_goid, visited)
-        if len(self.easy_buffer):
+        if self.generator.serves_old_goals and num_easy:
+            easy_goals = self.generator.sample_old(num_easy, self.rng)
+            easy_source = np.full(num_easy, SOURCE_EASY, dtype=np.int8)
+        elif len(self.easy_buffer):
             easy_goals = self.easy_buffer.sample(num_easy)
             easy_source = np.full(num_easy, SOURCE_EASY, dtype=np.int8)
         else:
@@ -432,6 +449,16 @@ class Curriculum:
 
     def _clip(self, goals: np.ndarray) -> np.ndarray:
         return np.clip(goals, self.space.low, self.space.high)
+
+    def uniform_goals(self, n: int) -> np.ndarray:
+        """Goals (n) uniform over the feasible goal space (the uniform generator's), from a stream of their own.
+
+        For the on-policy states of GoalGAN's replay: a separate stream, so asking for them leaves the
+        curriculum's own random numbers (and so its served goals) as they were.
+        """
+        self._uniform_draws += 1
+        rng = np.random.default_rng([self.config.seed, 7, self._uniform_draws])
+        return self._fallback.sample(n, rng)
 
     def _checked_goals(self, goals: np.ndarray, what: str) -> np.ndarray:
         try:

@@ -25,6 +25,15 @@ class GoalGenerator:
     name = "base"
     measures_success = False  # True: `measure(success_of)` runs before every `sample` (the oracle)
 
+    @property
+    def serves_old_goals(self) -> bool:
+        """True when the generator serves the iteration's old goals itself (`sample_old`), not the easy buffer."""
+        return False
+
+    def sample_old(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """The iteration's old goals (n, D) from the generator's own replay; only when `serves_old_goals`."""
+        raise NotImplementedError
+
     def __init__(self, goal_low: tuple[float, ...], goal_high: tuple[float, ...]):
         self.goal_low = np.asarray(goal_low, dtype=np.float64)
         self.goal_high = np.asarray(goal_high, dtype=np.float64)
@@ -107,4 +116,6 @@ class GeneratorSettings(Protocol):
     gan_train_iterations: int
     gan_sample_noise_std: float
     gan_label_buffer_size: int
+    gan_replay_distance: float
+    gan_on_policy_steps: int
     seed: int

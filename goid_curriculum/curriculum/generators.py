@@ -285,6 +285,7 @@ def build_goalgan(config: GeneratorSettings, low: np.ndarray, high: np.ndarray, 
     return GoalGAN(low, high, noise_dim=config.gan_noise_dim, learning_rate=config.gan_learning_rate,
                    batch_size=config.gan_batch_size, train_iterations=config.gan_train_iterations,
                    sample_noise_std=config.gan_sample_noise_std, label_buffer_size=config.gan_label_buffer_size,
+                   replay_distance=config.gan_replay_distance, on_policy_steps=config.gan_on_policy_steps,
                    seed=config.seed)
 
 

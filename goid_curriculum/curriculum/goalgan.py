@@ -15,6 +15,13 @@ FIFO of the most recent labelled goals (`label_buffer_size`, 300 by default = on
 so an iteration with few labelled goals (training-mode labeling) is topped up with the previous ones.
 The generator's tanh output is scaled to the goal-space bounds, and the discriminator sees goals
 normalised to [-1, 1]. Sampling noise z and minibatches come from the GAN's own torch.Generator.
+
+Old goals: by default the curriculum's easy buffer serves them. With `replay_distance` > 0 the GAN
+keeps the anchor's replay (`StateCollection(distance_threshold=coll_eps)` in maze_gan_algo.py): every
+GOID-labelled goal and, with `on_policy_steps`, the states the current policy visits toward uniform
+feasible goals each iteration (`add_on_policy`), each kept only if it is farther than the distance
+from every state already there (and from the ones before it in its batch); the old goals are drawn
+from it uniformly, without replacement while it holds enough.
 """
 
 from __future__ import annotations
@@ -23,11 +30,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from goid_curriculum.curriculum.buffers import as_goal_array
+from goid_curriculum.curriculum.buffers import as_goal_array, pairwise_distances
 from goid_curriculum.curriculum.generator_base import GoalGenerator, Metadata, Tensors
 from goid_curriculum.curriculum.labels import LABEL_GOID, LABEL_UNLABELED
 
 LSGAN_A, LSGAN_B, LSGAN_C = -1.0, 1.0, 0.0
+MAX_REPLAY = 100_000  # replay states kept (the anchor's grows without bound; 0.3 m apart, a maze holds far fewer)
 LEAKY_SLOPE = 0.2
 
 
@@ -60,6 +68,8 @@ class GoalGAN(GoalGenerator):
         train_iterations: int = 250,
         sample_noise_std: float = 0.5,
         label_buffer_size: int = 300,
+        replay_distance: float = 0.0,
+        on_policy_steps: int = 0,
         seed: int = 0,
     ):
         super().__init__(goal_low, goal_high)
@@ -88,6 +98,36 @@ class GoalGAN(GoalGenerator):
         self._labelled_goid = np.zeros(0, dtype=np.float32)
         self.steps = 0
         self.last_losses = {"discriminator": float("nan"), "generator": float("nan")}
+        if replay_distance < 0 or on_policy_steps < 0:
+            raise ValueError("GoalGAN needs replay_distance >= 0 and on_policy_steps >= 0")
+        self.replay_distance = float(replay_distance)
+        self.on_policy_steps = int(on_policy_steps) if replay_distance > 0 else 0
+        self.replay = np.zeros((0, self.goal_dim))
+
+    @property
+    def serves_old_goals(self) -> bool:
+        """With a replay the old goals come from it (the anchor's `all_goals.sample(num_old_goals)`)."""
+        return self.replay_distance > 0 and len(self.replay) > 0
+
+    def add_states(self, states: np.ndarray) -> int:
+        """Add states to the replay: each farther than replay_distance from every kept one; returns how many."""
+        if self.replay_distance <= 0:
+            return 0
+        states = as_goal_array(states, self.goal_dim, "replay states")
+        if len(self.replay) and len(states):
+            states = states[pairwise_distances(states, self.replay).min(axis=1) > self.replay_distance]
+        added: list[np.ndarray] = []
+        for state in states:  # greedy, in order, among the batch's own states (StateCollection's _process_states)
+            if added and np.min(np.linalg.norm(np.asarray(added) - state, axis=1)) <= self.replay_distance:
+                continue
+            added.append(state)
+        if added:
+            self.replay = np.concatenate([self.replay, np.asarray(added)])[-MAX_REPLAY:]
+        return len(added)
+
+    def sample_old(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """The old goals: n replay states, without replacement while the replay holds n, with it beyond."""
+        return self.replay[rng.choice(len(self.replay), size=n, replace=n > len(self.replay))].copy()
 
     @property
     def ready(self) -> bool:
@@ -131,6 +171,7 @@ class GoalGAN(GoalGenerator):
         )[-self.label_buffer_size :]
         if len(self._labelled_goals):
             self.train(self.train_iterations)
+        self.add_states(all_goals[labels == LABEL_GOID])
         return int(known.sum())
 
     def train(self, iterations: int) -> dict[str, float]:
@@ -167,6 +208,7 @@ class GoalGAN(GoalGenerator):
             "labelled_goals": self._labelled_goals.copy(),
             "labelled_goid": self._labelled_goid.copy(),
             "torch_rng": self.torch_rng.get_state().numpy().copy(),
+            "replay": self.replay.copy(),
         }
         for prefix, module in (("generator", self.generator), ("discriminator", self.discriminator)):
             for key, value in module.state_dict().items():
@@ -204,3 +246,5 @@ class GoalGAN(GoalGenerator):
                 {"state": state, "param_groups": optimizer.state_dict()["param_groups"]}
             )
         self.steps = int(metadata.get("steps", "0"))
+        if "replay" in tensors:  # checkpoints from before the replay have none
+            self.replay = as_goal_array(tensors["replay"], self.goal_dim, "replay").copy()

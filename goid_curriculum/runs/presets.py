@@ -31,6 +31,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         },
         "curriculum": {
             "noise_variance": 0.25,  # maze_gan.py: goal_noise_level 0.5, a standard deviation
+            "gan_replay_distance": 0.3,  # maze_gan.py: replay_buffer True, coll_eps 0.3 (GoalGAN only)
+            "gan_on_policy_steps": 10_000,  # maze_gan.py: add_on_policy True; goal_env.py: size=10000
         },
     },
 }
