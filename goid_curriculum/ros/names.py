@@ -16,14 +16,18 @@ class InvalidNameError(ValueError):
     """A node name or namespace ROS 2 refuses; the message is one line naming the rule."""
 
 
+def _first_bad(text: str) -> str:
+    """The first character of `text` that is no ASCII letter, digit or underscore."""
+    return next(c for c in text if not (c.isascii() and (c.isalnum() or c == "_")))
+
+
 def validate_node_name(name: str) -> str:
     """`name` if ROS 2 accepts it as a node name, else InvalidNameError."""
     if not name:
         raise InvalidNameError("invalid node name '': it must not be empty")
     if not _TOKEN.fullmatch(name):
-        bad = next(c for c in name if not (c.isascii() and (c.isalnum() or c == "_")))
-        raise InvalidNameError(f"invalid node name {name!r}: {bad!r} is not allowed (ASCII letters, digits and "
-                               f"underscores only)")
+        raise InvalidNameError(f"invalid node name {name!r}: {_first_bad(name)!r} is not allowed (ASCII letters, "
+                               f"digits and underscores only)")
     if name[0].isdigit():
         raise InvalidNameError(f"invalid node name {name!r}: it must not start with a digit")
     if len(name) > NODE_NAME_MAX_LENGTH:
@@ -47,9 +51,8 @@ def validate_namespace(namespace: str) -> str:
         raise InvalidNameError(f"invalid namespace {namespace!r}: it must not end with '/'")
     for token in namespace[1:].split("/"):
         if not _TOKEN.fullmatch(token):
-            bad = next(c for c in token if not (c.isascii() and (c.isalnum() or c == "_")))
-            raise InvalidNameError(f"invalid namespace {namespace!r}: {bad!r} is not allowed (ASCII letters, "
-                                   f"digits, underscores and '/')")
+            raise InvalidNameError(f"invalid namespace {namespace!r}: {_first_bad(token)!r} is not allowed (ASCII "
+                                   f"letters, digits, underscores and '/')")
         if token[0].isdigit():
             raise InvalidNameError(f"invalid namespace {namespace!r}: its part {token!r} must not start with a digit")
     return namespace
