@@ -21,6 +21,7 @@ setup(
         # The runtime generates goid_interfaces types from these files when rosidl is absent.
         ("share/goid_interfaces/msg", glob("interfaces/msg/*.msg")),
         ("share/goid_interfaces/srv", glob("interfaces/srv/*.srv")),
+        ("share/goid_interfaces/action", glob("interfaces/action/*.action")),
     ],
     # Here, not as requires-python in pyproject.toml: setuptools turns that into an object colcon
     # cannot read back from its `setup.py` introspection (ast.literal_eval), and the build fails.

@@ -221,3 +221,53 @@ def test_service_type_hashes_match_real_jazzy():
         assert ros.type_hash(name) == expected, name
     trigger = ros.get_type("std_srvs/srv/Trigger")
     assert ros.serialize(trigger.Request()) == bytes.fromhex("0001000000")
+
+
+# What rosidl (Jazzy's rosidl_generator_type_description) writes into an interface package's
+# share/<pkg>/action/Fibonacci.json for `int64 number --- int64[] sequence --- int64 progress`.
+ROSIDL_FIBONACCI_HASHES = {
+    "Fibonacci_Goal": "RIHS01_834005bd2bbbb0ec2dbe2754ce54e9d8c4788812c743ba04dd1eadb29694b74d",
+    "Fibonacci_Result": "RIHS01_cf622af2777e926c87a6cca9464ba4066f5a50d2683f6094c8913ae921623b51",
+    "Fibonacci_Feedback": "RIHS01_c1b73edc4ddf4f9a6b24fefda63f307fa081a30ba3b6703ddc7bab28b66cdda6",
+    "Fibonacci_FeedbackMessage": "RIHS01_a941cc541674f910f08c54c0d6a8a5a63be0ee7697a74928f342b2583dcfa88a",
+    "Fibonacci_SendGoal": "RIHS01_3d7412ff91ff9c5abfbf9f7f5dc2171a3f32cf6da2414b2c2c82f034d176fa01",
+    "Fibonacci_SendGoal_Request": "RIHS01_f2b9a1cdae16d572911129a7206462218eb7ef274473133a5d92a8c10633ba62",
+    "Fibonacci_SendGoal_Response": "RIHS01_d8af5e3d666fb61ed4635ec25692dd96e9343b1b51c4ed9843011b03adf8fccf",
+    "Fibonacci_GetResult": "RIHS01_8ebe968757e1b88d729ad53e9aca6d14e4b2f113272786f55541cfb26acc91fc",
+    "Fibonacci_GetResult_Request": "RIHS01_c52bf1a28eeaf18da1fb98ee28d46abd2a42feeb28879fe66433734b73d91662",
+    "Fibonacci_GetResult_Response": "RIHS01_256035c9d33604dd898e5a50a931ecfdda4f073be7710d881beabd8bfa104e78",
+}
+
+
+def test_action_type_hashes_match_rosidl(tmp_path):
+    """An .action in a registered package gives rosidl's eight types, hashed as rosidl hashes them."""
+    from goid_curriculum.ros.interface_packages import add_interface_package
+
+    (tmp_path / "action").mkdir()
+    (tmp_path / "action" / "Fibonacci.action").write_text("int64 number\n---\nint64[] sequence\n---\nint64 progress\n")
+    add_interface_package("rob599_msgs", tmp_path)
+    for name, expected in ROSIDL_FIBONACCI_HASHES.items():
+        assert ros.type_hash(f"rob599_msgs/action/{name}") == expected, name
+    send_goal = ros.get_type("rob599_msgs/action/Fibonacci_SendGoal")
+    assert ros.get_type("rob599_msgs/action/Fibonacci_SendGoal_Request")._fields == ("goal_id", "goal")
+    assert send_goal.Request.__msgtype__ == "rob599_msgs/action/Fibonacci_SendGoal_Request"
+    assert send_goal.Response.__msgtype__ == "rob599_msgs/action/Fibonacci_SendGoal_Response"
+
+
+def test_reach_goal_action_types_and_their_dds_names():
+    from goid_curriculum.ros.typesys import dds_type_name
+
+    send_goal = ros.get_type("goid_interfaces/action/ReachGoal_SendGoal")
+    request = send_goal.Request()
+    request.goal_id.uuid = np.arange(16, dtype=np.uint8)
+    request.goal.goal = np.array([1.5, -2.0])
+    decoded = ros.deserialize(ros.serialize(request), send_goal.Request)
+    assert list(decoded.goal_id.uuid) == list(range(16)) and list(decoded.goal.goal) == [1.5, -2.0]
+    result = ros.get_type("goid_interfaces/action/ReachGoal_GetResult").Response(status=4)
+    result.result.reached, result.result.steps = True, 57
+    assert ros.deserialize(ros.serialize(result), type(result)).result.steps == 57
+    feedback = ros.get_type("goid_interfaces/action/ReachGoal_FeedbackMessage")()
+    assert {"distance", "steps", "pose"} <= set(feedback.feedback._fields)
+    assert dds_type_name("goid_interfaces/action/ReachGoal_SendGoal_Request") == \
+        "goid_interfaces::action::dds_::ReachGoal_SendGoal_Request_"
+    assert ros.type_hash("goid_interfaces/action/ReachGoal_SendGoal").startswith("RIHS01_")

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from rosbags.typesys import get_types_from_msg
+from rosbags.typesys.base import Nodetype
 
 _lock = threading.Lock()
 _packages: dict[str, Path] = {}
@@ -20,10 +21,10 @@ _listeners: list[Callable[[str, Path], None]] = []
 
 
 def add_interface_package(package: str, root: Path) -> None:
-    """Register the rosidl package `package` whose ``msg/`` and ``srv/`` folders are under `root`."""
+    """Register the rosidl package `package` whose ``msg/``, ``srv/`` and ``action/`` folders are under `root`."""
     root = Path(root)
-    if not (root / "msg").is_dir() and not (root / "srv").is_dir():
-        raise FileNotFoundError(f"{root} has no msg/ or srv/ folder for interface package {package!r}")
+    if not any((root / kind).is_dir() for kind in ("msg", "srv", "action")):
+        raise FileNotFoundError(f"{root} has no msg/, srv/ or action/ folder for interface package {package!r}")
     with _lock:
         if _packages.get(package) == root:
             return
@@ -59,7 +60,12 @@ def find_interface_package(package: str, source: Path | None = None) -> Path | N
 
 
 def package_types(package: str, root: Path) -> dict:
-    """Rosbags definitions of every ``.msg`` and of both halves (``X_Request``, ``X_Response``) of every ``.srv``."""
+    """Rosbags definitions of every ``.msg``, both halves of every ``.srv`` and every ``.action``'s types.
+
+    An action ``X`` gives what rosidl generates for it (rosidl_parser's Action): ``X_Goal``,
+    ``X_Result``, ``X_Feedback``, the services ``X_SendGoal`` and ``X_GetResult`` (their halves) and
+    the message ``X_FeedbackMessage``, all under ``pkg/action/``.
+    """
     types: dict = {}
     for path in sorted((root / "msg").glob("*.msg")):
         types.update(get_types_from_msg(path.read_text(), f"{package}/msg/{path.stem}"))
@@ -67,16 +73,47 @@ def package_types(package: str, root: Path) -> dict:
         request_text, response_text = split_srv(path.read_text())
         for half, text in (("Request", request_text), ("Response", response_text)):
             types.update(srv_half(text, f"{package}/srv/{path.stem}_{half}"))
+    for path in sorted((root / "action").glob("*.action")):
+        types.update(action_types(f"{package}/action/{path.stem}", path.read_text()))
+    return types
+
+
+UUID = "unique_identifier_msgs/msg/UUID"
+TIME = "builtin_interfaces/msg/Time"
+
+
+def action_types(name: str, text: str) -> dict:
+    """The eight types rosidl makes of an action ``pkg/action/X`` from its text (goal --- result --- feedback)."""
+    parts = re.split(r"^---[ \t]*$", text, flags=re.MULTILINE)
+    if len(parts) != 3:
+        raise ValueError(f"{name}: an .action definition needs exactly two '---' lines")
+    types: dict = {}
+    for part, suffix in zip(parts, ("Goal", "Result", "Feedback")):
+        types.update(srv_half(part, f"{name}_{suffix}"))
+    def field(kind: Nodetype, detail: object) -> tuple:
+        return (kind, detail)
+
+    types.update({
+        f"{name}_SendGoal_Request": ([], [("goal_id", field(Nodetype.NAME, UUID)),
+                                          ("goal", field(Nodetype.NAME, f"{name}_Goal"))]),
+        f"{name}_SendGoal_Response": ([], [("accepted", field(Nodetype.BASE, ("bool", 0))),
+                                           ("stamp", field(Nodetype.NAME, TIME))]),
+        f"{name}_GetResult_Request": ([], [("goal_id", field(Nodetype.NAME, UUID))]),
+        f"{name}_GetResult_Response": ([], [("status", field(Nodetype.BASE, ("int8", 0))),
+                                            ("result", field(Nodetype.NAME, f"{name}_Result"))]),
+        f"{name}_FeedbackMessage": ([], [("goal_id", field(Nodetype.NAME, UUID)),
+                                         ("feedback", field(Nodetype.NAME, f"{name}_Feedback"))]),
+    })
     return types
 
 
 def srv_half(text: str, name: str) -> dict:
-    """Parse one half of a service under its rosidl name ``pkg/srv/X_Request``.
+    """Parse one half of a service (or part of an action) under its rosidl name ``pkg/srv/X_Request``.
 
     rosbags' parser forces a ``msg`` path component into every name; parse under a ``msg`` name and
     rename the result so the hash and the DDS name use the real one.
     """
-    package, _srv, base = name.split("/")
+    package, _kind, base = name.split("/")
     parsed = get_types_from_msg(text, f"{package}/msg/{base}")
     return {name: parsed[f"{package}/msg/{base}"]}
 

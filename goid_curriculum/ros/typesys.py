@@ -83,13 +83,18 @@ def _add_package(package: str, root: Path) -> None:
 
 
 def normalize_name(name: str) -> str:
-    """``pkg/Type`` -> ``pkg/msg/Type``; ``pkg/msg/Type`` and ``pkg/srv/Type`` stay as they are."""
+    """``pkg/Type`` -> ``pkg/msg/Type``; ``pkg/msg/Type``, ``pkg/srv/Type`` and ``pkg/action/Type_…`` stay."""
     parts = name.strip("/").split("/")
     if len(parts) == 2:
         return f"{parts[0]}/msg/{parts[1]}"
-    if len(parts) == 3 and parts[1] in ("msg", "srv"):
+    if len(parts) == 3 and parts[1] in ("msg", "srv", "action"):
         return "/".join(parts)
-    raise TypeNotFound(f"not a ROS type name: {name!r} (expected pkg/msg/Type or pkg/srv/Type)")
+    raise TypeNotFound(f"not a ROS type name: {name!r} (expected pkg/msg/Type, pkg/srv/Type or pkg/action/Type)")
+
+
+def is_service_name(full: str, fielddefs: dict) -> bool:
+    """A service (``pkg/srv/X``, or an action's ``pkg/action/X_SendGoal`` / ``X_GetResult``), not a message."""
+    return full.split("/")[1] in ("srv", "action") and full not in fielddefs and f"{full}_Request" in fielddefs
 
 
 def dds_type_name(name: str) -> str:
@@ -264,9 +269,10 @@ def service_class(name: str) -> type:
 def get_type(name: str) -> type:
     """Any ROS 2 Jazzy common_interfaces or goid_interfaces message or service class, by name."""
     full = normalize_name(name)
-    if full.split("/")[1] == "srv" and full not in typestore().fielddefs:
-        if f"{full}_Request" not in typestore().fielddefs:
-            raise TypeNotFound(f"unknown ROS service type {name!r}")
+    fielddefs = typestore().fielddefs
+    if full.split("/")[1] == "srv" and full not in fielddefs and f"{full}_Request" not in fielddefs:
+        raise TypeNotFound(f"unknown ROS service type {name!r}")
+    if is_service_name(full, fielddefs):
         return service_class(full)
     return message_class(full)
 
@@ -394,6 +400,8 @@ def type_hash(name: str) -> str:
         return _variants[full][1]  # hashed under its original name, as rosidl hashes the bag's definition
     if full.split("/")[1] == "srv" and full not in _hash_store().fielddefs:
         return _service_type_hash(full)
+    if is_service_name(full, _hash_store().fielddefs):
+        return _service_type_hash(full)  # an action's SendGoal / GetResult: hashed as rosidl hashes services
     return _hash_store().hash_rihs01(full)
 
 
