@@ -112,3 +112,44 @@ def test_the_graph_sees_publishers_come_and_go(ros_env):
     publishers[1].destroy()
     assert wait_for(0)
     assert "/appears" not in dict(node.get_topic_names_and_types())
+
+
+def test_a_deferred_service_answers_later_while_the_node_serves_on(ros_env):
+    """A deferred handler returns at once; its reply comes from another thread, after later requests' replies."""
+    ros.init([])
+    evaluate = ros.get_type("goid_interfaces/srv/Evaluate")
+    server, caller = ros.Node("slow_server"), ros.Node("caller")
+    pending = []
+
+    def later(request, reply):
+        pending.append((request.rollouts_per_goal, reply))
+
+    def now(request, response):
+        response.ok, response.success = True, [float(request.rollouts_per_goal)]
+        return response
+
+    server.create_service(evaluate, "/slow", later, deferred=True)
+    server.create_service(evaluate, "/fast", now)
+    executor = ros.SingleThreadedExecutor()
+    executor.add_node(server)
+    threading.Thread(target=executor.spin, daemon=True).start()
+    try:
+        slow, fast = caller.create_client(evaluate, "/slow"), caller.create_client(evaluate, "/fast")
+        assert slow.wait_for_service(timeout_sec=5.0) and fast.wait_for_service(timeout_sec=5.0)
+        waiting = slow.call_async(evaluate.Request(rollouts_per_goal=3))
+        # The node is not held by the open request: another service of it answers meanwhile.
+        assert list(fast.call(evaluate.Request(rollouts_per_goal=5), timeout_sec=5.0).success) == [5.0]
+        deadline = time.monotonic() + 5.0
+        while not pending and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert not waiting.done()
+        (rollouts, reply), = pending
+        answer = evaluate.Response(ok=True, success=[float(rollouts)])
+        threading.Thread(target=reply, args=(answer,)).start()
+        assert list(waiting.result(timeout=5.0).success) == [3.0]
+        reply(evaluate.Response(ok=False))  # a second reply to the same request is not sent
+        assert list(fast.call(evaluate.Request(rollouts_per_goal=1), timeout_sec=5.0).success) == [1.0]
+    finally:
+        executor.shutdown()
+        server.destroy_node()
+        caller.destroy_node()

@@ -229,11 +229,13 @@ class Service(_Entity):
     sees a service as ready only with both matched, so a ready service answers without delay.
     """
 
-    def __init__(self, node: Node, srv_type: type, name: str, handler: Callable, qos: QoSProfile):
+    def __init__(self, node: Node, srv_type: type, name: str, handler: Callable, qos: QoSProfile,
+                 deferred: bool = False):
         self.node = node
         self.srv_type = srv_type
         self.srv_name = name
         self.handler = handler
+        self.deferred = deferred  # handler(request, reply): it answers later, from any thread, by reply(response)
         ros_type = type_name_of(srv_type)
         context = node.context
         hash_text = type_hash(ros_type)
@@ -264,6 +266,9 @@ class Service(_Entity):
             self.node._start_serving()  # an executor spins the node inside its own constructor: it serves
         guid, sequence = _REQUEST_HEADER.unpack_from(data, 4)
         response = self.srv_type.Response()
+        if self.deferred:
+            self._serve_later(data, info, guid, sequence)
+            return
         try:
             request = cdr.deserialize(data, self.srv_type.Request, offset=16)
             result = self.handler(request, response)
@@ -277,6 +282,22 @@ class Service(_Entity):
             response = self.srv_type.Response(ok=False, error=f"{type(error).__name__}: {error}")
         self._wait_for_reply_reader(info.publication_handle)
         write_raw(self._reply_writer, cdr.serialize_to_buffer(response, _REQUEST_HEADER.pack(guid, sequence)))
+
+    def _serve_later(self, data: bytes, info: Any, guid: int, sequence: int) -> None:
+        """A deferred service: the handler gets `reply`, which answers this request once, from any thread."""
+        answered = threading.Event()
+
+        def reply(response: Any) -> None:
+            if answered.is_set() or self._reply_writer is None or self.node._destroyed:
+                return
+            answered.set()
+            self._wait_for_reply_reader(info.publication_handle)
+            write_raw(self._reply_writer, cdr.serialize_to_buffer(response, _REQUEST_HEADER.pack(guid, sequence)))
+
+        try:
+            self.handler(cdr.deserialize(data, self.srv_type.Request, offset=16), reply)
+        except Exception as error:  # noqa: BLE001 - a failing request must not stop the service
+            self.node.get_logger().error(f"service {self.srv_name}: {type(error).__name__}: {error}")
 
     def _wait_for_reply_reader(self, publication_handle: int) -> None:
         """Like rmw_cyclonedds: if the client names a ``clientid``, wait until its reply reader matched."""
@@ -678,11 +699,18 @@ class Node(metaclass=_NodeType):
         )
 
     def create_service(
-        self, srv_type: type, srv_name: str, callback: Callable, qos_profile: QoSProfile = SERVICES
+        self, srv_type: type, srv_name: str, callback: Callable, qos_profile: QoSProfile = SERVICES,
+        deferred: bool = False,
     ) -> Service:
-        """Serve ``callback(request, response) -> response``."""
+        """Serve ``callback(request, response) -> response``.
+
+        ``deferred``: ``callback(request, reply)`` instead, which may return at once and answer later, from
+        any thread, with ``reply(response)`` (an action's get_result waits so for its goal to end, while the
+        node goes on serving).
+        """
         _require_service(srv_type)
-        service = self._add(Service(self, srv_type, self.resolve_name(srv_name), callback, qos_profile))
+        service = self._add(Service(self, srv_type, self.resolve_name(srv_name), callback, qos_profile,
+                                    deferred=deferred))
         # A node that serves already: this service is ready at once (both sides of the race open it once).
         if self._serving and service.open() and not self._destroyed and self in self.context.nodes:
             self.context.publish_discovery_info()
