@@ -89,6 +89,22 @@ def finish(process: subprocess.Popen, timeout: float = 30.0) -> None:
             process.wait()
 
 
+def terminate(process: subprocess.Popen, timeout: float = 20.0) -> int | None:
+    """SIGTERM a node process; SIGKILL it if it has not ended within `timeout`, so no test leaves it on the graph.
+
+    Returns its exit status, or None when it had to be killed (a test that needs a clean stop asserts it).
+    """
+    if process.poll() is None:
+        process.terminate()
+    try:
+        process.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.communicate()
+        return None
+    return process.returncode
+
+
 def manifest_iteration(run_dir: Path) -> int:
     """The iteration of the run's checkpoint manifest (0 when there is none or it is being written)."""
     try:

@@ -479,5 +479,6 @@ def test_a_second_node_of_a_name_on_the_graph_refuses_to_start(ros_env):
         assert holder.poll() is None  # the first one serves on
         node.destroy_node()
     finally:
-        holder.terminate()
-        holder.communicate(timeout=20)
+        from e2e_helpers import terminate
+
+        terminate(holder)

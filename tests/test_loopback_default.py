@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 import pytest
-from e2e_helpers import TINY_BUDGET, goid_argv, manifest_iteration
+from e2e_helpers import TINY_BUDGET, goid_argv, manifest_iteration, terminate
 from test_cluster import SIDE_A, SIDE_B, VethPair, ip, veth_pair  # noqa: F401 (veth_pair: its fixture)
 
 from goid_curriculum.cli.main import main as goid_main
@@ -183,8 +183,7 @@ def test_a_jazzy_localhost_node_and_ours_meet_whichever_starts_first(quiet_veth_
             assert pair.addresses[SIDE_A] in bound  # the caller did pick the veth, as a Jazzy node would
     finally:
         if server is not None:
-            server.terminate()
-            server.wait(timeout=20)
+            terminate(server)
     log = (tmp_path / "caller.log").read_text()
     assert status == 0 and "answer 42" in log, log[-3000:] + (tmp_path / "server.log").read_text()[-2000:]
     assert tx_packets(pair, SIDE_A) == before  # and still nothing left for another machine

@@ -1,6 +1,7 @@
 """--ros-args parsing, params files, parameter types and validation, remapping, discovery config."""
 
 import pytest
+from e2e_helpers import terminate
 
 from goid_curriculum import ros
 from goid_curriculum.ros import config
@@ -211,5 +212,5 @@ def test_ros2_param_services_of_a_node_process(ros_env):
         (after,) = call("get_parameters", "GetParameters", names=["num_goid"]).values
         assert after.integer_value == 7
     finally:
-        node_process.terminate()
-        node_process.wait(timeout=20)
+        status = terminate(node_process)
+    assert status is not None, "curriculum_node did not stop within 20 s of SIGTERM (killed)"

@@ -59,7 +59,7 @@ def idl_class(name: str) -> type[IdlStruct]:
     rmw_cyclonedds's samples start so. Nested in another type (a service event's ``request``) they
     have no header, and neither has the event type itself.
     """
-    is_half = name.split("/")[1] == "srv" and name.endswith(("_Request", "_Response"))
+    is_half = name.split("/")[1] in ("srv", "action") and name.endswith(("_Request", "_Response"))
     return _struct(name, request_header=is_half)
 
 
