@@ -20,6 +20,7 @@ from safetensors.torch import save as save_safetensors
 from goid_curriculum import ros
 from goid_curriculum.common.pointcloud import goals_to_cloud
 from goid_curriculum.common.policy import GaussianActor, PolicyFormatError, actor_from_bytes, actor_to_bytes
+from goid_curriculum.ros.idl import idl_instance
 from sim_node.node import SimNode
 
 SEED_2_POW_70 = 1180591620717411303424
@@ -264,11 +265,6 @@ def test_goid_train_names_a_bad_discovery_range_variable_before_making_a_run(ros
 
 # -- samples other peers may send ------------------------------------------------------------------------
 
-def cyclone_instance(msg, name: str):
-    """The same message as cyclonedds-python's own IDL class of the ROS type (its reference encoder)."""
-    from goid_curriculum.ros.idl import idl_instance
-
-    return idl_instance(msg, name)
 
 
 def sample_messages():
@@ -300,7 +296,7 @@ def test_samples_in_xcdr2_or_big_endian_decode_as_the_same_message(ros_env, vers
     from goid_curriculum.ros import cdr
 
     for name, msg in sample_messages().items():
-        wire = cyclone_instance(msg, name).serialize(use_version_2=version_2,
+        wire = idl_instance(msg, name).serialize(use_version_2=version_2,
                                                      endianness=Endianness.Big if big_endian else Endianness.Little)
         assert wire[:2] == bytes([0, {(True, False): 7, (True, True): 6, (False, True): 0}[version_2, big_endian]])
         decoded = cdr.deserialize(wire, ros.get_type(name))
@@ -359,7 +355,7 @@ def test_a_foreign_or_broken_sample_is_dropped_with_a_warning_and_the_node_goes_
         deadline = time.monotonic() + 10.0
         while subscription.dropped < 1 and time.monotonic() < deadline:  # keep last 1: one sample at a time
             time.sleep(0.02)
-        write_raw(writer, cyclone_instance(policy, name).serialize(use_version_2=True))
+        write_raw(writer, idl_instance(policy, name).serialize(use_version_2=True))
         while sim.latest_policy is None and time.monotonic() < deadline:
             time.sleep(0.02)
         assert sim.latest_policy is not None and subscription.dropped == 1
@@ -481,4 +477,4 @@ def test_a_second_node_of_a_name_on_the_graph_refuses_to_start(ros_env):
     finally:
         from e2e_helpers import terminate
 
-        terminate(holder)
+        assert terminate(holder) == 0  # the first node stops cleanly on SIGTERM

@@ -213,4 +213,4 @@ def test_ros2_param_services_of_a_node_process(ros_env):
         assert after.integer_value == 7
     finally:
         status = terminate(node_process)
-    assert status is not None, "curriculum_node did not stop within 20 s of SIGTERM (killed)"
+    assert status == 0, f"curriculum_node ended with {status} on SIGTERM (None: killed after 20 s)"

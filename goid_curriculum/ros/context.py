@@ -218,7 +218,7 @@ class Context:
         announced = {(n.node_namespace, n.node_name) for n in sample.node_entities_info_seq}
         now = time.monotonic()
         for node in nodes:
-            young = now - getattr(node, "created_at", now) < DUPLICATE_WINDOW_S
+            young = now - node.created_at < DUPLICATE_WINDOW_S
             if young and not node.get_name().startswith("_") and (node.get_namespace(), node.get_name()) in announced:
                 node.refuse_as_duplicate(gid)
 
@@ -226,12 +226,9 @@ class Context:
         """The GID of another live participant that announces the node `namespace`/`name`, None if none does."""
         if name.startswith("_"):
             return None  # hidden nodes (the ros2 daemon's) may repeat
-        alive = self.participants_alive() - self.dead_local_participants()
-        with self.lock:
-            samples = [(gid, s) for gid, s in self._discovery_samples.items()
-                       if gid != bytes(self.gid) and gid in alive]
-        for gid, sample in samples:
-            if any((n.node_namespace, n.node_name) == (namespace, name) for n in sample.node_entities_info_seq):
+        for gid, sample in self._live_announcements():
+            if gid != bytes(self.gid) and any((n.node_namespace, n.node_name) == (namespace, name)
+                                              for n in sample.node_entities_info_seq):
                 return gid
         return None
 
@@ -308,12 +305,16 @@ class Context:
         """GUIDs of the DDS participants currently in the domain (ours included)."""
         return {sample.key.bytes for sample in self._alive("participants")}
 
-    def discovered_nodes(self) -> list[tuple[str, str, Any]]:
-        """``(namespace, name, NodeEntitiesInfo)`` of every node announced by a live participant."""
+    def _live_announcements(self) -> list[tuple[bytes, Any]]:
+        """``(participant GID, ParticipantEntitiesInfo)`` of every live participant, ours included."""
         alive = (self.participants_alive() - self.dead_local_participants()) | {self.gid}
         with self.lock:
-            samples = [s for gid, s in self._discovery_samples.items() if gid in alive]
-        return [(n.node_namespace, n.node_name, n) for s in samples for n in s.node_entities_info_seq]
+            return [(gid, s) for gid, s in self._discovery_samples.items() if gid in alive]
+
+    def discovered_nodes(self) -> list[tuple[str, str, Any]]:
+        """``(namespace, name, NodeEntitiesInfo)`` of every node announced by a live participant."""
+        return [(n.node_namespace, n.node_name, n) for _gid, s in self._live_announcements()
+                for n in s.node_entities_info_seq]
 
     def endpoints(self, kind: str) -> list[Any]:
         """Live discovered ``publications`` or ``subscriptions`` (cyclonedds DcpsEndpoint samples)."""
