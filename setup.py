@@ -12,7 +12,7 @@ from setuptools import find_packages, setup
 PACKAGE = "goid_curriculum"
 
 setup(
-    packages=find_packages(include=["goid_curriculum*", "sim_node*", "learner_node*"]),
+    packages=find_packages(include=["goid_curriculum*", "sim_node*", "learner_node*", "policy_node*"]),
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

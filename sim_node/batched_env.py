@@ -112,6 +112,15 @@ class BatchedEnv:
         """(B, nv) view of the copies' generalised velocities."""
         return self.state[:, self.qvel_slice]
 
+    def agent_pose(self, index: int = 0) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+        """Copy `index`'s agent position (x, y, z) and orientation (w, x, y, z): the ant's torso, the point at z 0."""
+        qpos = self.state[index, self.qpos_slice]
+        if self.free_quat_adr:  # MuJoCo's free joint: position, then the quaternion w x y z
+            adr = self.free_quat_adr[0]
+            return (float(qpos[adr - 3]), float(qpos[adr - 2]), float(qpos[adr - 1])), tuple(
+                float(v) for v in qpos[adr:adr + 4])
+        return (float(qpos[0]), float(qpos[1]), 0.0), (1.0, 0.0, 0.0, 0.0)
+
     def observations(self, count: int | None = None) -> np.ndarray:
         """(count, obs_dim) float32 of the first `count` copies (default all): agent state, then the goal."""
         count = self.num_envs if count is None else count

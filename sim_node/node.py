@@ -31,7 +31,7 @@ from goid_curriculum.common.experience import ExperienceBatch, Outcomes
 from goid_curriculum.common.parameter_fields import one_of, parameter
 from goid_curriculum.common.pointcloud import KNOWN_ATTRIBUTES, cloud_to_goals, goals_to_cloud
 from goid_curriculum.common.policy import GaussianActor, PolicyFormatError, actor_architecture, actor_from_bytes
-from goid_curriculum.common.scene import scene_markers
+from goid_curriculum.common.scene_message import fill_pose, scene_message
 from goid_curriculum.common.tasks import MAX_NUM_ENVS, TASKS, Task, make_task
 from goid_curriculum.ros.shell import declare_all, parameter_parser, run_node_main
 from sim_node.batched_env import DEFAULT_SHARDS, BatchedEnv, ShardedEnv
@@ -342,18 +342,10 @@ class SimNode(ros.Node):
             return
         self.sim_time_since_pose = 0.0
         self.last_pose_ns = now
-        qpos = env.qpos[0]
         pose = self.pose_type()
         pose.header.frame_id = FRAME_ID
         pose.header.stamp.sec, pose.header.stamp.nanosec = divmod(now, 1_000_000_000)
-        pose.pose.position.x, pose.pose.position.y = float(qpos[0]), float(qpos[1])
-        if env.free_quat_adr:  # the ant: torso height and orientation (MuJoCo's quaternion is w x y z)
-            pose.pose.position.z = float(qpos[2])
-            w, x, y, z = (float(v) for v in qpos[3:7])
-            pose.pose.orientation.w, pose.pose.orientation.x = w, x
-            pose.pose.orientation.y, pose.pose.orientation.z = y, z
-        else:
-            pose.pose.orientation.w = 1.0
+        fill_pose(pose.pose, *env.agent_pose(0))
         self.pose_pub.publish(pose)
         goal = self.point_type()
         goal.header = pose.header
@@ -372,26 +364,6 @@ class SimNode(ros.Node):
 def format_goal(goal: np.ndarray) -> str:
     """A goal as '(x, y)' for error messages."""
     return "(" + ", ".join(f"{v:g}" for v in goal) + ")"
-
-
-def scene_message(task: Task, stamp_ns: int) -> Any:
-    """The task's scene (`goid_curriculum.common.scene.scene_markers`) as a MarkerArray, frame map."""
-    marker_type = ros.get_type("visualization_msgs/msg/Marker")
-    point_type = ros.get_type("geometry_msgs/msg/Point")
-    color_type = ros.get_type("std_msgs/msg/ColorRGBA")
-    markers = []
-    for item in scene_markers(task):
-        marker = marker_type(ns=item.ns, id=item.id, type=item.type, action=item.action)
-        marker.header.frame_id = FRAME_ID
-        marker.header.stamp.sec, marker.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-        marker.pose.position.x, marker.pose.position.y, marker.pose.position.z = item.position
-        marker.pose.orientation.w = 1.0
-        marker.scale.x, marker.scale.y, marker.scale.z = item.scale
-        red, green, blue, alpha = item.color
-        marker.color = color_type(r=red, g=green, b=blue, a=alpha)
-        marker.points = [point_type(x=x, y=y, z=z) for x, y, z in item.points]
-        markers.append(marker)
-    return ros.get_type("visualization_msgs/msg/MarkerArray")(markers=markers)
 
 
 def fill_batch(msg: Any, experience: ExperienceBatch) -> None:

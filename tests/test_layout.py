@@ -89,7 +89,7 @@ def imports_of(path: Path) -> set[str]:
 
 def project_files() -> dict[str, Path]:
     files = {}
-    for top in ("goid_curriculum", "sim_node", "learner_node"):
+    for top in ("goid_curriculum", "sim_node", "learner_node", "policy_node"):
         for path in (ROOT / top).rglob("*.py"):
             files[module_name(path)] = path
     return files
@@ -200,16 +200,17 @@ def under(name: str, prefix: str) -> bool:
 PURE = ["goid_curriculum.curriculum", "goid_curriculum.common.tasks", "goid_curriculum.common.policy",
         "goid_curriculum.common.experience", "goid_curriculum.common.cores", "goid_curriculum.common.parameter_fields",
         "goid_curriculum.common.scene", "learner_node.trpo", "learner_node.kernels", "learner_node.critic",
-        "learner_node.checkpoint", "sim_node.batched_env", "sim_node.runner"]
+        "learner_node.checkpoint", "sim_node.batched_env", "sim_node.runner", "policy_node.driver"]
 # The runtime's message definitions: the bag reader and the package's __init__ use them without DDS.
 DEFINITIONS = ["goid_curriculum.ros.interface_packages", "goid_curriculum.ros.definitions"]
 RUNTIME = ["goid_curriculum.ros", "cyclonedds"]
 LIBRARY = ["goid_curriculum.ros", "goid_curriculum.bag", "goid_curriculum.common", "goid_curriculum.curriculum"]
-NODES = ["sim_node.node", "learner_node.node", "goid_curriculum.curriculum_node", "goid_curriculum.bag.recorder_node"]
+NODES = ["sim_node.node", "learner_node.node", "policy_node.node", "goid_curriculum.curriculum_node",
+         "goid_curriculum.bag.recorder_node"]
 APPLICATION = ["goid_curriculum.runs", "goid_curriculum.cli"]
 # Every goid package but the runtime (`from goid_curriculum import ros` names the top package too).
 BESIDE_ROS = ["goid_curriculum.bag", "goid_curriculum.cli", "goid_curriculum.common", "goid_curriculum.curriculum",
-              "goid_curriculum.runs", "goid_curriculum.curriculum_node", "sim_node", "learner_node"]
+              "goid_curriculum.runs", "goid_curriculum.curriculum_node", "sim_node", "learner_node", "policy_node"]
 
 
 def violations(rule: str, sources: list[str], forbidden: list[str], modules: dict[str, set[str]],
@@ -235,8 +236,9 @@ def test_imports_go_one_way():
     problems = (
         violations("sim_node -> learner_node", ["sim_node"], ["learner_node"], modules)
         + violations("learner_node -> sim_node", ["learner_node"], ["sim_node"], modules)
+        + violations("training nodes -> policy_node", ["sim_node", "learner_node"], ["policy_node"], modules)
         + violations("common layer -> node or application", ["goid_curriculum.common", "goid_curriculum.curriculum"],
-                     ["sim_node", "learner_node"] + NODES + APPLICATION, modules)
+                     ["sim_node", "learner_node", "policy_node"] + NODES + APPLICATION, modules)
         + violations("pure core -> ROS runtime", PURE, RUNTIME + NODES + APPLICATION, modules)
         + violations("library -> application", LIBRARY, NODES + APPLICATION, modules,
                      allowed=("goid_curriculum.bag.recorder_node",))
@@ -308,7 +310,7 @@ def test_pip_install_brings_what_the_package_imports():
     declared = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
     declared_names = {re.split(r"[<>=!~; \[]", spec, maxsplit=1)[0].lower().replace("_", "-") for spec in declared}
     distributions = importlib.metadata.packages_distributions()
-    ours = {"goid_curriculum", "sim_node", "learner_node"}
+    ours = {"goid_curriculum", "sim_node", "learner_node", "policy_node"}
     missing = set()
     for imported in set().union(*project_modules().values()):
         top = imported.split(".")[0]

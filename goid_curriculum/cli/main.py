@@ -15,6 +15,7 @@ import sys
 COMMAND_MODULES = (
     "goid_curriculum.cli.train_commands",
     "goid_curriculum.cli.video_commands",
+    "goid_curriculum.cli.play_commands",
     "goid_curriculum.cli.bag_commands",
 )
 

@@ -71,6 +71,7 @@ _EXPORTS = {
     "Future": "goid_curriculum.ros.futures",
     "ServiceTimeout": "goid_curriculum.ros.futures",
     "Logger": "goid_curriculum.ros.logging",
+    "ActionClient": "goid_curriculum.ros.action",
     "ActionServer": "goid_curriculum.ros.action",
     "Client": "goid_curriculum.ros.node",
     "DuplicateNodeError": "goid_curriculum.ros.node",
@@ -116,6 +117,7 @@ def __dir__() -> list[str]:
 
 
 __all__ = [
+    "ActionClient",
     "ActionServer",
     "Client",
     "DuplicateNodeError",

@@ -12,17 +12,24 @@ An action ``/name`` of type ``pkg/action/X`` is, on the wire (rcl_action's names
 serving cancel and result requests meanwhile; `execute` returns the result after calling
 `handle.succeed()`, `handle.abort()` or `handle.canceled()` (none: succeeded, or canceled once a
 cancel was requested). Results are kept `result_timeout_s` after their goal ended (rcl_action: 15 min).
+The nil goal id (16 zero bytes) is refused: it is CancelGoal's "every goal".
+
+`ActionClient` is rclpy.action.ActionClient's shape: `send_goal_async(goal, feedback_callback)` gives a
+future of a `ClientGoalHandle` (accepted, goal id, stamp), whose `get_result_async()` and
+`cancel_goal_async()` give the GetResult and CancelGoal responses; goal ids are random UUIDs (version 4).
 """
 
 from __future__ import annotations
 
 import threading
 import time
+import uuid
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from goid_curriculum.ros.futures import Future
 from goid_curriculum.ros.qos import DurabilityPolicy as Durability
 from goid_curriculum.ros.qos import QoSProfile
 from goid_curriculum.ros.typesys import get_type, register_service_definition
@@ -40,6 +47,10 @@ CANCEL_GOAL_DEFINITION = ("GoalInfo goal_info\n---\nint8 ERROR_NONE=0\nint8 ERRO
                           "int8 return_code\nGoalInfo[] goals_canceling\n")
 STATUS_QOS = QoSProfile(depth=1, durability=Durability.TRANSIENT_LOCAL)  # rcl_action's status default
 RESULT_TIMEOUT_S = 900.0
+NIL_GOAL_ID = bytes(16)
+STATUS_NAMES = {STATUS_UNKNOWN: "UNKNOWN", STATUS_ACCEPTED: "ACCEPTED", STATUS_EXECUTING: "EXECUTING",
+                STATUS_CANCELING: "CANCELING", STATUS_SUCCEEDED: "SUCCEEDED", STATUS_CANCELED: "CANCELED",
+                STATUS_ABORTED: "ABORTED"}
 
 
 def cancel_goal_type() -> type:
@@ -147,20 +158,33 @@ class ActionServer:
 
     def _on_send_goal(self, request: Any, response: Any) -> Any:
         goal_id = bytes(np.asarray(request.goal_id.uuid, dtype=np.uint8))
+        handle = self._accept(goal_id, request.goal)
+        response.accepted = handle is not None
+        response.stamp = time_msg(handle.accepted_at if handle is not None else time.time())
+        return response
+
+    def start_goal(self, goal: Any) -> ServerGoalHandle | None:
+        """Run a goal that reached the node another way (a topic) as if a client had sent it; None if refused.
+
+        It gets a random id, appears on the status topic and sends feedback like any other goal.
+        """
+        return self._accept(uuid.uuid4().bytes, goal)
+
+    def _accept(self, goal_id: bytes, goal: Any) -> ServerGoalHandle | None:
         now = time.time()
         with self.lock:
             self._forget_expired(now)
-            accepted = goal_id not in self.goals and (self.goal_callback is None or
-                                                      bool(self.goal_callback(request.goal)))
-            if accepted:
-                handle = ServerGoalHandle(self, goal_id, request.goal, now)
-                self.goals[goal_id] = handle
-        response.accepted, response.stamp = accepted, time_msg(now)
-        if accepted:
-            self.publish_status()
-            threading.Thread(target=self._run, args=(handle,), name=f"action-{goal_id.hex()[:8]}",
-                             daemon=True).start()
-        return response
+            if goal_id == NIL_GOAL_ID:
+                self.node.get_logger().warning(f"action {self.names['send_goal']}: refused a goal with the nil "
+                                               "goal id (16 zero bytes): send a random UUID")
+                return None
+            if goal_id in self.goals or (self.goal_callback is not None and not self.goal_callback(goal)):
+                return None
+            handle = ServerGoalHandle(self, goal_id, goal, now)
+            self.goals[goal_id] = handle
+        self.publish_status()
+        threading.Thread(target=self._run, args=(handle,), name=f"action-{goal_id.hex()[:8]}", daemon=True).start()
+        return handle
 
     def _on_get_result(self, request: Any, reply: Callable[[Any], None]) -> None:
         goal_id = bytes(np.asarray(request.goal_id.uuid, dtype=np.uint8))
@@ -250,3 +274,116 @@ class ActionServer:
                                                                   stamp=time_msg(h.accepted_at)),
                                               status=h.status) for h in self.goals.values()]
         self.status_pub.publish(self.status_array_type(status_list=statuses))
+
+
+class ClientGoalHandle:
+    """A goal an ActionClient sent: whether it was accepted, its id and stamp, its last known status."""
+
+    def __init__(self, client: ActionClient, goal_id: bytes, accepted: bool, stamp: Any):
+        self.client, self.goal_id, self.accepted, self.stamp = client, goal_id, accepted, stamp
+        self.status = STATUS_ACCEPTED if accepted else STATUS_UNKNOWN
+
+    def get_result_async(self) -> Future:
+        """A future of the ``X_GetResult`` response (``status``, ``result``), done when the goal ends."""
+        request = self.client.get_result_type.Request(goal_id=self.client.uuid_msg(self.goal_id))
+        return self.client.get_result_client.call_async(request)
+
+    def cancel_goal_async(self) -> Future:
+        """A future of the ``action_msgs/srv/CancelGoal`` response for this goal."""
+        info = get_type("action_msgs/msg/GoalInfo")(goal_id=self.client.uuid_msg(self.goal_id))
+        return self.client.cancel_client.call_async(cancel_goal_type().Request(goal_info=info))
+
+
+class ActionClient:
+    """Sends goals to the action ``name`` of type ``pkg/action/X`` (see the module docstring)."""
+
+    def __init__(self, node: Any, action_type: str, name: str):
+        self.node, self.action_type = node, action_type
+        self.names = action_names(node.resolve_name(name))
+        self.send_goal_type = get_type(f"{action_type}_SendGoal")
+        self.get_result_type = get_type(f"{action_type}_GetResult")
+        self.goal_type = get_type(f"{action_type}_Goal")
+        self.send_goal_client = node.create_client(self.send_goal_type, self.names["send_goal"])
+        self.get_result_client = node.create_client(self.get_result_type, self.names["get_result"])
+        self.cancel_client = node.create_client(cancel_goal_type(), self.names["cancel_goal"])
+        self.lock = threading.Lock()
+        self.feedback_callbacks: dict[bytes, Callable[[Any], None]] = {}
+        self.handles: dict[bytes, ClientGoalHandle] = {}
+        node.create_subscription(get_type(f"{action_type}_FeedbackMessage"), self.names["feedback"],
+                                 self._on_feedback, 10)
+        node.create_subscription(get_type("action_msgs/msg/GoalStatusArray"), self.names["status"],
+                                 self._on_status, STATUS_QOS)
+
+    def server_is_ready(self) -> bool:
+        """True when the action's three services have a server."""
+        return all(c.service_is_ready() for c in (self.send_goal_client, self.get_result_client, self.cancel_client))
+
+    def wait_for_server(self, timeout_sec: float | None = None) -> bool:
+        """Wait until the three services have a server; False after ``timeout_sec`` seconds."""
+        deadline = None if timeout_sec is None else time.monotonic() + timeout_sec
+        for client in (self.send_goal_client, self.get_result_client, self.cancel_client):
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if not client.wait_for_service(timeout_sec=remaining):
+                return False
+        return True
+
+    def send_goal_async(self, goal: Any, feedback_callback: Callable[[Any], None] | None = None) -> Future:
+        """Send ``goal`` (an ``X_Goal``); a future of its ClientGoalHandle once the server answers."""
+        goal_id = uuid.uuid4().bytes
+        if feedback_callback is not None:
+            with self.lock:
+                self.feedback_callbacks[goal_id] = feedback_callback
+        request = self.send_goal_type.Request(goal_id=self.uuid_msg(goal_id), goal=goal)
+        answer, handle_future = self.send_goal_client.call_async(request), Future()
+        handle_future.timeout_message = f"action {self.names['send_goal']} did not answer"
+
+        def accepted(done: Future) -> None:
+            try:
+                response = done.result(timeout=0)
+            except Exception as error:  # noqa: BLE001 - the caller's future carries it
+                handle_future.set_exception(error)
+                return
+            handle = ClientGoalHandle(self, goal_id, bool(response.accepted), response.stamp)
+            with self.lock:
+                if handle.accepted:
+                    self.handles[goal_id] = handle
+                else:
+                    self.feedback_callbacks.pop(goal_id, None)
+            handle_future.set_result(handle)
+
+        answer.add_done_callback(accepted)
+        return handle_future
+
+    def send_goal(self, goal: Any, feedback_callback: Callable[[Any], None] | None = None,
+                  timeout_sec: float | None = None) -> ClientGoalHandle:
+        """`send_goal_async` and wait for the answer; ServiceTimeout after ``timeout_sec``."""
+        return self.send_goal_async(goal, feedback_callback).result(timeout=timeout_sec)
+
+    def forget(self, handle: ClientGoalHandle) -> None:
+        """Stop routing feedback and status to a goal that has ended."""
+        with self.lock:
+            self.feedback_callbacks.pop(handle.goal_id, None)
+            self.handles.pop(handle.goal_id, None)
+
+    @staticmethod
+    def uuid_msg(goal_id: bytes) -> Any:
+        return get_type("unique_identifier_msgs/msg/UUID")(uuid=np.frombuffer(goal_id, np.uint8))
+
+    def _on_feedback(self, message: Any) -> None:
+        with self.lock:
+            callback = self.feedback_callbacks.get(bytes(np.asarray(message.goal_id.uuid, dtype=np.uint8)))
+        if callback is not None:
+            callback(message.feedback)
+
+    def _on_status(self, message: Any) -> None:
+        with self.lock:
+            for status in message.status_list:
+                handle = self.handles.get(bytes(np.asarray(status.goal_info.goal_id.uuid, dtype=np.uint8)))
+                if handle is not None:
+                    handle.status = int(status.status)
+
+    def destroy(self) -> None:
+        """Forget every goal (the node's endpoints go with the node)."""
+        with self.lock:
+            self.feedback_callbacks.clear()
+            self.handles.clear()
