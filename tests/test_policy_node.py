@@ -370,3 +370,28 @@ def test_the_policy_node_process_drives_the_demo_policy_to_the_neighbour_cell(ro
         status = terminate(process)
     assert status == 0, log.read_text()
     assert "reached after" in log.read_text()
+
+
+def test_every_topic_the_play_layouts_name_is_offered_by_the_policy_node_as_they_ask(fast_graph):
+    from test_scene_and_layouts import PLAY_FOXGLOVE_FILE, PLAY_RVIZ_FILE, foxglove_layout, foxglove_paths, rviz_displays
+
+    expected_types = {"MarkerArray": "visualization_msgs/msg/MarkerArray", "Marker": "visualization_msgs/msg/Marker",
+                      "Path": "nav_msgs/msg/Path", "Pose": "geometry_msgs/msg/PoseStamped"}
+    asked = {d["Topic"]["Value"]: d for d in rviz_displays(PLAY_RVIZ_FILE) if isinstance(d.get("Topic"), dict)}
+    foxglove = {path.split(".")[0] for path in foxglove_paths(foxglove_layout(PLAY_FOXGLOVE_FILE))}
+    node = fast_graph.client_node
+    wanted = set(asked) | foxglove | {"/tf"}
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        offered = dict(node.get_topic_names_and_types())
+        if wanted <= set(offered):
+            break
+        time.sleep(0.1)
+    assert wanted <= set(offered), wanted - set(offered)
+    for topic, display in asked.items():
+        assert offered[topic] == [expected_types[display["Class"].split("/")[1]]], topic
+        durability = {info.qos_profile.durability.name for info in node.get_publishers_info_by_topic(topic)}
+        assert durability == {"TRANSIENT_LOCAL" if display["Topic"]["Durability Policy"] == "Transient Local"
+                              else "VOLATILE"}, topic
+    subscribed = {info.node_name for info in node.get_subscriptions_info_by_topic("/goal_pose")}
+    assert "policy_node" in subscribed

@@ -32,6 +32,8 @@ from goid_curriculum.runs.plots import arena_for_env
 ROOT = Path(__file__).resolve().parents[1]
 RVIZ_FILE = ROOT / "config" / "goid.rviz"
 FOXGLOVE_FILE = ROOT / "config" / "goid.foxglove.json"
+PLAY_RVIZ_FILE = ROOT / "config" / "goid_play.rviz"  # for the policy node (tests/test_policy_node.py checks its topics)
+PLAY_FOXGLOVE_FILE = ROOT / "config" / "goid_play.foxglove.json"
 
 # The display classes rviz_default_plugins registers in ROS 2 Jazzy (its plugins_description.xml, jazzy
 # branch of github.com/ros2/rviz), plus rviz_common's Group.
@@ -180,9 +182,9 @@ def receive_the_scene_late(process):
 # -- the layouts ---------------------------------------------------------------------------------------
 
 
-def rviz_displays() -> list[dict]:
-    """Every display of config/goid.rviz (groups flattened)."""
-    document = yaml.safe_load(RVIZ_FILE.read_text())
+def rviz_displays(path: Path = RVIZ_FILE) -> list[dict]:
+    """Every display of an RViz config, config/goid.rviz by default (groups flattened)."""
+    document = yaml.safe_load(path.read_text())
     pending, displays = list(document["Visualization Manager"]["Displays"]), []
     while pending:
         display = pending.pop(0)
@@ -191,8 +193,8 @@ def rviz_displays() -> list[dict]:
     return displays
 
 
-def foxglove_layout() -> dict:
-    return json.loads(FOXGLOVE_FILE.read_text())
+def foxglove_layout(path: Path = FOXGLOVE_FILE) -> dict:
+    return json.loads(path.read_text())
 
 
 # A Foxglove message path: a topic, then `.field`, `[i]` or `{filter}` parts.
@@ -254,6 +256,48 @@ def test_rviz_config_parses_and_uses_jazzy_display_classes():
         assert cloud["Class"] == "rviz_default_plugins/PointCloud2"
         assert (cloud["Color Transformer"], cloud["Channel Name"]) == ("Intensity", channel)
         assert channel in KNOWN_ATTRIBUTES
+
+
+def test_play_rviz_config_has_the_goal_tool_and_the_policy_nodes_displays():
+    document = yaml.safe_load(PLAY_RVIZ_FILE.read_text())
+    manager = document["Visualization Manager"]
+    assert manager["Global Options"]["Fixed Frame"] == "map"
+    displays = rviz_displays(PLAY_RVIZ_FILE)
+    assert {d["Class"] for d in displays} <= RVIZ_DISPLAY_CLASSES
+    by_topic = {d["Topic"]["Value"]: d["Class"].split("/")[1] for d in displays if isinstance(d.get("Topic"), dict)}
+    assert by_topic == {"/policy/scene": "MarkerArray", "/policy/goal_marker": "Marker", "/policy/path": "Path",
+                        "/policy/agent_pose": "Pose"}
+    assert "rviz_default_plugins/TF" in {d["Class"] for d in displays}
+    goal_tools = [t for t in manager["Tools"] if t["Class"] == "rviz_default_plugins/SetGoal"]
+    assert [t["Topic"]["Value"] for t in goal_tools] == ["/goal_pose"]
+
+
+def test_play_foxglove_layout_publishes_goals_and_shows_the_feedback():
+    layout = foxglove_layout(PLAY_FOXGLOVE_FILE)
+    types = {panel_id.split("!")[0] for panel_id in layout["configById"]}
+    assert types <= FOXGLOVE_PANEL_TYPES and {"3D", "Publish", "Plot", "RawMessages"} <= types
+
+    def leaves(node):
+        return [node] if isinstance(node, str) else leaves(node["first"]) + leaves(node["second"])
+
+    assert sorted(leaves(layout["layout"])) == sorted(layout["configById"])
+    publish = layout["configById"]["Publish!goal"]
+    assert (publish["topicName"], publish["datatype"]) == ("/goal_pose", "geometry_msgs/msg/PoseStamped")
+    template = json.loads(publish["value"])
+
+    def fill(message, values):  # every key of the template is a field of the message, at every depth
+        for name, value in values.items():
+            assert name in type(message).get_fields_and_field_types(), name
+            if isinstance(value, dict):
+                fill(getattr(message, name), value)
+            else:
+                setattr(message, name, value)
+
+    pose = ros.get_type("geometry_msgs/msg/PoseStamped")()
+    fill(pose, template)
+    assert pose.header.frame_id == "map" and pose.pose.orientation.w == 1.0
+    assert layout["configById"]["3D!scene"]["publish"]["poseTopic"] == "/goal_pose"
+    assert "/reach_goal/_action/feedback" in {MESSAGE_PATH.match(p)["topic"] for p in foxglove_paths(layout)}
 
 
 def test_foxglove_layout_parses_and_uses_known_panel_types():

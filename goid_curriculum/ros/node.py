@@ -998,11 +998,18 @@ def _names_and_types(context: Context, prefix: str, suffix: str) -> list[tuple[s
 
 
 def _endpoint_infos(context: Context, kind: str, topic_name: str) -> list[TopicEndpointInfo]:
+    # The node of each endpoint, from the nodes' announcements (rmw's graph cache does the same).
+    owners: dict[bytes, tuple[str, str]] = {}
+    for namespace, name, entities in context.discovered_nodes():
+        gids = entities.writer_gid_seq if kind == "publications" else entities.reader_gid_seq
+        for gid in gids:
+            owners[bytes(bytearray(gid.data))[:16]] = (namespace, name)
     infos = []
     for endpoint in context.endpoints(kind):
         if endpoint.topic_name != "rt" + topic_name:
             continue
         user = parse_user_data(_user_data_of(endpoint))
+        namespace, name = owners.get(endpoint.key.bytes, ("", ""))
         infos.append(
             TopicEndpointInfo(
                 topic_name=topic_name,
@@ -1010,6 +1017,8 @@ def _endpoint_infos(context: Context, kind: str, topic_name: str) -> list[TopicE
                 topic_type_hash=user.get("typehash", ""),
                 endpoint_gid=endpoint.key.bytes,
                 qos_profile=from_dds(endpoint.qos),
+                node_name=name,
+                node_namespace=namespace,
             )
         )
     return infos
