@@ -395,3 +395,44 @@ def test_every_topic_the_play_layouts_name_is_offered_by_the_policy_node_as_they
                               else "VOLATILE"}, topic
     subscribed = {info.node_name for info in node.get_subscriptions_info_by_topic("/goal_pose")}
     assert "policy_node" in subscribed
+
+
+def test_a_recorded_play_session_reads_back_with_rosbags_and_draws_the_paths(fast_graph, tmp_path):
+    """The action's topics are recorded with a schema rosbags parses to the same type hash; paths come back."""
+    from rosbags.highlevel import AnyReader
+
+    from goid_curriculum.bag.recorder import Recorder
+    from goid_curriculum.runs.play_data import driven_paths
+
+    recorder = Recorder(fast_graph.client_node, tmp_path / "bag", include=["^/policy/", "^/reach_goal/"])
+    recorder.start()
+    deadline = time.monotonic() + 10.0
+    while "/reach_goal/_action/feedback" not in recorder.topics and time.monotonic() < deadline:
+        time.sleep(0.05)
+    for goal in ((4.0, 0.0), (-4.0, 4.0)):
+        fast_graph.goal(*goal).get_result_async().result(timeout=20.0)
+    time.sleep(0.5)
+    recorder.stop()
+    with AnyReader([tmp_path / "bag"]) as reader:  # checks each schema's RIHS01 hash against the recorded one
+        connections = [c for c in reader.connections if c.topic == "/reach_goal/_action/feedback"]
+        decoded = [reader.deserialize(raw, c.msgtype) for c, _t, raw in reader.messages(connections=connections)]
+    assert connections[0].msgtype == "goid_interfaces/action/ReachGoal_FeedbackMessage"
+    assert decoded and decoded[-1].feedback.steps > 0
+    paths = driven_paths(tmp_path / "bag")
+    assert [(p.goal, p.reached) for p in paths] == [((4.0, 0.0), True), ((-4.0, 4.0), False)]
+    assert paths[0].points[0] == pytest.approx([0.0, 0.0]) and paths[0].points[-1][0] > 3.6
+
+
+def test_schemas_of_message_types_are_rosbags_own_and_action_types_keep_their_names():
+    from goid_curriculum.ros import definitions
+
+    store = definitions.shared_typestore()
+    for msgtype in ("visualization_msgs/msg/MarkerArray", "sensor_msgs/msg/PointCloud2", "nav_msgs/msg/Path",
+                    "action_msgs/msg/GoalStatusArray"):
+        ours = definitions.definition_text(store, msgtype) + "".join(
+            f"{'=' * 80}\nMSG: {definitions.schema_name(name)}\n{definitions.definition_text(store, name)}"
+            for name in definitions.dependencies(store, msgtype))
+        assert ours == definitions.msgdef(msgtype) == store.generate_msgdef(msgtype, ros_version=2)[0]
+    text = definitions.msgdef(f"{ACTION}_FeedbackMessage")
+    assert "goid_interfaces/action/ReachGoal_Feedback feedback" in text
+    assert "MSG: goid_interfaces/action/ReachGoal_Feedback\n" in text and "MSG: geometry_msgs/Pose\n" in text

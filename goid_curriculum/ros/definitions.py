@@ -48,9 +48,62 @@ def known_type(msgtype: str) -> bool:
 
 
 def msgdef(msgtype: str) -> str:
-    """The `ros2msg` schema text of a known type, with its dependencies (rosbag2's format)."""
-    text, _ = shared_typestore().generate_msgdef(msgtype, ros_version=2)
-    return text
+    """The `ros2msg` schema text of a known type, with its dependencies (rosbag2's format).
+
+    An action's messages (`pkg/action/X_FeedbackMessage`) nest types under `action/`, which rosbags'
+    generator cannot name; they keep their full name (`MSG: pkg/action/X_Feedback`), which rosbags parses
+    back to the same type and RIHS01 hash. rosidl's strict ros2msg parser (mcap_ros2's) refuses any
+    rosidl-generated action type name (an underscore), so it cannot decode these topics.
+    """
+    store = shared_typestore()
+    if "/action/" not in msgtype and not any("/action/" in name for name in dependencies(store, msgtype)):
+        text, _ = store.generate_msgdef(msgtype, ros_version=2)
+        return text
+    order = [msgtype] + [name for name in dependencies(store, msgtype) if name != msgtype]
+    parts = [definition_text(store, order[0])]
+    parts += [f"{'=' * 80}\nMSG: {schema_name(name)}\n{definition_text(store, name)}" for name in order[1:]]
+    return "".join(parts)
+
+
+def schema_name(msgtype: str) -> str:
+    """`pkg/msg/X` -> `pkg/X` as rosbag2 writes field types; other kinds (`pkg/action/X`) stay whole."""
+    package, kind, name = msgtype.split("/")
+    return f"{package}/{name}" if kind == "msg" else msgtype
+
+
+def dependencies(store: Typestore, msgtype: str) -> list[str]:
+    """The types `msgtype` nests, depth first in field order, each once."""
+    found: list[str] = []
+
+    def visit(name: str) -> None:
+        for _field, desc in store.fielddefs[name][1]:
+            inner = desc[1][0] if desc[0] in (Nodetype.ARRAY, Nodetype.SEQUENCE) else desc
+            if inner[0] == Nodetype.NAME and inner[1] not in found:
+                found.append(inner[1])
+                visit(inner[1])
+
+    visit(msgtype)
+    return found
+
+
+def definition_text(store: Typestore, msgtype: str) -> str:
+    """One type's own lines of a ros2msg definition (constants, then fields), as rosbags writes them."""
+    lines = [f"{typ} {name}={value}" for name, typ, value in store.fielddefs[msgtype][0]]
+    for name, desc in store.fielddefs[msgtype][1]:
+        if name == "structure_needs_at_least_one_member":
+            continue
+        suffix = ""
+        if desc[0] in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+            (inner, count) = desc[1]
+            suffix = f"[{count}]" if desc[0] == Nodetype.ARRAY else (f"[<={count}]" if count else "[]")
+            desc = inner
+        if desc[0] == Nodetype.BASE:
+            base, limit = desc[1]
+            typ = f"string<={limit}" if base == "string" and limit else base
+        else:
+            typ = schema_name(desc[1])
+        lines.append(f"{typ}{suffix} {name}")
+    return "\n".join(lines + [""])
 
 
 def type_hash(msgtype: str) -> str:

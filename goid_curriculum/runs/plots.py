@@ -281,3 +281,32 @@ def scene_figure(scene, goal_markers, path: str | Path, title: str = "") -> Path
     if title:
         ax.set_title(title, fontsize=9)
     return _save(fig, path)
+
+
+@dataclass(frozen=True)
+class DrivenPath:
+    """One goal a playing policy was given: the path it drove, the goal and whether it got there."""
+
+    points: np.ndarray  # (K, 2) x, y
+    goal: tuple[float, float]
+    reached: bool
+
+
+def play_figure(arena: Arena, paths: Sequence[DrivenPath], success_radius: float, path: str | Path,
+                title: str = "") -> Path:
+    """The maze from above with each goal's disc (green reached, red not) and the path driven toward it."""
+    fig, ax = plt.subplots(figsize=(5.2, 5.2))
+    _draw_arena(ax, arena)
+    colours = plt.get_cmap("viridis")(np.linspace(0.0, 0.85, max(1, len(paths))))
+    for number, (driven, colour) in enumerate(zip(paths, colours), start=1):
+        outcome = "#1a9641" if driven.reached else "#d7191c"
+        ax.add_patch(plt.Circle(driven.goal, success_radius, color=outcome, alpha=0.45, lw=0, zorder=4))
+        ax.plot(driven.points[:, 0], driven.points[:, 1], color=colour, lw=1.6, zorder=6)
+        ax.annotate(str(number), driven.goal, ha="center", va="center", fontsize=7, zorder=7)
+    handles = [plt.Line2D([], [], color="#1a9641", marker="o", ls="", alpha=0.6, label="goal reached"),
+               plt.Line2D([], [], color="#d7191c", marker="o", ls="", alpha=0.6, label="goal not reached"),
+               plt.Line2D([], [], color=colours[0], lw=1.6, label="path driven")]
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.01), ncol=3, frameon=False, fontsize=8)
+    if title:
+        ax.set_title(title, fontsize=9)
+    return _save(fig, path)
