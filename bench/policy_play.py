@@ -160,8 +160,8 @@ def main() -> int:
         "",
         "| measure | value |",
         "|---|---|",
-        f"| control rate (median over goals) | {summary['control_rate_hz_median']:.2f} Hz of {summary['target_rate_hz']:g} Hz "
-        f"({summary['control_rate_over_target']:.3f}x) |",
+        f"| control rate (median over goals) | {summary['control_rate_hz_median']:.2f} Hz of "
+        f"{summary['target_rate_hz']:g} Hz ({summary['control_rate_over_target']:.3f}x) |",
         f"| step interval, median / 99th percentile | {summary['step_interval_ms_median']:.1f} / "
         f"{summary['step_interval_ms_p99']:.1f} ms (control step {1e3 * control_dt:g} ms) |",
         f"| intervals over 1.5 control steps | {100 * summary['share_of_intervals_over_1_5_steps']:.2f} % |",

@@ -373,7 +373,13 @@ def test_the_policy_node_process_drives_the_demo_policy_to_the_neighbour_cell(ro
 
 
 def test_every_topic_the_play_layouts_name_is_offered_by_the_policy_node_as_they_ask(fast_graph):
-    from test_scene_and_layouts import PLAY_FOXGLOVE_FILE, PLAY_RVIZ_FILE, foxglove_layout, foxglove_paths, rviz_displays
+    from test_scene_and_layouts import (
+        PLAY_FOXGLOVE_FILE,
+        PLAY_RVIZ_FILE,
+        foxglove_layout,
+        foxglove_paths,
+        rviz_displays,
+    )
 
     expected_types = {"MarkerArray": "visualization_msgs/msg/MarkerArray", "Marker": "visualization_msgs/msg/Marker",
                       "Path": "nav_msgs/msg/Path", "Pose": "geometry_msgs/msg/PoseStamped"}
