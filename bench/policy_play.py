@@ -13,7 +13,7 @@ into a bag. Measured on the client's side, from the feedback messages' arrival:
   the headroom over real time.
 
 Writes results/policy_play.{json,md} and results/policy_play.png (the maze, each goal's disc and the
-path driven, drawn from the bag alone).
+path driven for the first round of goals, drawn from the bag alone).
 
     .venv/bin/python bench/policy_play.py [--run tests/fixtures/demo_policy.safetensors --env point_mass_multipath]
         [--seconds 60]
@@ -149,7 +149,7 @@ def main() -> int:
     }
     args.results.mkdir(parents=True, exist_ok=True)
     (args.results / "policy_play.json").write_text(json.dumps(summary, indent=2) + "\n")
-    paths = driven_paths(workdir / "bag")
+    paths = driven_paths(workdir / "bag")[:len(GOALS)]  # the first round of goals (later rounds drive the same)
     figure = play_figure(arena_for_env(task.name), paths, task.success_radius, args.results / "policy_play.png",
                          title=f"{task.name}: goals given to the policy node, the paths it drove")
     rows = [

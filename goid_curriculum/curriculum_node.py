@@ -108,12 +108,10 @@ def check_coverage_spacing(task: Any, spacing: float) -> None:
 
     Counted from the bounds before any array is made (1e-9 m would have asked for 52 GiB).
     """
-    count = 1.0
-    for low, high in zip(task.goal_low, task.goal_high):
-        count *= max(1.0, (high - low) / spacing)
+    count = float(np.prod(task.coverage_axis_counts(spacing)))
     if count > MAX_COVERAGE_GOALS:
-        smallest = max(high - low for low, high in zip(task.goal_low, task.goal_high)) / MAX_COVERAGE_GOALS ** (
-            1 / len(task.goal_low))
+        low, high = task.sampling_box()
+        smallest = float(np.max(high - low)) / MAX_COVERAGE_GOALS ** (1 / len(task.goal_low))
         raise ros.ParameterError(f"parameter 'coverage_spacing' = {spacing:g} makes a coverage grid of about "
                                  f"{count:.3g} goals over {task.name}'s goal space; at most {MAX_COVERAGE_GOALS:,} "
                                  f"(a spacing of at least {smallest:.3g} m)")

@@ -180,6 +180,11 @@ class BatchedEnv:
             in_wall = ~maze_free_mask(self.task.maze, self.task.cell_size, state[:, x:x + 2])
             if in_wall.any():  # rllab-curriculum's MANUAL_COLLISION: back to x, y before the step, velocity kept
                 state[in_wall, x:x + 2] = position_before[in_wall]
+        if self.task.feasible_low is not None:  # the N-dim point mass: the anchor clips its state into bounds
+            np.clip(state[:, self.qpos_slice], self.task.feasible_low, self.task.feasible_high,
+                    out=state[:, self.qpos_slice])
+            limit = self.task.velocity_limit
+            np.clip(state[:, self.qvel_slice], -limit, limit, out=state[:, self.qvel_slice])
         steps += 1
 
         achieved = state[:, x:x + self.task.goal_dim].copy()

@@ -29,7 +29,7 @@ import numpy as np
 from goid_curriculum import ros
 from goid_curriculum.common.experience import ExperienceBatch, Outcomes
 from goid_curriculum.common.parameter_fields import one_of, parameter
-from goid_curriculum.common.pointcloud import KNOWN_ATTRIBUTES, cloud_to_goals, goals_to_cloud
+from goid_curriculum.common.pointcloud import KNOWN_ATTRIBUTES, cloud_to_goals, default_dim_names, goals_to_cloud
 from goid_curriculum.common.policy import GaussianActor, PolicyFormatError, actor_architecture, actor_from_bytes
 from goid_curriculum.common.scene_message import fill_pose, scene_message
 from goid_curriculum.common.tasks import MAX_NUM_ENVS, TASKS, Task, make_task
@@ -294,8 +294,9 @@ class SimNode(ros.Node):
         task = self.task
         names = [f.name for f in cloud.fields if f.name not in KNOWN_ATTRIBUTES]
         if goals.shape[1] != task.goal_dim:
+            expected = ", ".join(default_dim_names(task.goal_dim))
             raise RequestError(f"goals have {goals.shape[1]} dimensions ({', '.join(names)}); "
-                               f"{task.name} goals have {task.goal_dim} (x, y)")
+                               f"{task.name} goals have {task.goal_dim} ({expected})")
         if len(goals) == 0:
             raise RequestError("goals: the cloud holds no points")
         goals = goals.astype(np.float64)

@@ -19,7 +19,8 @@ def far_goal(task):
 
 def test_registry_facts():
     assert set(TASKS) == {"point_mass_multipath", "point_mass_cross", "free_ant", "maze_ant", "free_ant_rk4",
-                          "maze_ant_rk4", "free_ant_20hz", "maze_ant_20hz"}
+                          "maze_ant_rk4", "free_ant_20hz", "maze_ant_20hz",
+                          "point_nd2", "point_nd3", "point_nd4", "point_nd5", "point_nd6"}
     pm, free, maze = make_task("point_mass_multipath"), make_task("free_ant"), make_task("maze_ant")
     cross = make_task("point_mass_cross")
     for point in (pm, cross):
@@ -153,7 +154,7 @@ def test_goal_at_start_terminates_at_the_first_step(name):
     task = make_task(name)
     env = BatchedEnv(task, 3, nthread=1, seed=3)
     obs = env.reset(np.tile(task.start, (3, 1)))
-    assert obs[:, -2:] == pytest.approx(np.tile(task.start, (3, 1)))
+    assert obs[:, -task.goal_dim:] == pytest.approx(np.tile(task.start, (3, 1)))
     _, rew, terminated, truncated, achieved = env.step(np.zeros((3, task.act_dim)))
     assert rew.tolist() == [1.0] * 3 and terminated.all() and not truncated.any()
     assert np.linalg.norm(achieved - np.asarray(task.start), axis=1).max() < task.success_radius

@@ -84,7 +84,8 @@ def test_scene_walls_are_the_task_walls(env):
     # The walls tasks.py builds the model from (Task.walls), as the figures draw them: same count,
     # centres and sizes, in the same order. The anchor's free ant has none.
     boxes = arena_for_env(env).walls
-    assert len(cubes) == len(boxes) and (len(boxes) > 0) == (env not in ("free_ant", "free_ant_rk4"))
+    wall_free = env in ("free_ant", "free_ant_rk4") or env.startswith("point_nd")
+    assert len(cubes) == len(boxes) and (len(boxes) > 0) == (not wall_free)
     for marker, (cx, cy, hx, hy) in zip(cubes, boxes):
         np.testing.assert_allclose(marker.position[:2], (cx, cy), atol=1e-9)
         np.testing.assert_allclose(marker.scale[:2], (2 * hx, 2 * hy), atol=1e-9)
@@ -112,11 +113,11 @@ def test_scene_start_goal_space_and_success_radius(env):
     assert len({(m.ns, m.id) for m in markers[1:]}) == len(markers) - 1  # ids are unique per namespace
 
     (start,), (bounds,), (radius,) = by_ns["start"], by_ns["goal_space"], by_ns["success_radius"]
-    assert start.type == scene.SPHERE and start.position[:2] == pytest.approx(task.start)
+    assert start.type == scene.SPHERE and start.position[:2] == pytest.approx(task.start[:2])
     assert bounds.type == scene.LINE_STRIP and bounds.points[0] == bounds.points[-1]  # closed
     xs, ys = {p[0] for p in bounds.points}, {p[1] for p in bounds.points}
     assert xs == {task.goal_low[0], task.goal_high[0]} and ys == {task.goal_low[1], task.goal_high[1]}
-    assert radius.type == scene.CYLINDER and radius.position[:2] == pytest.approx(task.start)
+    assert radius.type == scene.CYLINDER and radius.position[:2] == pytest.approx(task.start[:2])
     assert radius.scale[:2] == pytest.approx((2 * task.success_radius,) * 2)
     assert 0 < radius.color[3] < 1  # see-through, the floor and goals show under it
 

@@ -99,7 +99,7 @@ def scene_markers(task: Task) -> list[SceneMarker]:
     for index, wall in enumerate(task_walls(task)):
         markers.append(SceneMarker(ns="walls", id=index, type=CUBE, position=wall.centre, scale=wall.size,
                                    color=wall.color))
-    sx, sy = (float(v) for v in task.start)
+    sx, sy = (float(v) for v in task.start[:2])  # the first two goal dimensions of an N-dim task
     markers.append(SceneMarker(ns="start", id=0, type=SPHERE, position=(sx, sy, START_DIAMETER / 2),
                                scale=(START_DIAMETER,) * 3, color=START_COLOR))
     (x0, y0), (x1, y1) = task.goal_low[:2], task.goal_high[:2]

@@ -290,9 +290,10 @@ def ant_xml(boxes: list[tuple[float, float, float, float]], start: tuple[float, 
 
 
 def point_mass_state(qpos: np.ndarray, qvel: np.ndarray, out: np.ndarray) -> None:
-    """Point-mass state (x, y, vx, vy) for a batch, written into out (B, 4)."""
-    out[:, 0:2] = qpos
-    out[:, 2:4] = qvel
+    """Point-mass state (positions, then velocities: x, y, vx, vy in 2-D) for a batch, written into out (B, 2n)."""
+    count = qpos.shape[1]
+    out[:, 0:count] = qpos
+    out[:, count:2 * count] = qvel
 
 
 def ant_state(qpos: np.ndarray, qvel: np.ndarray, out: np.ndarray) -> None:
@@ -325,8 +326,8 @@ def ant_state(qpos: np.ndarray, qvel: np.ndarray, out: np.ndarray) -> None:
 class Task:
     """Everything about one goal-reaching task except the stepping.
 
-    Goals are (x, y) positions of the agent (the torso's position for the ant); observations are
-    the agent's state followed by the goal.
+    Goals are positions of the agent: (x, y) (the torso's for the ant), or the N coordinates of the
+    N-dim point mass; observations are the agent's state followed by the goal.
     """
 
     name: str
@@ -356,6 +357,12 @@ class Task:
     walls: tuple[tuple[float, float, float, float], ...] = ()
     # Bumped when a task of the same name changes; bags log it (`env_revision`) so old ones still read.
     revision: int = 1
+    # The N-dim point mass's feasible region: positions are clipped into this box after every step (and
+    # velocities into +-velocity_limit), as rllab-curriculum's ndim_point env clips its state; goals
+    # outside it are infeasible. None: no such box.
+    feasible_low: tuple[float, ...] | None = None
+    feasible_high: tuple[float, ...] | None = None
+    velocity_limit: float | None = None
 
     @property
     def obs_dim(self) -> int:
@@ -373,22 +380,47 @@ class Task:
         feasible = self.in_bounds(goals) & np.all(np.isfinite(goals), axis=1)
         if self.maze is not None:
             feasible &= maze_free_mask(self.maze, self.cell_size, goals)
+        if self.feasible_low is not None:
+            feasible &= np.all((goals >= self.feasible_low) & (goals <= self.feasible_high), axis=1)
         return feasible
 
+    def sampling_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """The box feasible goals lie in: the goal bounds, cut to the feasible box where there is one."""
+        low, high = np.asarray(self.goal_low, dtype=float), np.asarray(self.goal_high, dtype=float)
+        if self.feasible_low is not None:
+            low, high = np.maximum(low, self.feasible_low), np.minimum(high, self.feasible_high)
+        return low, high
+
     def coverage_grid(self, spacing: float = 0.5) -> np.ndarray:
-        """(G, 2) grid of feasible goals, cell-centred at `spacing` inside the goal bounds.
+        """(G, goal_dim) grid of feasible goals, cell-centred at `spacing` inside the goal bounds.
 
         Points sit at low + spacing/2 + k*spacing, so with 0.5 m spacing every 1 m (2 m) maze cell
-        holds exactly 4 (16) points and none lies on a wall boundary.
+        holds exactly 4 (16) points and none lies on a wall boundary. With a feasible box the grid
+        covers that box only: each side in max(2, round(width / spacing)) equal cells, their centres
+        (the N-dim point mass: 4 x 20 x 2^(N-2) points, 1,280 at N = 6, where a grid of the whole
+        goal box would hold 20^N).
         """
+        if self.feasible_low is not None:
+            low, high = self.sampling_box()
+            counts = self.coverage_axis_counts(spacing)
+            axes = [lo + (np.arange(n) + 0.5) * (hi - lo) / n for lo, hi, n in zip(low, high, counts)]
+            grid = np.stack(np.meshgrid(*axes, indexing="xy"), axis=-1).reshape(-1, self.goal_dim)
+            return grid[self.is_feasible(grid)]
         axes = [np.arange(low + spacing / 2, high, spacing)
                 for low, high in zip(self.goal_low, self.goal_high)]
         grid = np.stack(np.meshgrid(*axes, indexing="xy"), axis=-1).reshape(-1, self.goal_dim)
         return grid[self.is_feasible(grid)]
 
+    def coverage_axis_counts(self, spacing: float) -> list[float]:
+        """Points per axis of `coverage_grid(spacing)` (before its feasibility test), without building it."""
+        low, high = self.sampling_box()
+        if self.feasible_low is not None:
+            return [max(2, int(round((hi - lo) / spacing))) for lo, hi in zip(low, high)]
+        return [max(1.0, (hi - lo) / spacing) for lo, hi in zip(low, high)]
+
     def sample_feasible(self, n: int, rng: np.random.Generator) -> np.ndarray:
-        """(n, 2) goals uniform over the feasible goal space (rejection sampling in the bounds)."""
-        low, high = np.asarray(self.goal_low), np.asarray(self.goal_high)
+        """(n, goal_dim) goals uniform over the feasible goal space (rejection sampling in `sampling_box`)."""
+        low, high = self.sampling_box()
         found: list[np.ndarray] = []
         count = 0
         while count < n:
@@ -518,6 +550,66 @@ def maze_ant_20hz() -> Task:
     )
 
 
+# rllab-curriculum's N-dim point mass (curriculum/envs/ndim_point/point_env.py with goal_point_nd_gan.py's
+# variant): position bounds (1, 5, 0.3, ...), velocity bound 5, goals in [-5, 5]^N.
+POINT_ND_GOAL_RANGE = 5.0
+POINT_ND_VELOCITY_LIMIT = 5.0
+POINT_ND_DIMS = (2, 3, 4, 5, 6)
+
+
+def point_nd_box(dim: int) -> tuple[float, ...]:
+    """Upper position bounds of the N-dim point mass: 1 on the first axis, 5 on the second, 0.3 on the rest."""
+    return (1.0, POINT_ND_GOAL_RANGE) + (0.3,) * (dim - 2)
+
+
+def point_nd_xml(dim: int) -> str:
+    """N independent unit masses on one slide joint each (the N coordinates), pushed by motors of force 2a.
+
+    MuJoCo's Euler at 0.02 s is the anchor's update (v += a dt, then p += v dt, with a = 2 x the action in
+    [-1, 1]: rllab's normalize onto its action bound 2). Each coordinate has a body of its own, so the
+    mass matrix is the identity for any N; the bodies sit 0.4 m apart in y only to be drawn, and touch
+    nothing (no contacts, no gravity). `BatchedEnv` clips the state into the anchor's bounds.
+    """
+    bodies = "\n".join(
+        f'    <body name="coordinate_{i}" pos="0 {0.4 * i:g} 0">\n'
+        f'      <joint name="slide_{i}" type="slide" axis="1 0 0"/>\n'
+        f'      <inertial pos="0 0 0" mass="1" diaginertia="1 1 1"/>\n'
+        f'      <geom name="coordinate_{i}_geom" type="sphere" size="0.05" contype="0" conaffinity="0" '
+        f'rgba="0.9 0.4 0.1 1"/>\n'
+        f'    </body>' for i in range(dim))
+    motors = "\n".join(f'    <motor name="force_{i}" joint="slide_{i}" gear="2" ctrlrange="-1 1" ctrllimited="true"/>'
+                        for i in range(dim))
+    return f"""<mujoco model="point_nd{dim}">
+  <option timestep="0.02" integrator="Euler" gravity="0 0 0"/>
+  <worldbody>
+{bodies}
+  </worldbody>
+  <actuator>
+{motors}
+  </actuator>
+</mujoco>
+"""
+
+
+def point_nd(dim: int) -> Task:
+    """GoalGAN's N-dim point mass: goals in [-5, 5]^N, feasible only in the box (1, 5, 0.3, ...), eps 0.3 sqrt(N/2).
+
+    As the anchor's goal_point_nd_gan.py sets it up: horizon 200, 20,000 samples per update, the point
+    starting at rest at the origin, success within terminal_eps = 0.3 sqrt(N / 2) (L2). The feasible
+    goals fill a 2 x 10 x 0.6^(N-2) box of the 10^N goal box: 2 % at N = 2, 0.0003 % at N = 6.
+    """
+    high = point_nd_box(dim)
+    return Task(
+        name=f"point_nd{dim}",
+        xml=point_nd_xml(dim),
+        start=(0.0,) * dim, goal_low=(-POINT_ND_GOAL_RANGE,) * dim, goal_high=(POINT_ND_GOAL_RANGE,) * dim,
+        success_radius=0.3 * float(np.sqrt(dim / 2)), horizon=200, samples_per_update=20_000, frame_skip=1,
+        state_dim=2 * dim, act_dim=dim, agent_state=point_mass_state,
+        qpos_noise=0.0, qvel_noise=0.0, goal_dim=dim,
+        feasible_low=tuple(-v for v in high), feasible_high=high, velocity_limit=POINT_ND_VELOCITY_LIMIT,
+    )
+
+
 # The task registry: a task is chosen by one parameter (`env`).
 TASKS: dict[str, Callable[[], Task]] = {
     "point_mass_multipath": point_mass_multipath,
@@ -528,6 +620,7 @@ TASKS: dict[str, Callable[[], Task]] = {
     "maze_ant_rk4": maze_ant_rk4,
     "free_ant_20hz": free_ant_20hz,
     "maze_ant_20hz": maze_ant_20hz,
+    **{f"point_nd{dim}": functools.partial(point_nd, dim) for dim in POINT_ND_DIMS},
 }
 
 

@@ -40,6 +40,21 @@ class Arena:
     walls: tuple[tuple[float, float, float, float], ...]  # (centre x, centre y, half x, half y)
     start: tuple[float, float]
     spacing: float = 0.5
+    # An N-dim task's feasible box (all its dimensions): drawn in the first two, and the distance of goals
+    # from it in the others is given; its coverage cells are the box's grid cells.
+    feasible_low: tuple[float, ...] | None = None
+    feasible_high: tuple[float, ...] | None = None
+    cell: tuple[float, float] | None = None  # coverage cell size in x, y (default: spacing)
+
+    def off_plane_distance(self, goals: np.ndarray) -> np.ndarray:
+        """(N,) L2 distance of goals from the feasible box in the dimensions past the first two (0 in 2-D)."""
+        goals = np.asarray(goals, dtype=float)
+        if self.feasible_low is None or goals.shape[1] <= 2:
+            return np.zeros(len(goals))
+        rest = goals[:, 2:]
+        excess = np.maximum(rest - np.asarray(self.feasible_high[2:]), 0) + np.maximum(
+            np.asarray(self.feasible_low[2:]) - rest, 0)
+        return np.sqrt((excess ** 2).sum(axis=1))
 
 
 @dataclass(frozen=True)
@@ -58,14 +73,23 @@ def arena_for_env(env: str) -> Arena:
     from goid_curriculum.common.tasks import make_task
 
     task = make_task(env)
-    return Arena(low=tuple(task.goal_low), high=tuple(task.goal_high), walls=task.walls,
-                 start=tuple(task.start))
+    if task.feasible_low is None:
+        return Arena(low=tuple(task.goal_low[:2]), high=tuple(task.goal_high[:2]), walls=task.walls,
+                     start=tuple(task.start[:2]))
+    low, high = task.sampling_box()
+    counts = task.coverage_axis_counts(0.5)
+    return Arena(low=tuple(task.goal_low[:2]), high=tuple(task.goal_high[:2]), walls=task.walls,
+                 start=tuple(task.start[:2]), feasible_low=task.feasible_low, feasible_high=task.feasible_high,
+                 cell=tuple(float((high[i] - low[i]) / counts[i]) for i in range(2)))
 
 
 def _draw_arena(ax: plt.Axes, arena: Arena) -> None:
     margin = 0.25
     for cx, cy, hx, hy in arena.walls:
         ax.add_patch(Rectangle((cx - hx, cy - hy), 2 * hx, 2 * hy, color=WALL_COLOUR, zorder=3, lw=0))
+    if arena.feasible_low is not None:
+        (x0, y0), (x1, y1) = arena.feasible_low[:2], arena.feasible_high[:2]
+        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ec=WALL_COLOUR, lw=0.8, ls="--", zorder=3))
     ax.plot(*arena.start, marker="*", color="black", markersize=10, zorder=5)
     ax.set_xlim(arena.low[0] - margin, arena.high[0] + margin)
     ax.set_ylim(arena.low[1] - margin, arena.high[1] + margin)
@@ -75,9 +99,13 @@ def _draw_arena(ax: plt.Axes, arena: Arena) -> None:
 
 
 def _draw_coverage(ax: plt.Axes, arena: Arena, grid: np.ndarray, success: np.ndarray) -> None:
-    half = arena.spacing / 2
-    for (x, y), p in zip(grid, success):
-        ax.add_patch(Rectangle((x - half, y - half), 2 * half, 2 * half,
+    """One cell per (x, y) of the grid; an N-dim grid's points sharing an (x, y) are averaged."""
+    half_x, half_y = (c / 2 for c in arena.cell) if arena.cell else (arena.spacing / 2,) * 2
+    cells, where = np.unique(np.round(np.asarray(grid)[:, :2], 6), axis=0, return_inverse=True)
+    where = where.reshape(-1)
+    mean = np.bincount(where, weights=np.asarray(success, dtype=float)) / np.bincount(where)
+    for (x, y), p in zip(cells, mean):
+        ax.add_patch(Rectangle((x - half_x, y - half_y), 2 * half_x, 2 * half_y,
                                color=COVERAGE_CMAP(float(p)), zorder=1, lw=0))
 
 
@@ -105,7 +133,11 @@ def goal_evolution_figure(arena: Arena, panels: Sequence[EvolutionPanel], path: 
             if np.any(chosen):
                 bottom.scatter(panel.goals[chosen, 0], panel.goals[chosen, 1], s=7,
                                color=LABEL_COLOURS[code], label=LABEL_NAMES[code], zorder=4, lw=0)
-        bottom.set_title(f"goals of iteration {panel.iteration}", fontsize=9)
+        off = arena.off_plane_distance(panel.goals) if len(panel.goals) else np.zeros(0)
+        beyond = arena.feasible_low is not None and panel.goals.ndim == 2 and panel.goals.shape[1] > 2 and len(off)
+        bottom.set_title(f"goals of iteration {panel.iteration}" + (
+            f"\nmedian {np.median(off):.2f} off the box in x3..x{panel.goals.shape[1]}" if beyond else ""),
+            fontsize=8 if beyond else 9)
         _draw_arena(bottom, arena)
         top.text(0.02, 0.98, f"({chr(ord('a') + column)})", transform=top.transAxes, va="top", fontsize=9)
         bottom.text(0.02, 0.98, f"({chr(ord('a') + n + column)})", transform=bottom.transAxes,
