@@ -104,6 +104,9 @@ class CurriculumConfig:
                                       non_negative)
     perturb_feasible_only: bool = parameter(False, "draw a perturbation again where it lands in a wall (ours, "
                                                    "neither the paper's nor the anchor's)")
+    uniform_feasible_only: bool = parameter(True, "uniform: only feasible goals (rejection-sampled); false: the "
+                                                  "whole goal box, infeasible goals included (GoalGAN's uniform "
+                                                  "baseline of its N-dim point mass)")
     oracle_spacing: float = parameter(0.5, "oracle: spacing in m of the feasible grid measured every iteration",
                                       positive)
     success_min: float = parameter(0.1, "success probability below which a goal is hard (discarded)", probability)

@@ -107,6 +107,7 @@ class GeneratorSettings(Protocol):
     eviction: str
     noise_variance: float
     perturb_feasible_only: bool
+    uniform_feasible_only: bool
     success_min: float
     success_max: float
     oracle_spacing: float

@@ -254,7 +254,8 @@ class UniformGenerator(GoalGenerator):
             found.append(keep)
             count += len(keep)
         if count < n:
-            raise ValueError(f"found only {count} of {n} feasible goals by rejection sampling")
+            raise ValueError(f"found only {count} of {n} feasible goals by rejection sampling; with a feasible "
+                             "region this small, set uniform_feasible_only false (the whole goal box)")
         return np.concatenate([np.zeros((0, self.goal_dim)), *found])[:n]
 
     def update(
@@ -297,8 +298,8 @@ def build_trajectory(config: GeneratorSettings, low: np.ndarray, high: np.ndarra
 
 def build_uniform(config: GeneratorSettings, low: np.ndarray, high: np.ndarray, min_distance: float,
                   rng: np.random.Generator, is_feasible: FeasibilityTest | None) -> GoalGenerator:
-    """No curriculum: uniform over the feasible region."""
-    return UniformGenerator(low, high, is_feasible=is_feasible)
+    """No curriculum: uniform over the feasible region, or over the whole goal box (`uniform_feasible_only` false)."""
+    return UniformGenerator(low, high, is_feasible=is_feasible if config.uniform_feasible_only else None)
 
 
 def build_oracle(config: GeneratorSettings, low: np.ndarray, high: np.ndarray, min_distance: float,
