@@ -179,3 +179,21 @@ def test_a_4d_run_keeps_its_goals_4d_from_request_to_export_and_refuses_a_2d_res
     assert resumed.returncode == 2
     line = resumed.stderr.strip().splitlines()[-1]
     assert "obs_dim 12, act_dim 4" in line and "needs 6, 2" in line, line
+
+
+def test_the_uniform_baseline_samples_the_whole_goal_box_or_says_the_feasible_region_is_too_small():
+    from dataclasses import replace
+
+    from goid_curriculum.curriculum.curriculum import CurriculumConfig
+    from goid_curriculum.curriculum.generators import make_generator
+
+    task = make_task("point_nd6")
+    low, high = np.array(task.goal_low), np.array(task.goal_high)
+    rng = np.random.default_rng(0)
+    whole = make_generator("uniform", replace(CurriculumConfig(), uniform_feasible_only=False), low, high, 0.3, rng,
+                           task.is_feasible)
+    goals = whole.sample(2000, rng)
+    assert task.in_bounds(goals).all() and task.is_feasible(goals).sum() < 5  # GoalGAN's baseline: almost none
+    feasible_only = make_generator("uniform", CurriculumConfig(), low, high, 0.3, rng, task.is_feasible)
+    with pytest.raises(ValueError, match="uniform_feasible_only false"):
+        feasible_only.sample(300, rng)
