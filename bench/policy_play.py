@@ -78,6 +78,7 @@ def main() -> int:
     from policy_node.driver import policy_act
     from policy_node.node import ACTION_TYPE, PolicyNode
 
+    load_before = os.getloadavg()[0]  # other processes' share of the cores while this measured
     played = load_played_policy(args.run, env=args.env)
     task = make_task(played.env)
     baseline = baseline_steps_per_second(task, policy_act(NumpyActor(actor_from_bytes(played.data)[0])))
@@ -145,7 +146,7 @@ def main() -> int:
         "feedback_rate_hz": received / driving if driving else float("nan"),
         "latency_ms_median": float(1e3 * np.median(latencies)), "latency_ms_max": float(1e3 * np.max(latencies)),
         "baseline_steps_per_second": baseline, "headroom_over_real_time": baseline * control_dt,
-        "cores": os.cpu_count(),
+        "cores": os.cpu_count(), "load_average_at_start": load_before,
     }
     args.results.mkdir(parents=True, exist_ok=True)
     (args.results / "policy_play.json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -156,7 +157,8 @@ def main() -> int:
         f"# The policy node at real time ({task.name})",
         "",
         f"`bench/policy_play.py`: {summary['goals']} goals one after another for {args.seconds:g} s at `rate` 1.0 "
-        f"({summary['reached']} reached), {summary['policy']}; loopback DDS, one process, {os.cpu_count()} cores.",
+        f"({summary['reached']} reached), {summary['policy']}; loopback DDS, one process, {os.cpu_count()} cores, "
+        f"load average {load_before:.1f} when it started (other processes on the machine).",
         "",
         "| measure | value |",
         "|---|---|",

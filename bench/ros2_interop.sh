@@ -6,7 +6,8 @@
 # Builds the packages the way the README tells a ROS 2 user to (a venv over the sourced ROS 2 with
 # --system-site-packages, the requirements in it, colcon run from it), then: ros2 run, ros2 node/param,
 # ros2 launch with a Ctrl-C (SIGINT to the process group, as a terminal sends it), ros2 bag info and
-# ros2 bag play of a bag we wrote with a typed ros2 topic echo receiving it, and no rmw warnings.
+# ros2 bag play of a bag we wrote with a typed ros2 topic echo receiving it, ros2 action list / info /
+# send_goal against the policy node (reached; a goal in a wall rejected), and no rmw warnings.
 # All DDS traffic stays on loopback (multicast off, the lo interface, peer 127.0.0.1, its own domain).
 # Prints PASS/FAIL per check and exits non-zero if any failed; exits 2 when no ROS 2 is found.
 set -uo pipefail
@@ -138,6 +139,27 @@ if [ -n "$BAG" ] && [ -d "$BAG" ]; then
         && pass "ros2 topic echo received /curriculum/stats from the played bag" \
         || fail "ros2 topic echo got nothing from the played bag: $(tail -2 "$LOGS/echo.log")"
 fi
+
+# --- ros2 action against the policy node ------------------------------------------------------------
+start_group ros2 run goid_curriculum policy_node --ros-args -p policy:=straight -p env:=point_mass_multipath \
+    > "$LOGS/policy_node.log" 2>&1
+POLICY_PID=$!
+ACTIONS=""
+for _ in $(seq 30); do ACTIONS=$(ros2 action list -t 2> "$LOGS/action_list.err"); [[ $ACTIONS == *"/reach_goal"* ]] && break; sleep 1; done
+[[ $ACTIONS == *"/reach_goal [goid_interfaces/action/ReachGoal]"* ]] && pass "ros2 action list -t: $ACTIONS" \
+    || fail "ros2 action list: $ACTIONS ($(tail -2 "$LOGS/policy_node.log"))"
+INFO=$(ros2 action info /reach_goal 2>&1)
+[[ $INFO == *"Action servers: 1"* ]] && pass "ros2 action info /reach_goal: one server" || fail "ros2 action info: $INFO"
+timeout 60 ros2 action send_goal /reach_goal goid_interfaces/action/ReachGoal "{goal: [4.0, 0.0]}" --feedback \
+    > "$LOGS/send_goal.log" 2>&1
+grep -q "SUCCEEDED" "$LOGS/send_goal.log" && grep -q "reached: true" "$LOGS/send_goal.log" \
+    && pass "ros2 action send_goal: reached, with $(grep -c 'Feedback:' "$LOGS/send_goal.log") feedback messages" \
+    || fail "ros2 action send_goal: $(tail -4 "$LOGS/send_goal.log")"
+timeout 30 ros2 action send_goal /reach_goal goid_interfaces/action/ReachGoal "{goal: [0.0, 2.0]}" \
+    > "$LOGS/send_goal_wall.log" 2>&1
+grep -q "rejected" "$LOGS/send_goal_wall.log" && pass "ros2 action send_goal into a wall: rejected" \
+    || fail "a goal in a wall: $(tail -3 "$LOGS/send_goal_wall.log")"
+kill -INT -- -"$POLICY_PID"; wait $POLICY_PID
 
 # --- no rmw warnings anywhere ---------------------------------------------------------------------
 if grep -rh "rmw_cyclonedds_cpp\]\|Failed to parse type hash" "$LOGS" > "$WORK/rmw_warnings.txt"; then
