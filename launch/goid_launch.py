@@ -1,10 +1,15 @@
 """ROS 2 launch file: the goid_curriculum graph on a machine with ROS 2 Jazzy.
 
-    ros2 launch goid_curriculum goid_launch.py env:=point_mass_multipath method:=perturbation
+    ros2 launch goid_curriculum goid_launch.py env:=point_mass_multipath method:=perturbation out:=bags/run
+    ros2 launch goid_curriculum goid_launch.py out:=bags/run      # again, after Ctrl-C: the run continues
 
-Starts curriculum_node, sim_node (namespace /sim), learner_node and recorder_node with the
-experiment's parameter file from config/, plus the command-line overrides below. Without ROS 2,
-`goid launch` starts the same processes.
+Prepares the run directory as `goid launch` does (`goid_curriculum.runs.launch.prepare_launch_run`:
+run.json, params.yaml, the next bag), then starts curriculum_node, sim_node (namespace /sim),
+learner_node and recorder_node with that params file. Launching again with the same `out` continues
+the run (`resume:=auto`): a new bag `bag_N/`, the learner and the curriculum from their last complete
+checkpoint; a directory that cannot be continued is refused in one line before any node starts. Any
+run directory is resumable by `goid train --resume`, `goid launch --resume` and this file alike.
+Without ROS 2, `goid launch` starts the same processes.
 
 Shutdown goes in the order that keeps the last checkpoint (SHUTDOWN_STAGES): when the learner exits
 (training done, or SIGINT) the curriculum and the sim get SIGINT, once both are gone the recorder,
@@ -17,7 +22,6 @@ The ordering is plain functions (`shutdown_stage`, `to_signal`) so it can be tes
 `launch` and `launch_ros` are imported only when the description is generated.
 """
 
-import os
 import signal
 
 PACKAGE = "goid_curriculum"
@@ -56,8 +60,7 @@ def to_signal(names, exited, signalled):
 
 
 def nodes(context):
-    """The four nodes, configured from config/<env>.yaml and the launch arguments, shut down in order."""
-    from ament_index_python.packages import get_package_share_directory
+    """The four nodes, from the run directory's params file (as `goid launch` writes it), shut down in order."""
     from launch.actions import EmitEvent, RegisterEventHandler
     from launch.event_handlers import OnProcessExit
     from launch.events import Shutdown, matches_action
@@ -65,26 +68,29 @@ def nodes(context):
     from launch.substitutions import LaunchConfiguration
     from launch_ros.actions import Node
 
-    env = LaunchConfiguration("env").perform(context)
-    params_file = os.path.join(get_package_share_directory(PACKAGE), "config", f"{env}.yaml")
-    method = LaunchConfiguration("method").perform(context)
-    labeling = LaunchConfiguration("labeling").perform(context)
-    seed = int(LaunchConfiguration("seed").perform(context))
-    iterations = int(LaunchConfiguration("iterations").perform(context))
-    out = LaunchConfiguration("out").perform(context)
+    from goid_curriculum.runs.launch import prepare_launch_run
+    from goid_curriculum.runs.train import TrainError
 
-    def node(executable, name, parameters, **kwargs):
-        return Node(package=PACKAGE, executable=executable, name=name, parameters=[params_file, parameters],
+    def argument(name):
+        return LaunchConfiguration(name).perform(context)
+
+    try:
+        run_dir, params_file, bag_path, resumed = prepare_launch_run(
+            argument("out"), argument("resume"),
+            **{name: argument(name) for name in ("env", "method", "labeling", "seed", "iterations")})
+    except TrainError as error:  # one line, before any node starts
+        raise RuntimeError(f"goid_curriculum: {error}") from None
+    print(f"goid_curriculum: {'resuming' if resumed else 'new'} run {run_dir}, bag {bag_path}", flush=True)
+
+    def node(executable, name, **kwargs):
+        return Node(package=PACKAGE, executable=executable, name=name, parameters=[str(params_file)],
                     sigterm_timeout=SIGTERM_TIMEOUT_S.get(name, DEFAULT_SIGTERM_TIMEOUT_S), **kwargs)
 
     actions = {
-        "recorder": node("recorder_node", "recorder", {"output": os.path.join(out, "bag")}),
-        "curriculum": node("curriculum_node", "curriculum", {"generator": method, "labeling": labeling,
-                                                             "seed": seed,
-                                                             "checkpoint_dir": os.path.join(out, "checkpoint")}),
-        "sim_node": node("sim_node", "sim_node", {"seed": seed}, namespace="sim"),
-        "learner": node("learner_node", "learner", {"seed": seed, "iterations": iterations,
-                                                    "checkpoint_dir": os.path.join(out, "checkpoint")}),
+        "recorder": node("recorder_node", "recorder"),
+        "curriculum": node("curriculum_node", "curriculum"),
+        "sim_node": node("sim_node", "sim_node", namespace="sim"),
+        "learner": node("learner_node", "learner"),
     }
     exited, signalled = set(), set()
 
@@ -113,14 +119,18 @@ def generate_launch_description():
     from launch import LaunchDescription
 
     return LaunchDescription([
-        DeclareLaunchArgument("env", default_value="point_mass_multipath",
-                              description="point_mass_multipath | point_mass_cross | free_ant | maze_ant "
-                                          "| free_ant_rk4 | maze_ant_rk4 | free_ant_20hz | maze_ant_20hz"),
-        DeclareLaunchArgument("method", default_value="perturbation",
-                              description="perturbation | goalgan | trajectory | uniform"),
-        DeclareLaunchArgument("labeling", default_value="training", description="training | rollouts"),
-        DeclareLaunchArgument("seed", default_value="0"),
-        DeclareLaunchArgument("iterations", default_value="500"),
+        DeclareLaunchArgument("env", default_value="",
+                              description="point_mass_multipath (a new run's default) | point_mass_cross | free_ant "
+                                          "| maze_ant | free_ant_rk4 | maze_ant_rk4 | free_ant_20hz | maze_ant_20hz "
+                                          "| point_nd2 ... point_nd6; a resumed run keeps its own"),
+        DeclareLaunchArgument("method", default_value="",
+                              description="perturbation (default) | goalgan | trajectory | uniform | oracle"),
+        DeclareLaunchArgument("labeling", default_value="", description="training (default) | rollouts"),
+        DeclareLaunchArgument("seed", default_value="", description="0 by default"),
+        DeclareLaunchArgument("iterations", default_value="", description="500 by default; a resume may raise it"),
         DeclareLaunchArgument("out", default_value="bags/launch", description="run directory"),
+        DeclareLaunchArgument("resume", default_value="auto",
+                              description="auto: continue out if it holds a run (next bag bag_N), else start "
+                                          "one; true: continue it; false: a new run only"),
         OpaqueFunction(function=nodes),
     ])

@@ -555,6 +555,8 @@ class SplitCollector:
         failures: list[str] = []
         remaining, attempt = num_samples, 0
         while remaining > 0:
+            if self.should_stop():
+                raise LearnerShutdown(f"iteration {iteration} update {update}: shut down while collecting")
             alive = [name for name in self.sims if self.available(name)]
             if not alive:
                 raise LearnerError(f"iteration {iteration} update {update}: no sim node left to collect "
@@ -568,6 +570,8 @@ class SplitCollector:
                 while_waiting()
                 while_waiting = None
             self.wait(pending, iteration, update)
+            if self.should_stop():  # the sims' answers came after the same signal (aborted collects): a stop
+                raise LearnerShutdown(f"iteration {iteration} update {update}: shut down while collecting")
             for name, (handle, share) in pending.items():
                 response, reason = self.outcome(handle)
                 if reason is not None:

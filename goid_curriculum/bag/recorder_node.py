@@ -25,6 +25,7 @@ from goid_curriculum import ros
 from goid_curriculum.bag.recorder import Recorder
 from goid_curriculum.bag.writer import BagWriteError
 from goid_curriculum.ros.context import current_context
+from goid_curriculum.ros.shell import exit_now
 
 
 def _regex(value: str) -> bool | str:
@@ -178,18 +179,28 @@ LINGER_S = 1.3  # at most this long after the signal (the learner's checkpoint g
 
 
 def other_nodes(node: RecorderNode) -> list[tuple[str, str]]:
-    """The graph's nodes other than this recorder."""
+    """The graph's nodes other than this recorder, hidden ones (`_` names: the ros2 CLI's daemon) left out."""
     own = (node.get_name(), node.get_namespace())
-    return [entry for entry in node.get_node_names_and_namespaces() if entry != own]
+    return [entry for entry in node.get_node_names_and_namespaces()
+            if entry != own and not entry[0].startswith("_")]
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Console script entry: parse our flags, leave `--ros-args ...` to the runtime, record."""
+    """Console script entry: parse our flags, leave `--ros-args ...` to the runtime, record.
+
+    Run as the program (argv None), the process ends at once once the bag is finished (`os._exit`):
+    the interpreter's own teardown resets the signal handlers to the defaults, and a launcher's late
+    SIGINT then killed the finished recorder with status -2.
+    """
+    as_program = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     ros_start = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
     args = build_parser().parse_args(argv[:ros_start])
     overrides = {key: value for key, value in vars(args).items() if value is not None}
-    return _record(argv[ros_start:], overrides)
+    status = _record(argv[ros_start:], overrides)
+    if as_program:
+        exit_now(status)
+    return status
 
 
 if __name__ == "__main__":

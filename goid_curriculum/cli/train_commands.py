@@ -251,17 +251,22 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 130 if result.interrupted else 0
 
 
+def launch_options(args: argparse.Namespace) -> tuple[TrainOptions, dict, Path | None]:
+    """`goid launch`'s options, the values given explicitly, and the new run's directory (None on --resume)."""
+    options, given = options_from_args(args)
+    if args.sim_nodes < 1:
+        raise CliError(f"--sim-nodes {args.sim_nodes} must be at least 1")
+    options = TrainOptions(**{**options.__dict__, "sim_nodes": args.sim_nodes})
+    return options, given, None if args.resume else (args.out or default_out(options))
+
+
 def cmd_launch(args: argparse.Namespace) -> int:
     """Every node as its own OS process, shut down together."""
     from goid_curriculum.runs.launch import launch
 
     apply_discovery_range(args.discovery_range)
     check_ros_environment()
-    options, given = options_from_args(args)
-    if args.sim_nodes < 1:
-        raise CliError(f"--sim-nodes {args.sim_nodes} must be at least 1")
-    options = TrainOptions(**{**options.__dict__, "sim_nodes": args.sim_nodes})
-    out = None if args.resume else (args.out or default_out(options))
+    options, given, out = launch_options(args)
     try:
         return launch(options, out, args.resume, given)
     except TrainError as error:

@@ -534,6 +534,9 @@ class _NodeType(type):
         return node
 
 
+USE_SIM_TIME = "use_sim_time"
+
+
 class Node(metaclass=_NodeType):
     """A ROS node sharing the process's participant; mirrors rclpy's ``Node``.
 
@@ -594,6 +597,15 @@ class Node(metaclass=_NodeType):
             self._logger = Logger(self._logger_name(), self._log_level(), self._publish_log)
         # As rclpy: ~/list_parameters, ~/get_parameters, … so `ros2 param` reaches this node.
         self._parameter_services = ParameterServices(self, self._parameters) if start_parameter_services else None
+        # Every rclpy node has it (its TimeSource); these nodes keep wall time, so only false is accepted.
+        try:
+            self.declare_parameter(USE_SIM_TIME, False, description="use /clock as the node's time, as rclpy; "
+                                                                    "these nodes run on wall time: false only",
+                                   validator=lambda v: v is False or "these nodes run on wall time (no /clock); "
+                                                                     "set it false")
+        except ParameterError:
+            self.destroy_node()  # its endpoints must not stay on the graph
+            raise
         with self.context.lock:
             self.context.nodes.append(self)
         self.context.publish_discovery_info()

@@ -12,7 +12,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable
 from typing import Any
 
@@ -21,7 +23,7 @@ from goid_curriculum.ros.context import init, shutdown
 from goid_curriculum.ros.executors import spin, spin_after_shutdown
 from goid_curriculum.ros.parameters import ParameterError
 
-__all__ = ["declare_all", "parameter_parser", "run_node_main"]
+__all__ = ["declare_all", "exit_now", "parameter_parser", "run_node_main"]
 
 
 def declare_all(cls: type, node: Any) -> Any:
@@ -88,15 +90,32 @@ def run_node_main(prog: str, parser: argparse.ArgumentParser, make_node: Callabl
     """
     if exit_process is None:
         exit_process = argv is None
-    status = _run_node(prog, parser, make_node, argv, run, setup_errors, linger_while, linger_s)
+    status = _run_node(prog, parser, make_node, argv, run, setup_errors, linger_while, linger_s, exit_process)
     if exit_process:
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except (OSError, ValueError):
-                pass
-        os._exit(status)
+        exit_now(status)
     return status
+
+
+def ignore_stop_signals() -> None:
+    """SIGINT / SIGTERM do nothing from now on: the process is already stopping (SIGKILL still ends it).
+
+    A launcher may signal again while a node finishes (ros2 launch without a terminal sends its own SIGINT
+    on top of the launch file's); a node that is tearing down must not die of it with -2.
+    """
+    if threading.current_thread() is threading.main_thread():
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, signal.SIG_IGN)
+
+
+def exit_now(status: int) -> None:
+    """End the process with `status` at once, stdout and stderr flushed, late signals ignored."""
+    ignore_stop_signals()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(status)
 
 
 def _refused(prog: str, node: Any) -> int:
@@ -111,7 +130,7 @@ def _refused(prog: str, node: Any) -> int:
 def _run_node(prog: str, parser: argparse.ArgumentParser, make_node: Callable[[dict[str, Any]], Any],
               argv: list[str] | None, run: Callable[[Any], int] | None,
               setup_errors: tuple[type[BaseException], ...], linger_while: Callable[[Any], bool] | None,
-              linger_s: float) -> int:
+              linger_s: float, exit_process: bool = False) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         _ros_args, own_args = parse_ros_args(argv)
@@ -142,5 +161,7 @@ def _run_node(prog: str, parser: argparse.ArgumentParser, make_node: Callable[[d
     except KeyboardInterrupt:
         return 0
     finally:
+        if exit_process:  # tearing down for good: a late signal must not cut it short
+            ignore_stop_signals()
         node.destroy_node()
         shutdown()

@@ -23,12 +23,15 @@ from typing import Any
 
 import yaml
 
+from goid_curriculum.runs.run_dir import RUN_FILE, run_bags
 from goid_curriculum.runs.train import (
+    TrainError,
     TrainOptions,
     check_no_other_run,
     params_document,
     prepare_run_dir,
     sim_namespaces,
+    stored_options,
 )
 
 SHUTDOWN_TIMEOUT_S = 20.0  # after this, whatever still runs is killed
@@ -79,11 +82,11 @@ def shutdown_order(labels: list[str]) -> list[list[str]]:
     return [stages[index] for index in sorted(stages)]
 
 
-def stop_processes(processes: list[tuple[str, subprocess.Popen]]) -> None:
+def stop_processes(processes: list[tuple[str, subprocess.Popen]]) -> dict[str, int]:
     """SIGINT the live processes stage by stage (SHUTDOWN_STAGES), SIGKILL what runs after SHUTDOWN_TIMEOUT_S.
 
     A stage gets its SIGINT once every process of the stage before has exited, or STAGE_TIMEOUT_S
-    after that stage's SIGINT.
+    after that stage's SIGINT. Returns each process's exit status (negative: the signal that ended it).
     """
     try:  # a second Ctrl-C must not leave the children half stopped: the deadline below ends it all
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -110,15 +113,36 @@ def stop_processes(processes: list[tuple[str, subprocess.Popen]]) -> None:
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
+    return {label: process.returncode for label, process in processes}
+
+
+def status_line(statuses: dict[str, int]) -> str:
+    """`exit status: recorder 0, curriculum 0, sim 0, learner 0` (a signal shown by name)."""
+    def shown(code: int) -> str:
+        if code is not None and code < 0 and -code in signal.Signals._value2member_map_:
+            return signal.Signals(-code).name
+        return str(code)
+
+    return "exit status: " + ", ".join(f"{label} {shown(code)}" for label, code in statuses.items())
+
+
+def prepare_launch_files(options: TrainOptions, out: Path | None, resume: Path | None,
+                         given: dict[str, Any]) -> tuple[Path, TrainOptions, Path, Path]:
+    """The run directory of a launched graph: run.json, params.yaml, the next bag; (run_dir, options, bag, params).
+
+    `goid launch` and the ROS 2 launch file both prepare it here, so either's run resumes with the other.
+    """
+    run_dir, options, bag_path = prepare_run_dir(out, resume, options, given)
+    params_file = run_dir / "params.yaml"
+    params_file.write_text(yaml.safe_dump(params_document(options, run_dir, resume is not None, bag_path),
+                                          sort_keys=False))
+    return run_dir, options, bag_path, params_file
 
 
 def launch(options: TrainOptions, out: Path | None, resume: Path | None, given: dict[str, Any]) -> int:
     """Start the graph's processes, wait for the learner, stop the rest; returns the learner's status."""
     check_no_other_run(keep_context=False)  # before the run directory is touched
-    run_dir, options, bag_path = prepare_run_dir(out, resume, options, given)
-    params_file = run_dir / "params.yaml"
-    params_file.write_text(yaml.safe_dump(params_document(options, run_dir, resume is not None, bag_path),
-                                          sort_keys=False))
+    run_dir, options, bag_path, params_file = prepare_launch_files(options, out, resume, given)
     logs = run_dir / "logs"
     logs.mkdir(exist_ok=True)
     processes: list[tuple[str, subprocess.Popen]] = []
@@ -155,7 +179,12 @@ def launch(options: TrainOptions, out: Path | None, resume: Path | None, given: 
     except KeyboardInterrupt:
         status = 130
     finally:
-        stop_processes(processes)
+        statuses = stop_processes(processes)
+        print(status_line(statuses), file=sys.stderr)
+    failed = [label for label, code in statuses.items() if code != 0 and label != "learner"]
+    if failed and status in (0, 130):
+        print(f"goid launch: {', '.join(failed)} did not exit cleanly; see {logs}", file=sys.stderr)
+        status = 1
     try:
         from goid_curriculum.runs.run_data import write_figures
 
@@ -165,3 +194,63 @@ def launch(options: TrainOptions, out: Path | None, resume: Path | None, given: 
         print(f"goid launch: no figures: {error}", file=sys.stderr)
     print(f"bag {bag_path}, checkpoint {run_dir / 'checkpoint'}")
     return status
+
+
+RESUME_CHOICES = ("auto", "true", "false")
+# The ROS 2 launch file's arguments that define a run (an empty value: the run's own, or this default).
+LAUNCH_DEFAULTS = {"env": "point_mass_multipath", "method": "perturbation", "labeling": "training", "seed": 0,
+                   "iterations": 500}
+
+
+def holds_a_run(run_dir: Path) -> bool:
+    """Whether a directory already holds (part of) a run: its run.json, a checkpoint or a bag."""
+    return run_dir.is_dir() and ((run_dir / RUN_FILE).is_file() or (run_dir / "checkpoint").exists()
+                                 or bool(run_bags(run_dir)))
+
+
+def prepare_launch_run(out: str | Path, resume: str = "auto", check_graph: bool = True,
+                       **given: str) -> tuple[Path, Path, Path, bool]:
+    """The run directory `ros2 launch goid_curriculum goid_launch.py` starts: (run_dir, params file, bag, resumed).
+
+    The same preparation as `goid launch`: run.json, params.yaml (the graph's params document) and the
+    next bag (bag, bag_1, ...). `resume` auto continues a directory that holds a run and starts a new one
+    otherwise; true insists on continuing, false on a new run. `given` are the launch arguments env,
+    method, labeling, seed, iterations as text ("" for not given): a new run takes the defaults for the
+    missing ones, a resumed run its own, and a given value that differs from the run's is refused. Every
+    problem is one TrainError line, raised before any node starts.
+    """
+    if resume not in RESUME_CHOICES:
+        raise TrainError(f"resume:={resume} is not one of {', '.join(RESUME_CHOICES)}")
+    run_dir = Path(out)
+    existing = holds_a_run(run_dir)
+    if resume == "false" and existing:
+        raise TrainError(f"out:={run_dir} already holds a run; resume:=auto (or true) continues it, or choose "
+                         "another out")
+    resuming = resume == "true" or (resume == "auto" and existing)
+    values: dict[str, object] = {}
+    for name, default in LAUNCH_DEFAULTS.items():
+        text = str(given.get(name, "") or "").strip()
+        if not text:
+            continue
+        try:
+            values[name] = type(default)(text)
+        except ValueError:
+            raise TrainError(f"{name}:={text} is not {'an integer' if isinstance(default, int) else 'valid'}"
+                             ) from None
+    if check_graph:
+        check_no_other_run(keep_context=False)  # before the run directory is touched
+    if resuming:
+        if not run_dir.is_dir():
+            raise TrainError(f"resume:=true, but out:={run_dir} does not exist; give the directory of the run")
+        stored = stored_options(run_dir)
+        for name, value in values.items():
+            if name != "iterations" and name in stored and stored[name] != value:
+                raise TrainError(f"out:={run_dir} holds a {name} {stored[name]!r} run; {name}:={value} differs "
+                                 f"(leave {name} out to continue it, or choose another out)")
+        overrides = {"iterations": values["iterations"]} if "iterations" in values else {}
+        run_dir, _options, bag_path, params_file = prepare_launch_files(TrainOptions(**stored), None, run_dir,
+                                                                        overrides)
+    else:
+        options = TrainOptions(**{**LAUNCH_DEFAULTS, **values}).check()
+        run_dir, _options, bag_path, params_file = prepare_launch_files(options, run_dir, None, dict(values))
+    return run_dir, params_file, bag_path, resuming
