@@ -224,6 +224,9 @@ class CurriculumNode(ros.Node):
             iterations = attributes["iteration"]
             if not np.all(np.isfinite(iterations)):
                 raise CurriculumInputError("report iteration values are not finite")
+            if len(goals) and goals.shape[1] != self.space.goal_dim:
+                raise CurriculumInputError(f"report goals have {goals.shape[1]} dimensions, {self.task.name} has "
+                                           f"{self.space.goal_dim}")
         except (ValueError, CurriculumInputError) as error:
             self.rejected_reports += 1
             self.get_logger().warning(f"/curriculum/reports: {error}")

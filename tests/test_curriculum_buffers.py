@@ -146,8 +146,10 @@ def test_empty_buffers_refuse_to_sample_and_bad_goals_raise():
     buffer = GoidBuffer(2)
     with pytest.raises(ValueError, match="NaN"):
         buffer.update(np.array([[0.0, np.nan]]))
-    with pytest.raises(ValueError, match=r"\(N, 2\)"):
+    with pytest.raises(ValueError, match="have 3 dimensions, expected 2"):
         buffer.update(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match=r"\(N, 2\)"):
+        buffer.update(np.zeros((2, 3, 2)))
     assert len(buffer) == 0
     with pytest.raises(ValueError, match="eviction"):
         GoidBuffer(2, eviction="lifo")

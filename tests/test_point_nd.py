@@ -12,6 +12,7 @@ import csv
 import io
 import json
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -197,3 +198,38 @@ def test_the_uniform_baseline_samples_the_whole_goal_box_or_says_the_feasible_re
     feasible_only = make_generator("uniform", CurriculumConfig(), low, high, 0.3, rng, task.is_feasible)
     with pytest.raises(ValueError, match="uniform_feasible_only false"):
         feasible_only.sample(300, rng)
+
+
+def test_a_4d_curriculum_refuses_2d_requests_and_reports_naming_both_dimensions(ros_env, tmp_path):
+    from goid_curriculum.curriculum_node import CurriculumNode
+
+    ros.init([])
+    curriculum = CurriculumNode(parameter_overrides={"env": "point_nd4", "checkpoint_dir": str(tmp_path)})
+    client = ros.Node("nd_curriculum_client")
+    logs = []
+    client.create_subscription(ros.get_type("rcl_interfaces/msg/Log"), "/rosout", lambda m: logs.append(m.msg),
+                               ros.qos.ROSOUT)
+    executor = ros.MultiThreadedExecutor()
+    for node in (curriculum, client):
+        executor.add_node(node)
+    threading.Thread(target=executor.spin, daemon=True).start()
+    try:
+        request_goals = ros.get_type("goid_interfaces/srv/RequestGoals")
+        requests = client.create_client(request_goals, "/curriculum/request_goals")
+        assert requests.wait_for_service(timeout_sec=10.0)
+        response = requests.call(request_goals.Request(iteration=1, num_goid=20, num_easy=10,
+                                                       visited=goals_to_cloud(np.zeros((5, 2)))), timeout_sec=20.0)
+        assert not response.ok and "have 2 dimensions, point_nd4 has 4" in response.error, response.error
+        reports = client.create_publisher(ros.get_type("sensor_msgs/msg/PointCloud2"), "/curriculum/reports",
+                                          ros.QoSProfile(depth=1, history=ros.HistoryPolicy.KEEP_ALL))
+        assert reports.wait_for_subscribers(1, timeout_sec=10.0)
+        reports.publish(goals_to_cloud(np.zeros((3, 2)), attributes={"success": [1, 0, 1], "iteration": [1, 1, 1]}))
+        deadline = time.monotonic() + 10.0
+        while not any("report goals have 2 dimensions, point_nd4 has 4" in line for line in logs):
+            assert time.monotonic() < deadline, logs
+            time.sleep(0.05)
+        assert curriculum.rejected_reports == 1
+    finally:
+        executor.shutdown()
+        curriculum.destroy_node()
+        client.destroy_node()

@@ -20,7 +20,9 @@ def as_goal_array(goals: np.ndarray, goal_dim: int, what: str = "goals") -> np.n
     array = np.asarray(goals, dtype=np.float64)
     if array.ndim == 1 and array.size == 0:
         array = array.reshape(0, goal_dim)
-    if array.ndim != 2 or array.shape[1] != goal_dim:
+    if array.ndim == 2 and array.shape[1] != goal_dim:
+        raise ValueError(f"{what} have {array.shape[1]} dimensions, expected {goal_dim}")
+    if array.ndim != 2:
         raise ValueError(f"{what} must have shape (N, {goal_dim}), got {array.shape}")
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{what} contain NaN or infinite values")
