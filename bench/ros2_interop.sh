@@ -115,6 +115,16 @@ if [ -f "$OUT/checkpoint/manifest.json" ]; then
         || pass "the last complete iteration's checkpoint was written"
     BAG=$(dirname "$(find "$OUT" -name metadata.yaml | head -1)")
     [ -f "$BAG/metadata.yaml" ] && pass "the recorder finished its bag ($BAG)" || fail "no metadata.yaml under $OUT"
+    [ -f "$OUT/run.json" ] && pass "the launch wrote run.json" || fail "no run.json in $OUT"
+    # The same launch again continues the run: a second bag, the learner from its checkpoint.
+    start_group ros2 launch goid_curriculum goid_launch.py out:="$OUT" iterations:=50 > "$LOGS/relaunch.log" 2>&1
+    RELAUNCH_PID=$!
+    for _ in $(seq 120); do [ -d "$OUT/bag_1" ] && grep -q "resum" "$LOGS/relaunch.log" && break; sleep 1; done
+    [ -d "$OUT/bag_1" ] && grep -q "resum" "$LOGS/relaunch.log" && pass "ros2 launch again: the run resumes into bag_1" \
+        || fail "ros2 launch again: $(tail -3 "$LOGS/relaunch.log")"
+    kill -INT -- -"$RELAUNCH_PID"; sleep 0.05; kill -INT "$RELAUNCH_PID"; wait $RELAUNCH_PID
+    grep -q "exited with code [^0]" "$LOGS/relaunch.log" && fail "a node exited non-zero: $(grep -m2 'exited with code [^0]' "$LOGS/relaunch.log")" \
+        || pass "every node exited 0 after the second Ctrl-C"
 else
     fail "ros2 launch wrote no checkpoint in 240 s: $(tail -5 "$LOGS/launch.log")"
     kill -INT -- -"$LAUNCH_PID" 2> /dev/null; wait $LAUNCH_PID
