@@ -123,7 +123,7 @@ if [ -f "$OUT/checkpoint/manifest.json" ]; then
     [ -d "$OUT/bag_1" ] && grep -q "resum" "$LOGS/relaunch.log" && pass "ros2 launch again: the run resumes into bag_1" \
         || fail "ros2 launch again: $(tail -3 "$LOGS/relaunch.log")"
     kill -INT -- -"$RELAUNCH_PID"; sleep 0.05; kill -INT "$RELAUNCH_PID"; wait $RELAUNCH_PID
-    grep -q "exited with code [^0]" "$LOGS/relaunch.log" && fail "a node exited non-zero: $(grep -m2 'exited with code [^0]' "$LOGS/relaunch.log")" \
+    grep -q "process has died" "$LOGS/relaunch.log" && fail "a node exited non-zero: $(grep -m2 'process has died' "$LOGS/relaunch.log")" \
         || pass "every node exited 0 after the second Ctrl-C"
 else
     fail "ros2 launch wrote no checkpoint in 240 s: $(tail -5 "$LOGS/launch.log")"
