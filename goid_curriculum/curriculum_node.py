@@ -103,6 +103,22 @@ ON_POLICY_GOALS = 300  # uniform feasible goals the on-policy collect's episodes
 SEEN_REPORTS = 10_000  # report digests kept to drop repeats: far more than one iteration's collects
 
 
+UNIFORM_FEASIBLE_MIN_SHARE = 0.01  # below this share of feasible goals, rejection sampling cannot fill a request
+
+
+def check_uniform_feasible(task: Any, generator: str, feasible_only: bool) -> None:
+    """ParameterError when `uniform` is to draw only feasible goals from a goal box that holds almost none."""
+    if generator != "uniform" or not feasible_only:
+        return
+    low, high = np.asarray(task.goal_low), np.asarray(task.goal_high)
+    draws = np.random.default_rng(0).uniform(low, high, size=(20_000, len(low)))
+    share = float(np.mean(task.is_feasible(draws)))
+    if share < UNIFORM_FEASIBLE_MIN_SHARE:
+        raise ros.ParameterError(f"parameter 'uniform_feasible_only' = true: only {100 * share:.3g} % of "
+                                 f"{task.name}'s goal box is feasible, too few to draw feasible goals uniformly; "
+                                 "set it false (uniform over the whole goal box, GoalGAN's baseline)")
+
+
 def check_coverage_spacing(task: Any, spacing: float) -> None:
     """ParameterError when the coverage grid of `spacing` over the task's goal bounds would be too large.
 
@@ -146,6 +162,7 @@ class CurriculumNode(ros.Node):
             self.params = CurriculumParameters.declare(self)  # CurriculumConfig checks how the values combine
             self.task = make_task(self.params.env)
             check_coverage_spacing(self.task, self.params.coverage_spacing)
+            check_uniform_feasible(self.task, self.params.generator, self.params.uniform_feasible_only)
         except Exception:
             super().destroy_node()  # a bad parameter must not leave a half-built node in the graph
             raise

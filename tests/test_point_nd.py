@@ -233,3 +233,13 @@ def test_a_4d_curriculum_refuses_2d_requests_and_reports_naming_both_dimensions(
         executor.shutdown()
         curriculum.destroy_node()
         client.destroy_node()
+
+
+def test_goid_train_refuses_feasible_only_uniform_sampling_where_feasible_goals_are_too_rare(tmp_path, capsys):
+    from goid_curriculum.cli.main import main as goid_main
+
+    out = tmp_path / "run"
+    assert goid_main(["train", "--env", "point_nd4", "--method", "uniform", "--out", str(out)]) == 2
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "0.085 % of point_nd4's goal box is feasible" in line and "uniform_feasible_only=false" in line, line
+    assert not out.exists()  # refused before anything was made

@@ -236,6 +236,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     route_logs_around(bar, verbose=args.verbose)
     try:
         result = train(options, run_dir, bag_path, resume=args.resume is not None, progress=bar, stop=stop)
+    except TrainError as error:
+        raise CliError(str(error)) from None
     finally:
         bar.close()
     state = "interrupted" if result.interrupted else "done"

@@ -81,7 +81,16 @@ class TrainOptions:
                              f"{MAX_GOALS_PER_REQUEST:,} goals a request may ask for")
         if self.num_envs > MAX_NUM_ENVS:
             raise TrainError(f"--num-envs {self.num_envs} is more than a sim node steps ({MAX_NUM_ENVS:,})")
-        parameter_overrides(self)
+        curriculum = {**preset_parameters(self.preset).get("curriculum", {}), **parameter_overrides(self)["curriculum"]}
+        if self.method == "uniform" and curriculum.get("uniform_feasible_only", True):
+            from goid_curriculum.curriculum_node import check_uniform_feasible
+            from goid_curriculum.ros.parameters import ParameterError
+
+            try:  # before any run directory is made
+                check_uniform_feasible(make_task(self.env), "uniform", True)
+            except ParameterError as error:
+                raise TrainError(f"--method uniform on {self.env}: {str(error).split(': ', 1)[1]} "
+                                 "(--param curriculum.uniform_feasible_only=false)") from None
         return self
 
 
@@ -462,12 +471,14 @@ def train(options: TrainOptions, run_dir: Path, bag_path: Path, resume: bool,
     from goid_curriculum.bag.recorder import Recorder
     from goid_curriculum.curriculum_node import CurriculumNode
     from learner_node.node import LearnerNode
+    from learner_node.training import LearnerError
     from sim_node.node import SimNode
 
     default_discovery_env()
     params = node_parameters(options, run_dir, resume)
     ros.init([], install_signal_handlers=False)
     nodes = []
+    failure = ""
     recorder = None
     executor = ros.MultiThreadedExecutor(num_threads=4 + options.sim_nodes)
     interrupted = False
@@ -491,6 +502,10 @@ def train(options: TrainOptions, run_dir: Path, bag_path: Path, resume: bool,
         interrupted = bool(stop is not None and stop.is_set())
     except KeyboardInterrupt:
         interrupted = True
+    except (ros.ParameterError, ValueError) as error:  # a node refused its parameters
+        failure = str(error)
+    except LearnerError as error:
+        failure = f"the learner stopped: {error}"
     finally:
         if recorder is not None:
             # Give latched topics and the last stats a moment to reach the recorder.
@@ -500,6 +515,8 @@ def train(options: TrainOptions, run_dir: Path, bag_path: Path, resume: bool,
         for node in reversed(nodes):
             node.destroy_node()
         ros.shutdown()
+    if failure:
+        raise TrainError(f"{failure} (the bag is in {bag_path})")
     figures, coverage = [], None
     try:
         run = load_run(run_dir)
