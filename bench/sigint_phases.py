@@ -87,13 +87,16 @@ def after_checkpoint(log: Path, run_dir: Path, start: int, marker: str | None):
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=10, help="sessions per phase (default 10)")
+    parser.add_argument("--phases", nargs="+", choices=["bootstrap", *PHASES], default=["bootstrap", *PHASES])
     parser.add_argument("--results", type=Path, default=ROOT / "results" / "sigint_phases.md")
+    parser.add_argument("--keep", type=Path, default=ROOT / "bags" / "sigint_failures",
+                        help="where the logs of a session that did not end cleanly are kept")
     args = parser.parse_args()
     env = {**os.environ, **loopback_env(DOMAIN)}
     work = Path(tempfile.mkdtemp(prefix="sigint_phases_"))
-    clean: dict[str, int] = {phase: 0 for phase in ("bootstrap", *PHASES)}
+    clean: dict[str, int] = {phase: 0 for phase in args.phases}
     try:
-        for number in range(args.rounds):
+        for number in range(args.rounds if "bootstrap" in args.phases else 0):
             early = work / f"early_{number}"
             statuses = session(env, ["--out", str(early)],
                                lambda e=early: "bootstrap:" in read(e / "logs" / "learner.log"), 0.0)
@@ -105,12 +108,18 @@ def main() -> int:
         first = True
         for number in range(args.rounds):
             for phase, (marker, delay) in PHASES.items():
+                if phase not in args.phases:
+                    continue
                 where = ["--out", str(run_dir)] if first else ["--resume", str(run_dir)]
                 first = False
                 statuses = session(env, where, after_checkpoint(log, run_dir, len(read(log).splitlines()), marker),
                                    delay)
                 now = manifest_iteration(run_dir)
                 ok = all(code == "0" for code in statuses.values()) and now > reached
+                if not ok:  # keep what the nodes logged (a node that had to be killed dumped its stacks there)
+                    kept = args.keep / f"{phase.replace(' ', '_')}_{number + 1}"
+                    shutil.copytree(run_dir / "logs", kept, dirs_exist_ok=True)
+                    print(f"  logs of that session kept in {kept}", flush=True)
                 reached = max(reached, now)
                 clean[phase] += ok
                 print(f"{phase} #{number + 1}: {statuses}, checkpoint at iteration {now}", flush=True)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import faulthandler
 import re
 import signal
 import sys
@@ -193,6 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     SIGINT then killed the finished recorder with status -2.
     """
     as_program = argv is None
+    if as_program:
+        faulthandler.register(signal.SIGUSR1, all_threads=True)  # as every node: stacks on `kill -USR1`
     argv = list(sys.argv[1:] if argv is None else argv)
     ros_start = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
     args = build_parser().parse_args(argv[:ros_start])

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import faulthandler
 import os
 import signal
 import sys
@@ -132,6 +133,10 @@ def _run_node(prog: str, parser: argparse.ArgumentParser, make_node: Callable[[d
               setup_errors: tuple[type[BaseException], ...], linger_while: Callable[[Any], bool] | None,
               linger_s: float, exit_process: bool = False) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if exit_process:
+        # `kill -USR1 PID` writes every thread's stack to stderr (the node's log): what a node that
+        # does not stop is waiting for (goid launch asks for it before it kills one).
+        faulthandler.register(signal.SIGUSR1, all_threads=True)
     try:
         _ros_args, own_args = parse_ros_args(argv)
     except RosArgumentError as error:

@@ -106,8 +106,10 @@ def stop_processes(processes: list[tuple[str, subprocess.Popen]]) -> dict[str, i
             try:
                 process.wait(timeout=max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                print(f"goid launch: {label} did not stop in {SHUTDOWN_TIMEOUT_S:.0f} s; killing it",
-                      file=sys.stderr)
+                process.send_signal(signal.SIGUSR1)  # its threads' stacks into its log, to see what it waits for
+                time.sleep(0.5)
+                print(f"goid launch: {label} did not stop in {SHUTDOWN_TIMEOUT_S:.0f} s; killing it (its threads' "
+                      "stacks are at the end of its log)", file=sys.stderr)
                 process.kill()
                 process.wait()
     finally:
