@@ -181,11 +181,14 @@ def launch(options: TrainOptions, out: Path | None, resume: Path | None, given: 
     except KeyboardInterrupt:
         status = 130
     finally:
+        running = {label for label, process in processes if process.poll() is None}
         statuses = stop_processes(processes)
         print(status_line(statuses), file=sys.stderr)
-    failed = [label for label, code in statuses.items() if code != 0 and label != "learner"]
+    # A node that ended during the run (a crash, a kill) was reported and worked around; one that did not
+    # stop cleanly when asked to makes the launch fail.
+    failed = [label for label, code in statuses.items() if code != 0 and label in running and label != "learner"]
     if failed and status in (0, 130):
-        print(f"goid launch: {', '.join(failed)} did not exit cleanly; see {logs}", file=sys.stderr)
+        print(f"goid launch: {', '.join(failed)} did not stop cleanly; see {logs}", file=sys.stderr)
         status = 1
     try:
         from goid_curriculum.runs.run_data import write_figures
