@@ -33,6 +33,10 @@ takes CPU from the MuJoCo threads: +40 ms per point-mass collect), a trained pol
 the recorder's and the other nodes' threads inside the goid train process, plus load noise between
 (b) and (c).
 
+The floor ratio is the run's time over its physics floor: the same env steps (training samples, and for
+end to end the bootstrap's too) stepped raw with zero actions on the sim's shards and threads, (a2);
+it is `floor_ratio` (window, end_to_end) in the JSON, beside `env`.
+
 Ratios are medians over rounds of (c) / the baseline (the faster of the mean (a) and the mean (a2)
 runs next to it); (c)/(a), (c)/(a2) and (c)/(a3) are printed too. Targets: >= 0.8 for the ant,
 >= 0.5 for the point mass. The machine may be shared: the load average is printed with each env.
@@ -318,6 +322,14 @@ def bench_env(name: str, value_baseline: str, args: argparse.Namespace, work: Pa
     print(f"       goid train, end-to-end                : {median('end_to_end'):10,.0f} samples/s   / baseline = "
           f"{median('ratio_end_to_end'):.3f}  (start-up + bootstrap {median_run('before_window_s'):.1f} s, "
           f"process {median_run('end_to_end_s'):.1f} s)")
+    # The physics floor: the run's env steps (its training samples, and the bootstrap's before the window)
+    # stepped raw with zero actions on the sim's own shards and threads, (a2).
+    floor_window_s = samples / median("raw_split")
+    bootstrap_steps = task.samples_per_update  # the learner's bootstrap collect, inside the end-to-end time
+    floor_end_to_end_s = (samples + bootstrap_steps) / median("raw_split")
+    floor_ratio = {"window": window / floor_window_s, "end_to_end": median_run("end_to_end_s") / floor_end_to_end_s}
+    print(f"  floor ratio (time / the same env steps stepped raw on the shards, (a2)): window "
+          f"{floor_ratio['window']:.2f}, end-to-end {floor_ratio['end_to_end']:.2f}")
     print(f"  where the training window goes (medians, {window:.1f} s, {updates:.0f} updates):")
     for label, seconds in (("collect (learner's view)", collect_s),
                            ("  of which simulation, in-process rate", min(sim_s, collect_s)),
@@ -327,7 +339,8 @@ def bench_env(name: str, value_baseline: str, args: argparse.Namespace, work: Pa
                            ("TRPO policy step + advantages", policy_s),
                            ("curriculum, last fit, round trips, ckpts", rest_s)):
         print(f"    {label:40s} {seconds:7.2f} s  {100 * seconds / window:5.1f} %")
-    return {"env": name, "value_baseline": value_baseline, "num_envs": num_envs, "nthread": nthread,
+    return {"env": name, "value_baseline": value_baseline, "floor_ratio": floor_ratio, "num_envs": num_envs,
+            "nthread": nthread,
             "iterations": iterations,
             "updates_per_iteration": args.updates_per_iteration, "samples_per_update": task.samples_per_update,
             "rounds": rows, "load_average": load, "target": target,
