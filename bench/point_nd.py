@@ -11,8 +11,10 @@ coverage against N, the figure GoalGAN's paper draws) is written again from ever
     .venv/bin/python bench/point_nd.py --table-only
 
 Coverage is the success rate on the grid over the feasible box (`Task.coverage_grid`: 4 x 20 x
-2^(N-2) goals, 3 rollouts each); the anchor measures it on 50 uniform feasible goals. The anchor's
-budget is 200 outer iterations x 5 updates x 20,000 samples.
+2^(N-2) goals, 3 rollouts each); the anchor measures it on 50 uniform feasible goals. The budget is
+the anchor's, 200 outer iterations x 5 updates x 20,000 samples: a first point_nd2 run (perturbation,
+seed 0) reached coverage 0.98 at iteration 5 and 1.00 from 10 on, in 16 min beside a free-ant run, so
+the anchor's 200 leave the higher dimensions room at 16-30 min per run.
 """
 
 from __future__ import annotations

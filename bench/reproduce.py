@@ -341,10 +341,15 @@ def mean_std(values: list[float]) -> str:
 
 def table_markdown(summary: dict, args: argparse.Namespace) -> str:
     """Table 1 layout: one row per method x labeling, final coverage over seeds, wall-clock per run."""
-    samples = args.samples_per_update or (20_000 if args.env.startswith("point_mass") else 100_000)
+    from goid_curriculum.common.tasks import make_task
+
+    samples = args.samples_per_update or make_task(args.env).samples_per_update
+    # GoalGAN's N-dim point mass is not in the GOID paper: its budget is GoalGAN's code's, 200 x 5 x 20,000.
+    reference = ("the anchor's goal_point_nd_gan.py: 200 x 5 x 20,000" if args.env.startswith("point_nd")
+                 else f"the paper: 500 x 5 x {samples:,}")
     lines = [f"# {args.env}: final coverage (reproduction of Table 1)", "",
              f"Budget: {args.iterations} iterations x {args.updates_per_iteration} updates x {samples:,} "
-             f"samples per run (the paper: 500 x 5 x {samples:,}); coverage every {args.coverage_every} "
+             f"samples per run ({reference}); coverage every {args.coverage_every} "
              f"iterations, {args.coverage_rollouts} rollouts per grid goal. `bench/reproduce.py` on "
              f"{os.cpu_count()} cores, --jobs {args.jobs}.", "",
              "| method | labeling | final coverage (mean ± std over complete seeds) | seeds | per seed "
