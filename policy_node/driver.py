@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from goid_curriculum.common.policy import NumpyActor
-from goid_curriculum.common.tasks import Task
+from goid_curriculum.common.tasks import Task, format_goal
 from sim_node.batched_env import BatchedEnv
 
 Act = Callable[[np.ndarray], np.ndarray]  # observations (1, obs_dim) -> actions (1, act_dim)
@@ -73,7 +73,7 @@ class PolicyDriver:
         """Why `goal` cannot be driven to (None if it can): its dimension, a NaN, outside the goal space, a wall."""
         goal = np.asarray(goal, dtype=np.float64).reshape(-1)
         task = self.task
-        shown = "(" + ", ".join(f"{v:g}" for v in goal) + ")"
+        shown = format_goal(goal)
         if goal.size != task.goal_dim:
             return f"goal {shown} has {goal.size} values; {task.name} goals have {task.goal_dim}"
         if not np.all(np.isfinite(goal)):

@@ -32,7 +32,7 @@ from goid_curriculum import ros
 from goid_curriculum.common.parameter_fields import one_of, parameter
 from goid_curriculum.common.policy import NumpyActor, actor_from_bytes
 from goid_curriculum.common.scene_message import fill_pose, fill_stamp, goal_marker, scene_message
-from goid_curriculum.common.tasks import TASKS, make_task
+from goid_curriculum.common.tasks import TASKS, format_goal, make_task
 from goid_curriculum.ros.action import STATUS_NAMES, ActionServer
 from goid_curriculum.ros.shell import declare_all, parameter_parser, run_node_main
 from goid_curriculum.runs.policy_source import load_played_policy
@@ -232,7 +232,7 @@ class PolicyNode(ros.Node):
                                 seconds=seconds)
 
     def shown(self, handle: Any) -> str:
-        return "(" + ", ".join(f"{v:g}" for v in np.asarray(handle.request.goal)) + ")"
+        return format_goal(handle.request.goal)
 
     def feedback(self, outcome: StepOutcome) -> Any:
         feedback = self.feedback_type(distance=outcome.distance, steps=outcome.steps)

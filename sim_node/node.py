@@ -31,8 +31,8 @@ from goid_curriculum.common.experience import ExperienceBatch, Outcomes
 from goid_curriculum.common.parameter_fields import one_of, parameter
 from goid_curriculum.common.pointcloud import KNOWN_ATTRIBUTES, cloud_to_goals, default_dim_names, goals_to_cloud
 from goid_curriculum.common.policy import GaussianActor, PolicyFormatError, actor_architecture, actor_from_bytes
-from goid_curriculum.common.scene_message import fill_pose, scene_message
-from goid_curriculum.common.tasks import MAX_NUM_ENVS, TASKS, Task, make_task
+from goid_curriculum.common.scene_message import fill_pose, fill_stamp, scene_message
+from goid_curriculum.common.tasks import MAX_NUM_ENVS, TASKS, Task, format_goal, make_task
 from goid_curriculum.ros.shell import declare_all, parameter_parser, run_node_main
 from sim_node.batched_env import DEFAULT_SHARDS, BatchedEnv, ShardedEnv
 from sim_node.runner import GOAL_ORDERS, RolloutsAborted, collect, evaluate
@@ -344,8 +344,7 @@ class SimNode(ros.Node):
         self.sim_time_since_pose = 0.0
         self.last_pose_ns = now
         pose = self.pose_type()
-        pose.header.frame_id = FRAME_ID
-        pose.header.stamp.sec, pose.header.stamp.nanosec = divmod(now, 1_000_000_000)
+        fill_stamp(pose.header, now, FRAME_ID)
         fill_pose(pose.pose, *env.agent_pose(0))
         self.pose_pub.publish(pose)
         goal = self.point_type()
@@ -360,11 +359,6 @@ class SimNode(ros.Node):
                 self.evaluate_env.close()
             self.env.close()
         super().destroy_node()
-
-
-def format_goal(goal: np.ndarray) -> str:
-    """A goal as '(x, y)' for error messages."""
-    return "(" + ", ".join(f"{v:g}" for v in goal) + ")"
 
 
 def fill_batch(msg: Any, experience: ExperienceBatch) -> None:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import signal
 import subprocess
 import time
@@ -18,14 +17,17 @@ from pathlib import Path
 
 import pytest
 import yaml
-from e2e_helpers import TINY_BUDGET, ProcessOutput, manifest_iteration, start_goid, wait_for
+from e2e_helpers import TINY_BUDGET, ProcessOutput, load_script, manifest_iteration, start_goid, wait_for
 
 from goid_curriculum.cli.main import build_parser
 from goid_curriculum.cli.train_commands import launch_options
 from goid_curriculum.runs.launch import prepare_launch_files, prepare_launch_run
 from goid_curriculum.runs.train import TrainError, unlock_run_dir
 
-STATUS_LINE = re.compile(r"^exit status: (?P<statuses>.+)$", re.M)
+# bench/sigint_phases.py: its phases, how a phase is found in the learner's log, and its exit-status line.
+SIGINT_BENCH = load_script("bench/sigint_phases.py", "sigint_phases")
+STATUS_LINE = SIGINT_BENCH.STATUS_LINE
+read = SIGINT_BENCH.read
 
 
 def launch_file_run(out: Path, **arguments: str):
@@ -111,36 +113,17 @@ def test_a_sigint_at_every_phase_ends_every_node_with_0_and_the_run_goes_on(ros_
     run_dir = tmp_path / "run"
     log = run_dir / "logs" / "learner.log"
 
-    def after_checkpoint(start: int, marker: str):
-        """True once this session checkpointed and then logged `marker` (or, for None, is writing a checkpoint)."""
-        def ready() -> bool:
-            lines = read(log).splitlines()[start:]
-            first = next((i for i, line in enumerate(lines) if "checkpoint: iteration" in line), None)
-            if first is None:
-                return False
-            if marker is None:
-                return any(entry.name.endswith(".tmp") for entry in os.scandir(run_dir / "checkpoint"))
-            return any(marker in line for line in lines[first + 1:]) or marker == "checkpoint: iteration"
-        return ready
-
-    phases = (("a collect", ": 30 goals", 0.05), ("the value fit inside a collect", ": 30 goals", 0.3),
-              ("a checkpoint write", None, 0.0), ("a coverage evaluation", "checkpoint: iteration", 0.3))
     reached = 0
-    for session, (phase, marker, delay) in enumerate(phases):
+    for session, (phase, (marker, delay)) in enumerate(SIGINT_BENCH.PHASES.items()):  # the bench's phases
         where = ["--out", str(run_dir)] if session == 0 else ["--resume", str(run_dir)]
-        sigint_session(ros_env, run_dir, where, after_checkpoint(len(read(log).splitlines()), marker), delay, phase)
+        ready = SIGINT_BENCH.after_checkpoint(log, run_dir, len(read(log).splitlines()), marker)
+        sigint_session(ros_env, run_dir, where, ready, delay, phase)
         assert (run_dir / ("bag" if session == 0 else f"bag_{session}") / "metadata.yaml").is_file(), phase
         assert not list((run_dir / "checkpoint").glob("*.tmp")), phase
         now = manifest_iteration(run_dir)
         assert now > reached, (phase, now, reached)  # each session checkpointed, and nothing was lost
         reached = now
 
-
-def read(path: Path) -> str:
-    try:
-        return path.read_text()
-    except OSError:
-        return ""
 
 
 @pytest.mark.e2e

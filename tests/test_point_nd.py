@@ -8,6 +8,7 @@ numpy): feasibility on and off the feasible box, the success distance in N-D, th
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -24,6 +25,21 @@ from goid_curriculum.common.tasks import POINT_ND_DIMS, make_task
 from sim_node.batched_env import BatchedEnv
 
 DIMS = list(POINT_ND_DIMS)
+
+
+@contextlib.contextmanager
+def spinning(*nodes):
+    """The nodes spun by one executor in a thread; destroyed after."""
+    executor = ros.MultiThreadedExecutor()
+    for node in nodes:
+        executor.add_node(node)
+    threading.Thread(target=executor.spin, daemon=True).start()
+    try:
+        yield
+    finally:
+        executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
 
 
 def anchor_step(pos, vel, action, upper):
@@ -102,11 +118,7 @@ def test_a_goal_of_the_wrong_dimension_is_refused_by_the_sim_with_both_dimension
     ros.init([])
     sim = SimNode(parameter_overrides={"env": "point_mass_multipath", "num_envs": 4, "evaluate_envs": 4})
     client_node = ros.Node("nd_client")
-    executor = ros.MultiThreadedExecutor()
-    for node in (sim, client_node):
-        executor.add_node(node)
-    threading.Thread(target=executor.spin, daemon=True).start()
-    try:
+    with spinning(sim, client_node):
         evaluate = ros.get_type("goid_interfaces/srv/Evaluate")
         client = client_node.create_client(evaluate, "/sim/evaluate")
         assert client.wait_for_service(timeout_sec=10.0)
@@ -117,10 +129,6 @@ def test_a_goal_of_the_wrong_dimension_is_refused_by_the_sim_with_both_dimension
         response = client.call(request, timeout_sec=10.0)
         assert not response.ok
         assert "3 dimensions (x, y, z)" in response.error and "goals have 2 (x, y)" in response.error
-    finally:
-        executor.shutdown()
-        sim.destroy_node()
-        client_node.destroy_node()
 
 
 @pytest.mark.e2e
@@ -209,11 +217,7 @@ def test_a_4d_curriculum_refuses_2d_requests_and_reports_naming_both_dimensions(
     logs = []
     client.create_subscription(ros.get_type("rcl_interfaces/msg/Log"), "/rosout", lambda m: logs.append(m.msg),
                                ros.qos.ROSOUT)
-    executor = ros.MultiThreadedExecutor()
-    for node in (curriculum, client):
-        executor.add_node(node)
-    threading.Thread(target=executor.spin, daemon=True).start()
-    try:
+    with spinning(curriculum, client):
         request_goals = ros.get_type("goid_interfaces/srv/RequestGoals")
         requests = client.create_client(request_goals, "/curriculum/request_goals")
         assert requests.wait_for_service(timeout_sec=10.0)
@@ -229,10 +233,6 @@ def test_a_4d_curriculum_refuses_2d_requests_and_reports_naming_both_dimensions(
             assert time.monotonic() < deadline, logs
             time.sleep(0.05)
         assert curriculum.rejected_reports == 1
-    finally:
-        executor.shutdown()
-        curriculum.destroy_node()
-        client.destroy_node()
 
 
 def test_goid_train_refuses_feasible_only_uniform_sampling_where_feasible_goals_are_too_rare(tmp_path, capsys):

@@ -8,9 +8,8 @@ import threading
 import time
 from pathlib import Path
 
-from goid_curriculum.common.tasks import TASKS
+from goid_curriculum.common.tasks import TASKS, format_goal
 
-ACTION_TYPE = "goid_interfaces/action/ReachGoal"
 FEEDBACK_EVERY_S = 0.5  # seconds between the feedback lines `goid goal` prints
 
 
@@ -61,6 +60,7 @@ def cmd_goal(args: argparse.Namespace) -> int:
     from goid_curriculum import ros
     from goid_curriculum.cli.main import CliError
     from goid_curriculum.ros.action import STATUS_NAMES, STATUS_SUCCEEDED, ActionClient
+    from policy_node.node import ACTION_TYPE
 
     if not all(math.isfinite(v) for v in args.goal):
         raise CliError(f"goal {args.goal} is not finite; give numbers, e.g. goid goal 2 0")
@@ -73,7 +73,7 @@ def cmd_goal(args: argparse.Namespace) -> int:
         client = ActionClient(node, ACTION_TYPE, args.action)
         if not client.wait_for_server(timeout_sec=args.wait):
             raise CliError(f"no server of {args.action} after {args.wait:g} s; start one with `goid play RUN`")
-        shown = "(" + ", ".join(f"{v:g}" for v in args.goal) + ")"
+        shown = format_goal(args.goal)
         last_line = [0.0]
 
         def on_feedback(feedback) -> None:

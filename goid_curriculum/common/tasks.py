@@ -79,6 +79,11 @@ ANT_INTEGRATOR = "implicitfast"
 MAX_NUM_ENVS = 65_536  # the most copies one sim node steps (its num_envs parameter, goid train --num-envs)
 
 
+def format_goal(goal) -> str:
+    """A goal as '(x, y)' (any dimension) for messages."""
+    return "(" + ", ".join(f"{v:g}" for v in np.asarray(goal, dtype=float).reshape(-1)) + ")"
+
+
 def reward(achieved: np.ndarray, desired: np.ndarray, success_radius: float) -> np.ndarray:
     """Sparse indicator reward, (N,) float32: 1 where ||achieved - desired|| < success_radius."""
     difference = np.asarray(achieved) - np.asarray(desired)

@@ -76,6 +76,11 @@ def time_msg(seconds: float) -> Any:
     return stamp
 
 
+def uuid_msg(goal_id: bytes) -> Any:
+    """unique_identifier_msgs/msg/UUID of a goal id's 16 bytes."""
+    return get_type("unique_identifier_msgs/msg/UUID")(uuid=np.frombuffer(goal_id, np.uint8))
+
+
 def seconds_of(stamp: Any) -> float:
     return float(stamp.sec) + float(stamp.nanosec) * 1e-9
 
@@ -105,7 +110,7 @@ class ServerGoalHandle:
     def publish_feedback(self, feedback: Any) -> None:
         """Send feedback (an ``X_Feedback``) on the action's feedback topic."""
         message = self.server.feedback_type()
-        message.goal_id.uuid = np.frombuffer(self.goal_id, np.uint8)
+        message.goal_id = uuid_msg(self.goal_id)
         message.feedback = feedback
         self.server.feedback_pub.publish(message)
 
@@ -223,7 +228,7 @@ class ActionServer:
                 if handle.status != STATUS_CANCELING:
                     handle.status = STATUS_CANCELING
         goal_info = get_type("action_msgs/msg/GoalInfo")
-        response.goals_canceling = [goal_info(goal_id=self._uuid(h.goal_id), stamp=time_msg(h.accepted_at))
+        response.goals_canceling = [goal_info(goal_id=uuid_msg(h.goal_id), stamp=time_msg(h.accepted_at))
                                     for h in canceling]
         response.return_code = ERROR_NONE if canceling or everything else ERROR_REJECTED
         if canceling:
@@ -263,14 +268,11 @@ class ActionServer:
         for goal_id in [g for g, h in self.goals.items() if h.ended_at and now - h.ended_at > self.result_timeout_s]:
             del self.goals[goal_id]
 
-    def _uuid(self, goal_id: bytes) -> Any:
-        return get_type("unique_identifier_msgs/msg/UUID")(uuid=np.frombuffer(goal_id, np.uint8))
-
     def publish_status(self) -> None:
         """The status of every goal kept, on ``/name/_action/status``."""
         goal_info = get_type("action_msgs/msg/GoalInfo")
         with self.lock:
-            statuses = [self.goal_status_type(goal_info=goal_info(goal_id=self._uuid(h.goal_id),
+            statuses = [self.goal_status_type(goal_info=goal_info(goal_id=uuid_msg(h.goal_id),
                                                                   stamp=time_msg(h.accepted_at)),
                                               status=h.status) for h in self.goals.values()]
         self.status_pub.publish(self.status_array_type(status_list=statuses))
@@ -285,12 +287,12 @@ class ClientGoalHandle:
 
     def get_result_async(self) -> Future:
         """A future of the ``X_GetResult`` response (``status``, ``result``), done when the goal ends."""
-        request = self.client.get_result_type.Request(goal_id=self.client.uuid_msg(self.goal_id))
+        request = self.client.get_result_type.Request(goal_id=uuid_msg(self.goal_id))
         return self.client.get_result_client.call_async(request)
 
     def cancel_goal_async(self) -> Future:
         """A future of the ``action_msgs/srv/CancelGoal`` response for this goal."""
-        info = get_type("action_msgs/msg/GoalInfo")(goal_id=self.client.uuid_msg(self.goal_id))
+        info = get_type("action_msgs/msg/GoalInfo")(goal_id=uuid_msg(self.goal_id))
         return self.client.cancel_client.call_async(cancel_goal_type().Request(goal_info=info))
 
 
@@ -333,7 +335,7 @@ class ActionClient:
         if feedback_callback is not None:
             with self.lock:
                 self.feedback_callbacks[goal_id] = feedback_callback
-        request = self.send_goal_type.Request(goal_id=self.uuid_msg(goal_id), goal=goal)
+        request = self.send_goal_type.Request(goal_id=uuid_msg(goal_id), goal=goal)
         answer, handle_future = self.send_goal_client.call_async(request), Future()
         handle_future.timeout_message = f"action {self.names['send_goal']} did not answer"
 
@@ -364,10 +366,6 @@ class ActionClient:
         with self.lock:
             self.feedback_callbacks.pop(handle.goal_id, None)
             self.handles.pop(handle.goal_id, None)
-
-    @staticmethod
-    def uuid_msg(goal_id: bytes) -> Any:
-        return get_type("unique_identifier_msgs/msg/UUID")(uuid=np.frombuffer(goal_id, np.uint8))
 
     def _on_feedback(self, message: Any) -> None:
         with self.lock:
