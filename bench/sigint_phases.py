@@ -5,7 +5,8 @@ One run directory, `goid launch` sessions one after another (the first with --ou
 phase: a collect, the value fit inside the next collect, a checkpoint write, a coverage evaluation
 (found from the learner's log and the checkpoint directory, tiny budget, loopback DDS, domain 215);
 plus, in runs of their own, the bootstrap. Prints each session's node exit statuses, and per phase how
-many of the sessions ended with every node at 0 and the checkpoint moving forward.
+many of the sessions ended with every node at 0 and the checkpoint moving forward, and in how many a
+node's teardown outlived its limit (the node then ends with its status all the same and logs its stacks).
 
     .venv/bin/python bench/sigint_phases.py [--rounds 10]
 """
@@ -41,6 +42,11 @@ def read(path: Path) -> str:
         return path.read_text()
     except OSError:
         return ""
+
+
+def teardown_warnings(logs: Path) -> int:
+    """How many times the nodes' logs under `logs` say a teardown outlived its limit."""
+    return sum(read(path).count("teardown did not finish") for path in logs.glob("*.log"))
 
 
 def manifest_iteration(run_dir: Path) -> int:
@@ -95,6 +101,7 @@ def main() -> int:
     env = {**os.environ, **loopback_env(DOMAIN)}
     work = Path(tempfile.mkdtemp(prefix="sigint_phases_"))
     clean: dict[str, int] = {phase: 0 for phase in args.phases}
+    slow_teardowns: dict[str, int] = {phase: 0 for phase in args.phases}
     try:
         for number in range(args.rounds if "bootstrap" in args.phases else 0):
             early = work / f"early_{number}"
@@ -102,6 +109,7 @@ def main() -> int:
                                lambda e=early: "bootstrap:" in read(e / "logs" / "learner.log"), 0.0)
             ok = all(code == "0" for code in statuses.values())
             clean["bootstrap"] += ok
+            slow_teardowns["bootstrap"] += teardown_warnings(early / "logs") > 0
             print(f"bootstrap #{number + 1}: {statuses}", flush=True)
         run_dir, reached = work / "run", 0
         log = run_dir / "logs" / "learner.log"
@@ -112,11 +120,14 @@ def main() -> int:
                     continue
                 where = ["--out", str(run_dir)] if first else ["--resume", str(run_dir)]
                 first = False
+                warnings_before = teardown_warnings(run_dir / "logs")
                 statuses = session(env, where, after_checkpoint(log, run_dir, len(read(log).splitlines()), marker),
                                    delay)
                 now = manifest_iteration(run_dir)
                 ok = all(code == "0" for code in statuses.values()) and now > reached
-                if not ok:  # keep what the nodes logged (a node that had to be killed dumped its stacks there)
+                slow = teardown_warnings(run_dir / "logs") > warnings_before
+                slow_teardowns[phase] += slow
+                if not ok or slow:  # keep what the nodes logged (a node that had to be killed dumped its stacks there)
                     kept = args.keep / f"{phase.replace(' ', '_')}_{number + 1}"
                     shutil.copytree(run_dir / "logs", kept, dirs_exist_ok=True)
                     print(f"  logs of that session kept in {kept}", flush=True)
@@ -130,8 +141,9 @@ def main() -> int:
             "ended by a SIGINT to the whole process group at one phase each; the bootstrap in runs of its own, "
             "the other phases one after another on one run, each session resuming the last. Load average "
             f"{os.getloadavg()[0]:.1f} at the end (other processes on the machine).", "",
-            "| phase | sessions with every node at 0 and the checkpoint moving on |", "|---|---|"]
-    rows += [f"| {phase} | {count} / {args.rounds} |" for phase, count in clean.items()]
+            "| phase | sessions with every node at 0 and the checkpoint moving on | a teardown past its limit |",
+            "|---|---|---|"]
+    rows += [f"| {phase} | {count} / {args.rounds} | {slow_teardowns[phase]} |" for phase, count in clean.items()]
     print("\n".join(rows))
     args.results.write_text("\n".join(rows) + "\n")
     return 0 if all(count == args.rounds for count in clean.values()) else 1

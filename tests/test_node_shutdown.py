@@ -114,6 +114,56 @@ def test_sim_aborts_its_collect_on_sigint(ros_env):
     assert "Traceback" not in sim.text()
 
 
+# A node program whose teardown hangs (its destroy_node never returns), with a 1 s teardown limit.
+HANGING_TEARDOWN_NODE = """
+import argparse
+import sys
+import time
+
+from goid_curriculum import ros
+from goid_curriculum.ros import shell
+
+shell.TEARDOWN_LIMIT_S = 1.0
+
+
+class HangingNode(ros.Node):
+    def __init__(self, overrides):
+        super().__init__("hanging_node", parameter_overrides=overrides)
+        print("spinning", flush=True)
+
+    def destroy_node(self):
+        wait_forever_in_teardown()
+
+
+def wait_forever_in_teardown():
+    while True:
+        time.sleep(1.0)
+
+
+shell.run_node_main("hanging_node", argparse.ArgumentParser(), HangingNode, argv=[], exit_process=True)
+"""
+
+
+def test_a_node_whose_teardown_hangs_still_ends_with_its_status_and_shows_where_it_hung(ros_env):
+    """SIGINT, a teardown that never returns: exit 0 after the limit, one warning line and the hung frame in the log."""
+    process = subprocess.Popen([sys.executable, "-c", HANGING_TEARDOWN_NODE], env=ros_env, text=True,
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        assert process.stdout.readline().strip() == "spinning"
+        sent = time.monotonic()
+        process.send_signal(signal.SIGINT)
+        output, _ = process.communicate(timeout=15)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 0, output
+    assert 1.0 <= time.monotonic() - sent < 1.0 + STOP_LIMIT_S + SLACK_S, output
+    warning = [line for line in output.splitlines() if "teardown did not finish" in line]
+    assert warning == ["hanging_node: warning: teardown did not finish in 1 s; exiting with status 0 "
+                       "(every thread's stack follows)"], output
+    assert "wait_forever_in_teardown" in output  # the stack names the frame it hung in
+
+
 def checkpoint_client(name: str):
     node = ros.Node(name)
     client = node.create_client(ros.get_type("goid_interfaces/srv/Checkpoint"), "/curriculum/checkpoint")

@@ -12,6 +12,7 @@ it cuts the finishing short. After a SIGKILL the bag still reads up to its last 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime
 import faulthandler
 import re
@@ -26,7 +27,7 @@ from goid_curriculum import ros
 from goid_curriculum.bag.recorder import Recorder
 from goid_curriculum.bag.writer import BagWriteError
 from goid_curriculum.ros.context import current_context
-from goid_curriculum.ros.shell import exit_now
+from goid_curriculum.ros.shell import exit_now, teardown_watchdog
 
 
 def _regex(value: str) -> bool | str:
@@ -151,7 +152,7 @@ def _request_shutdown(_signum: int, _frame: Any) -> None:
         context.request_shutdown()
 
 
-def _record(ros_args: list[str], overrides: dict[str, Any]) -> int:
+def _record(ros_args: list[str], overrides: dict[str, Any], watch_teardown: bool = False) -> int:
     # Not the runtime's handlers: they raise KeyboardInterrupt on a second signal, which killed the
     # recorder inside the metadata.yaml write when `ros2 launch` passed on a terminal Ctrl-C. Ours
     # stay installed until the process exits (a signal after the bag is finished does nothing).
@@ -171,8 +172,9 @@ def _record(ros_args: list[str], overrides: dict[str, Any]) -> int:
         # learner's last checkpoint and stats), until they have left the graph or LINGER_S passed.
         ros.spin_after_shutdown(node, LINGER_S, until=lambda: not other_nodes(node))
     finally:
-        node.destroy_node()
-        ros.shutdown()
+        node.destroy_node()  # finishes the bag: never cut short
+        with teardown_watchdog("recorder_node", 0) if watch_teardown else contextlib.nullcontext():
+            ros.shutdown()
     return 0
 
 
@@ -200,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     ros_start = argv.index("--ros-args") if "--ros-args" in argv else len(argv)
     args = build_parser().parse_args(argv[:ros_start])
     overrides = {key: value for key, value in vars(args).items() if value is not None}
-    status = _record(argv[ros_start:], overrides)
+    status = _record(argv[ros_start:], overrides, watch_teardown=as_program)
     if as_program:
         exit_now(status)
     return status

@@ -10,6 +10,7 @@ parses, starts ROS, builds the node, spins (or runs it) and shuts down cleanly.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import faulthandler
 import os
@@ -24,7 +25,11 @@ from goid_curriculum.ros.context import init, shutdown
 from goid_curriculum.ros.executors import spin, spin_after_shutdown
 from goid_curriculum.ros.parameters import ParameterError
 
-__all__ = ["declare_all", "exit_now", "parameter_parser", "run_node_main"]
+__all__ = ["declare_all", "exit_now", "parameter_parser", "run_node_main", "teardown_watchdog"]
+
+# A node's teardown (its entities, the DDS participant) takes well under a second; past this, the process
+# ends with its status anyway (its work is done by then), its threads' stacks left in its log.
+TEARDOWN_LIMIT_S = 4.0
 
 
 def declare_all(cls: type, node: Any) -> Any:
@@ -119,6 +124,33 @@ def exit_now(status: int) -> None:
     os._exit(status)
 
 
+@contextlib.contextmanager
+def teardown_watchdog(prog: str, status: int, limit_s: float | None = None):
+    """Around a stopping node's teardown: past `limit_s` (TEARDOWN_LIMIT_S), the process ends with `status`.
+
+    One WARN line and every thread's stack go to stderr first, so a hang is seen and located, not hidden.
+    A second, GIL-free dump (faulthandler's own thread) follows a second later for a hang that holds the GIL,
+    where the Python timer cannot run; the launcher's kill then ends it.
+    """
+    limit_s = TEARDOWN_LIMIT_S if limit_s is None else limit_s
+
+    def give_up() -> None:
+        print(f"{prog}: warning: teardown did not finish in {limit_s:g} s; exiting with status {status} "
+              "(every thread's stack follows)", file=sys.stderr, flush=True)
+        faulthandler.dump_traceback(all_threads=True)
+        exit_now(status)
+
+    timer = threading.Timer(limit_s, give_up)
+    timer.daemon = True
+    timer.start()
+    faulthandler.dump_traceback_later(limit_s + 1.0)
+    try:
+        yield
+    finally:
+        timer.cancel()
+        faulthandler.cancel_dump_traceback_later()
+
+
 def _refused(prog: str, node: Any) -> int:
     """2 with one line on stderr when the node stopped because its name was taken, else 0."""
     refusal = getattr(node, "refusal", None)
@@ -151,22 +183,27 @@ def _run_node(prog: str, parser: argparse.ArgumentParser, make_node: Callable[[d
         print(f"{prog}: error: {error}", file=sys.stderr)
         shutdown()
         return 2
+    status = 1  # what the process ends with should the teardown hang while an error is on its way out
     try:
         if run is not None:
             status = run(node)
-            return _refused(prog, node) or status
-        spin(node)
-        if _refused(prog, node):
-            return 2
-        if linger_while is not None and node.context.shutdown_requested:
-            remaining = linger_s - node.context.seconds_since_shutdown()
-            if remaining > 0:
-                spin_after_shutdown(node, remaining, until=lambda: not linger_while(node))
-        return 0
+            status = _refused(prog, node) or status
+        else:
+            spin(node)
+            status = 2 if _refused(prog, node) else 0
+            if not status and linger_while is not None and node.context.shutdown_requested:
+                remaining = linger_s - node.context.seconds_since_shutdown()
+                if remaining > 0:
+                    spin_after_shutdown(node, remaining, until=lambda: not linger_while(node))
     except KeyboardInterrupt:
-        return 0
+        status = 0
     finally:
-        if exit_process:  # tearing down for good: a late signal must not cut it short
+        if exit_process:  # tearing down for good: a late signal must not cut it short, nor a hang
             ignore_stop_signals()
-        node.destroy_node()
-        shutdown()
+            with teardown_watchdog(prog, status):
+                node.destroy_node()
+                shutdown()
+        else:
+            node.destroy_node()
+            shutdown()
+    return status
