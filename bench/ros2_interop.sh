@@ -5,7 +5,8 @@
 #
 # Builds the packages the way the README tells a ROS 2 user to (a venv over the sourced ROS 2 with
 # --system-site-packages, the requirements in it, colcon run from it), then: ros2 run, ros2 node/param,
-# ros2 launch with a Ctrl-C (SIGINT to the process group, as a terminal sends it), ros2 bag info and
+# ros2 launch with a Ctrl-C (SIGINT to the process group, as a terminal sends it), launched again (the run
+# resumes into bag_1, then from a tmux terminal into bag_2, each ended by Ctrl-C), ros2 bag info and
 # ros2 bag play of a bag we wrote with a typed ros2 topic echo receiving it, ros2 action list / info /
 # send_goal against the policy node (reached; a goal in a wall rejected), and no rmw warnings.
 # All DDS traffic stays on loopback (multicast off, the lo interface, peer 127.0.0.1, its own domain).
@@ -40,6 +41,9 @@ cleanup() {
 }
 trap cleanup EXIT
 pass() { echo "PASS $*"; }
+manifest_iteration() {  # the iteration of a run directory's last complete checkpoint (0: none yet)
+    python3 -c 'import json, sys; print(json.load(open(sys.argv[1]))["iteration"])' "$1/checkpoint/manifest.json" 2> /dev/null || echo 0
+}
 fail() { echo "FAIL $*"; FAILED=1; }
 
 # A clean shell for ROS 2: no project venv on PATH, then ROS 2 and the loopback DDS settings.
@@ -116,15 +120,37 @@ if [ -f "$OUT/checkpoint/manifest.json" ]; then
     BAG=$(dirname "$(find "$OUT" -name metadata.yaml | head -1)")
     [ -f "$BAG/metadata.yaml" ] && pass "the recorder finished its bag ($BAG)" || fail "no metadata.yaml under $OUT"
     [ -f "$OUT/run.json" ] && pass "the launch wrote run.json" || fail "no run.json in $OUT"
+    grep -q "process has died" "$LOGS/launch.log" && fail "a node exited non-zero: $(grep -m2 'process has died' "$LOGS/launch.log")" \
+        || pass "every node exited 0 after Ctrl-C"
+    FIRST_ITERATION=$(manifest_iteration "$OUT")
     # The same launch again continues the run: a second bag, the learner from its checkpoint.
     start_group ros2 launch goid_curriculum goid_launch.py out:="$OUT" iterations:=50 > "$LOGS/relaunch.log" 2>&1
     RELAUNCH_PID=$!
     for _ in $(seq 120); do [ -d "$OUT/bag_1" ] && grep -q "resum" "$LOGS/relaunch.log" && break; sleep 1; done
     [ -d "$OUT/bag_1" ] && grep -q "resum" "$LOGS/relaunch.log" && pass "ros2 launch again: the run resumes into bag_1" \
         || fail "ros2 launch again: $(tail -3 "$LOGS/relaunch.log")"
+    for _ in $(seq 240); do [ "$(manifest_iteration "$OUT")" -gt "$FIRST_ITERATION" ] && break; sleep 1; done
+    SECOND_ITERATION=$(manifest_iteration "$OUT")
+    [ "$SECOND_ITERATION" -gt "$FIRST_ITERATION" ] \
+        && pass "the resumed run's checkpoint moves on (iteration $FIRST_ITERATION, then $SECOND_ITERATION)" \
+        || fail "the resumed run wrote no later checkpoint than iteration $FIRST_ITERATION"
     kill -INT -- -"$RELAUNCH_PID"; sleep 0.05; kill -INT "$RELAUNCH_PID"; wait $RELAUNCH_PID
     grep -q "process has died" "$LOGS/relaunch.log" && fail "a node exited non-zero: $(grep -m2 'process has died' "$LOGS/relaunch.log")" \
         || pass "every node exited 0 after the second Ctrl-C"
+    # From a terminal (a tmux pane: ros2 launch runs interactive) the same Ctrl-C, then a third bag.
+    TMUX_SOCKET=goid_interop_$$
+    tmux -L "$TMUX_SOCKET" new-session -d -x 200 -y 50 \
+        "ros2 launch goid_curriculum goid_launch.py out:='$OUT' iterations:=50 > '$LOGS/tty_launch.log' 2>&1; echo \$? > '$WORK/tty_launch.rc'"
+    for _ in $(seq 240); do [ "$(manifest_iteration "$OUT")" -gt "$SECOND_ITERATION" ] && break; sleep 1; done
+    tmux -L "$TMUX_SOCKET" send-keys C-c
+    for _ in $(seq 200); do [ -f "$WORK/tty_launch.rc" ] && break; sleep 0.05; done
+    tmux -L "$TMUX_SOCKET" kill-server 2> /dev/null
+    [ -d "$OUT/bag_2" ] && [ "$(manifest_iteration "$OUT")" -gt "$SECOND_ITERATION" ] \
+        && pass "ros2 launch from a terminal resumes into bag_2 (checkpoint at iteration $(manifest_iteration "$OUT"))" \
+        || fail "ros2 launch from a terminal: $(tail -3 "$LOGS/tty_launch.log")"
+    [ -f "$WORK/tty_launch.rc" ] && ! grep -q "process has died" "$LOGS/tty_launch.log" \
+        && pass "Ctrl-C in the terminal: every node exited 0 within 10 s (ros2 launch exit $(cat "$WORK/tty_launch.rc"))" \
+        || fail "Ctrl-C in the terminal: $(grep -m2 'process has died' "$LOGS/tty_launch.log" || echo 'still running after 10 s')"
 else
     fail "ros2 launch wrote no checkpoint in 240 s: $(tail -5 "$LOGS/launch.log")"
     kill -INT -- -"$LAUNCH_PID" 2> /dev/null; wait $LAUNCH_PID
