@@ -151,6 +151,12 @@ if [ -f "$OUT/checkpoint/manifest.json" ]; then
     [ -f "$WORK/tty_launch.rc" ] && ! grep -q "process has died" "$LOGS/tty_launch.log" \
         && pass "Ctrl-C in the terminal: every node exited 0 within 10 s (ros2 launch exit $(cat "$WORK/tty_launch.rc"))" \
         || fail "Ctrl-C in the terminal: $(grep -m2 'process has died' "$LOGS/tty_launch.log" || echo 'still running after 10 s')"
+    # A directory that cannot be used that way is refused in one line, before any node starts.
+    timeout 60 ros2 launch goid_curriculum goid_launch.py out:="$OUT" resume:=false > "$LOGS/refused.log" 2>&1
+    grep -q "goid_curriculum: out:=$OUT already holds a run" "$LOGS/refused.log" \
+        && ! grep -q "process started" "$LOGS/refused.log" \
+        && pass "resume:=false on a run refused in one line, no node started: $(grep -o 'goid_curriculum: .*' "$LOGS/refused.log" | head -1 | cut -c1-90)…" \
+        || fail "resume:=false on a run: $(tail -3 "$LOGS/refused.log")"
 else
     fail "ros2 launch wrote no checkpoint in 240 s: $(tail -5 "$LOGS/launch.log")"
     kill -INT -- -"$LAUNCH_PID" 2> /dev/null; wait $LAUNCH_PID

@@ -3,12 +3,13 @@
     ros2 launch goid_curriculum goid_launch.py env:=point_mass_multipath method:=perturbation out:=bags/run
     ros2 launch goid_curriculum goid_launch.py out:=bags/run      # again, after Ctrl-C: the run continues
 
-Prepares the run directory as `goid launch` does (`goid_curriculum.runs.launch.prepare_launch_run`:
-run.json, params.yaml, the next bag), then starts curriculum_node, sim_node (namespace /sim),
-learner_node and recorder_node with that params file. Launching again with the same `out` continues
-the run (`resume:=auto`): a new bag `bag_N/`, the learner and the curriculum from their last complete
-checkpoint; a directory that cannot be continued is refused in one line before any node starts. Any
-run directory is resumable by `goid train --resume`, `goid launch --resume` and this file alike.
+Prepares the run directory as `goid launch` does (`goid prepare-launch`, which runs
+`goid_curriculum.runs.launch.prepare_launch_run`: run.json, params.yaml, the next bag), then starts
+curriculum_node, sim_node (namespace /sim), learner_node and recorder_node with that params file.
+Launching again with the same `out` continues the run (`resume:=auto`): a new bag `bag_N/`, the learner
+and the curriculum from their last complete checkpoint; a directory that cannot be continued is refused
+in one line before any node starts. Any run directory is resumable by `goid train --resume`,
+`goid launch --resume` and this file alike.
 Without ROS 2, `goid launch` starts the same processes.
 
 Shutdown goes in the order that keeps the last checkpoint (SHUTDOWN_STAGES): when the learner exits
@@ -22,9 +23,14 @@ The ordering is plain functions (`shutdown_stage`, `to_signal`) so it can be tes
 `launch` and `launch_ros` are imported only when the description is generated.
 """
 
+import json
+import os
 import signal
+import subprocess
 
 PACKAGE = "goid_curriculum"
+LAUNCH_ARGUMENTS = ("out", "resume", "env", "method", "labeling", "seed", "iterations")
+HELD = []  # the `goid prepare-launch --hold` processes locking the run directory until this process ends
 # Who gets SIGINT when, by node name: the learner first (it saves its last complete iteration, asking
 # the curriculum), then the curriculum and the sim, the recorder last (it records all of it).
 SHUTDOWN_STAGES = (("learner",), ("curriculum", "sim_node"), ("recorder",))
@@ -59,8 +65,31 @@ def to_signal(names, exited, signalled):
     return []
 
 
+def prepare_run(goid, arguments):
+    """Prepare the run directory with the installed `goid` (the nodes' Python); its JSON line as a dict.
+
+    Not an import: ros2 launch runs this file in ROS 2's own Python, which need not have the project's
+    dependencies. The `goid prepare-launch --hold` process keeps the directory locked while this process
+    lives (its standard input is our pipe, kept open in HELD); a refusal is one line, before any node starts.
+    """
+    command = [goid, "prepare-launch", arguments.get("out", ""), "--hold"]
+    for name, value in arguments.items():
+        if name != "out":
+            command += [f"--{name}", value]
+    process = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+    line = process.stdout.readline()
+    if not line:
+        error = process.stderr.read().strip().splitlines() or [f"{goid} exited {process.wait()}"]
+        process.wait()
+        raise RuntimeError(f"goid_curriculum: {error[-1].split(': error: ', 1)[-1]}")
+    HELD.append(process)
+    return json.loads(line)
+
+
 def nodes(context):
     """The four nodes, from the run directory's params file (as `goid launch` writes it), shut down in order."""
+    from ament_index_python.packages import get_package_prefix
     from launch.actions import EmitEvent, RegisterEventHandler
     from launch.event_handlers import OnProcessExit
     from launch.events import Shutdown, matches_action
@@ -68,19 +97,14 @@ def nodes(context):
     from launch.substitutions import LaunchConfiguration
     from launch_ros.actions import Node
 
-    from goid_curriculum.runs.launch import prepare_launch_run
-    from goid_curriculum.runs.train import TrainError
-
     def argument(name):
         return LaunchConfiguration(name).perform(context)
 
-    try:
-        run_dir, params_file, bag_path, resumed = prepare_launch_run(
-            argument("out"), argument("resume"),
-            **{name: argument(name) for name in ("env", "method", "labeling", "seed", "iterations")})
-    except TrainError as error:  # one line, before any node starts
-        raise RuntimeError(f"goid_curriculum: {error}") from None
-    print(f"goid_curriculum: {'resuming' if resumed else 'new'} run {run_dir}, bag {bag_path}", flush=True)
+    goid = os.path.join(get_package_prefix(PACKAGE), "lib", PACKAGE, "goid")
+    prepared = prepare_run(goid, {name: argument(name) for name in LAUNCH_ARGUMENTS})
+    params_file = prepared["params_file"]
+    print(f"goid_curriculum: {'resuming' if prepared['resumed'] else 'new'} run {prepared['run_dir']}, "
+          f"bag {prepared['bag']}", flush=True)
 
     def node(executable, name, **kwargs):
         return Node(package=PACKAGE, executable=executable, name=name, parameters=[str(params_file)],

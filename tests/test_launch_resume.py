@@ -2,8 +2,9 @@
 does (run.json, params.yaml, the next bag), launching again continues it, and a group SIGINT at any phase
 ends every node with status 0, leaving a run that resumes.
 
-CI has no ROS 2 `launch`, so the launch file's preparation is tested through the function it calls
-(`runs.launch.prepare_launch_run`); the SIGINTs go through the project's own launcher, `goid launch`.
+CI has no ROS 2 `launch`, so the launch file's preparation is tested through what it runs (its
+`prepare_run` with the installed `goid prepare-launch`, and `runs.launch.prepare_launch_run` behind it);
+the SIGINTs go through the project's own launcher, `goid launch`.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import json
 import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -28,6 +30,8 @@ from goid_curriculum.runs.train import TrainError, unlock_run_dir
 SIGINT_BENCH = load_script("bench/sigint_phases.py", "sigint_phases")
 STATUS_LINE = SIGINT_BENCH.STATUS_LINE
 read = SIGINT_BENCH.read
+LAUNCH_FILE = load_script("launch/goid_launch.py", "goid_launch_file")
+GOID = str(Path(sys.executable).parent / "goid")  # the console script, as colcon installs it beside the nodes
 
 
 def launch_file_run(out: Path, **arguments: str):
@@ -70,6 +74,34 @@ def test_launching_again_continues_a_run_and_a_run_that_cannot_continue_is_refus
         launch_file_run(tmp_path / "x", resume="maybe")
     with pytest.raises(TrainError, match="seed:=two is not an integer"):
         launch_file_run(tmp_path / "y", seed="two")
+
+
+def test_the_launch_file_prepares_through_the_installed_goid_and_holds_the_directory_while_it_lives(
+        ros_env, tmp_path):
+    """No import of the project in ROS 2's Python: `goid prepare-launch --hold` prepares, locks, and lets go at EOF."""
+    arguments = {name: "" for name in LAUNCH_FILE.LAUNCH_ARGUMENTS}
+    prepared = LAUNCH_FILE.prepare_run(GOID, {**arguments, "out": str(tmp_path / "run"), "resume": "auto",
+                                              "env": "point_mass_cross", "seed": "3"})
+    holder = LAUNCH_FILE.HELD.pop()
+    try:
+        run_dir = Path(prepared["run_dir"])
+        assert (prepared["resumed"], prepared["bag"]) == (False, str(run_dir / "bag"))
+        same = launch_file_run(tmp_path / "same", env="point_mass_cross", seed="3")
+        assert json.loads((run_dir / "run.json").read_text()) == json.loads((same[0] / "run.json").read_text())
+        assert relative(yaml.safe_load(Path(prepared["params_file"]).read_text()), run_dir) == relative(
+            yaml.safe_load(same[1].read_text()), same[0])
+        with pytest.raises(TrainError, match="is in use by process .* prepare-launch"):
+            launch_file_run(run_dir)
+    finally:
+        holder.stdin.close()  # what the launch process's exit does
+        assert holder.wait(timeout=10) == 0
+    with pytest.raises(TrainError, match="no checkpoint/ yet"):  # free again: now only its state refuses it
+        launch_file_run(run_dir)
+    with pytest.raises(RuntimeError) as refused:
+        LAUNCH_FILE.prepare_run(GOID, {**arguments, "out": str(tmp_path / "absent"), "resume": "true"})
+    assert str(refused.value) == (f"goid_curriculum: resume:=true, but out:={tmp_path / 'absent'} does not exist; "
+                                  "give the directory of the run")
+    assert not LAUNCH_FILE.HELD
 
 
 def sigint_session(env, run_dir: Path, where: list[str], ready, delay: float, what: str) -> tuple[dict, str]:

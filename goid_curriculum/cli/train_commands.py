@@ -298,6 +298,30 @@ def cmd_params(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_prepare_launch(args: argparse.Namespace) -> int:
+    """What the ROS 2 launch file runs: prepare its run directory, print where things are as one JSON line.
+
+    The launch file runs in ROS 2's own Python, which need not have this project's dependencies, so it
+    asks the installed `goid` (the nodes' Python) instead of importing the package. With --hold the
+    directory stays locked until standard input closes: the launch process holds the pipe as long as it
+    lives, so the run directory is in use for exactly as long as the launch.
+    """
+    from goid_curriculum.runs.launch import prepare_launch_run
+
+    given = {name: getattr(args, name) for name in ("env", "method", "labeling", "seed", "iterations")}
+    try:
+        run_dir, params_file, bag_path, resumed = prepare_launch_run(args.out, args.resume, **given)
+    except TrainError as error:
+        raise CliError(str(error)) from None
+    print(json.dumps({"run_dir": str(run_dir), "params_file": str(params_file), "bag": str(bag_path),
+                      "resumed": resumed}), flush=True)
+    if args.hold:
+        for signum in (signal.SIGINT, signal.SIGTERM):  # the terminal's Ctrl-C stops the nodes, not this lock
+            signal.signal(signum, signal.SIG_IGN)
+        sys.stdin.read()
+    return 0
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     """The paper's figures from bags alone."""
     from goid_curriculum.bag.reader import BagError
@@ -405,3 +429,17 @@ def register(subparsers) -> None:
     params.add_argument("--seed", type=int, default=0)
     params.add_argument("--iterations", type=int, default=500)
     params.set_defaults(func=cmd_params)
+
+    prepare = subparsers.add_parser(
+        "prepare-launch", help="prepare a run directory for `ros2 launch` (the launch file runs this)",
+        description="Prepare OUT as `ros2 launch goid_curriculum goid_launch.py` starts it: run.json, params.yaml "
+                    "and the next bag, a new run or the one OUT holds; prints run_dir, params_file, bag and "
+                    "resumed as one JSON line. Arguments as the launch file's (empty: not given).")
+    prepare.add_argument("out", metavar="OUT", help="run directory")
+    prepare.add_argument("--resume", default="auto", metavar="auto|true|false",
+                         help="auto (default): continue OUT if it holds a run; true: continue it; false: a new run")
+    for name in ("env", "method", "labeling", "seed", "iterations"):
+        prepare.add_argument(f"--{name}", default="", help="as the launch argument (default: not given)")
+    prepare.add_argument("--hold", action="store_true",
+                         help="keep OUT locked until standard input closes (what the launch process does)")
+    prepare.set_defaults(func=cmd_prepare_launch)
