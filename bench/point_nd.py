@@ -42,11 +42,12 @@ def dim_command(dim: int, args: argparse.Namespace) -> list[str]:
 
 
 def final_coverage(table: dict) -> dict[str, list[float]]:
-    """method -> each complete run's last measured coverage."""
+    """method -> each complete run's last measured coverage (a run stopped before its budget is left out)."""
     found: dict[str, list[float]] = {}
     for row in table.get("rows", []):
         curve = row.get("curve")
-        if curve and curve.get("coverage"):
+        complete = row.get("iterations_done", 0) >= row.get("iterations_asked", float("inf"))
+        if complete and curve and curve.get("coverage"):
             found.setdefault(row["method"], []).append(float(curve["coverage"][-1]))
     return found
 
