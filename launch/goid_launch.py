@@ -76,8 +76,12 @@ def prepare_run(goid, arguments):
     for name, value in arguments.items():
         if name != "out":
             command += [f"--{name}", value]
-    process = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True)
+    try:
+        process = subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                   text=True)
+    except OSError as error:
+        raise RuntimeError(f"goid_curriculum: cannot run {goid} ({error.strerror or error}); build the package "
+                           "with colcon from the project's venv, as its README says") from None
     line = process.stdout.readline()
     if not line:
         error = process.stderr.read().strip().splitlines() or [f"{goid} exited {process.wait()}"]

@@ -101,6 +101,9 @@ def test_the_launch_file_prepares_through_the_installed_goid_and_holds_the_direc
         LAUNCH_FILE.prepare_run(GOID, {**arguments, "out": str(tmp_path / "absent"), "resume": "true"})
     assert str(refused.value) == (f"goid_curriculum: resume:=true, but out:={tmp_path / 'absent'} does not exist; "
                                   "give the directory of the run")
+    with pytest.raises(RuntimeError, match=r"goid_curriculum: cannot run .*/absent/goid \(No such file or directory\); "
+                                           "build the package with colcon"):
+        LAUNCH_FILE.prepare_run(str(tmp_path / "absent" / "goid"), {**arguments, "out": str(tmp_path / "z")})
     assert not LAUNCH_FILE.HELD
 
 
