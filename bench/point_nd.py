@@ -33,12 +33,15 @@ LABELS = {"perturbation": "perturbation (GOID)", "goalgan": "GoalGAN", "uniform"
 
 
 def dim_command(dim: int, args: argparse.Namespace) -> list[str]:
+    # Runs already tabulated stay in the table (and are not run again) when their bags are gone.
+    table = args.results / "point_nd" / f"point_nd{dim}.json"
+    include = ["--include", str(table)] if table.is_file() else []
     return [sys.executable, str(ROOT / "bench" / "reproduce.py"), "--env", f"point_nd{dim}",
             "--methods", *args.methods, "--labeling", "training", "--seeds", *map(str, args.seeds),
             "--iterations", str(args.iterations), "--jobs", str(args.jobs),
             "--root", str(args.root / f"point_nd{dim}"), "--results", str(args.results / "point_nd"),
             "--name", f"point_nd{dim}", "--domain-base", str(args.domain_base), "--resume",
-            "--param", "curriculum.uniform_feasible_only=false"]
+            "--param", "curriculum.uniform_feasible_only=false", *include]
 
 
 def final_coverage(table: dict) -> dict[str, list[float]]:

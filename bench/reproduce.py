@@ -195,12 +195,25 @@ class Session:
         return record
 
 
+def recorded_complete(paths: list[Path], iterations: int) -> dict[str, str]:
+    """Cell name -> the --include file that holds its complete run (its bag may be gone with its machine)."""
+    found = {}
+    for path in paths:
+        for row in json.loads(path.read_text())["rows"]:
+            if row.get("iterations_done", 0) >= iterations:
+                found.setdefault(row["name"], path.name)
+    return found
+
+
 def run_grid(cells: list[Cell], args: argparse.Namespace) -> None:
     """Run the cells that need it, at most --jobs at a time."""
     pending = []
+    recorded = recorded_complete(args.include, args.iterations)
     for cell in cells:
         state = cell_state(cell, args.iterations)
-        if state == "done":
+        if state == "new" and cell.name in recorded:
+            print(f"skip {cell.name}: recorded complete in {recorded[cell.name]}", flush=True)
+        elif state == "done":
             print(f"skip {cell.name}: done ({completed_iterations(cell.run_dir)} iterations)", flush=True)
         elif state == "new":
             pending.append((cell, state))
@@ -215,6 +228,8 @@ def run_grid(cells: list[Cell], args: argparse.Namespace) -> None:
             pending.append((cell, "new"))
         else:
             pending.append((cell, state))
+    if not pending:
+        return
     args.root.mkdir(parents=True, exist_ok=True)
     running: list[Session] = []
 

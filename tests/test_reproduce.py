@@ -59,6 +59,20 @@ def test_a_results_file_alone_redraws_its_runs(reproduce, tmp_path, monkeypatch)
     assert np.allclose(unfinished.get_color(), finished.get_color())  # one colour per method
 
 
+def test_a_run_recorded_complete_in_an_included_file_is_not_run_again(reproduce, tmp_path, capsys):
+    # The machine that ran goalgan s0 is gone with its bag; its row stays and the cell is skipped.
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps({"rows": [row("goalgan", 0, 10, [0.2, 0.6, 0.7]), row("goalgan", 1, 5, [0.2])]}))
+    assert reproduce.recorded_complete([path], iterations=10) == {"pm_goalgan_training_s0": "old.json"}
+
+    class GridArgs:
+        iterations, jobs, resume, include, root = 10, 1, True, [path], tmp_path / "runs"
+    cells = [reproduce.Cell("pm", "goalgan", "training", 0, 150, tmp_path / "runs" / "pm_goalgan_training_s0")]
+    reproduce.run_grid(cells, GridArgs)
+    assert "skip pm_goalgan_training_s0: recorded complete in old.json" in capsys.readouterr().out
+    assert not cells[0].run_dir.exists()
+
+
 def test_the_pause_clock_counts_only_stops_of_the_poll_loop(reproduce):
     now = [100.0]
     clock = reproduce.PauseClock(reproduce.PAUSE_GAP_S, poll=reproduce.POLL_S, clock=lambda: now[0])
