@@ -83,19 +83,22 @@ def summarize(args: argparse.Namespace) -> None:
     import matplotlib.pyplot as plt
 
     figure, ax = plt.subplots(figsize=(5.5, 4), dpi=130)
-    for method, colour in zip(METHODS, ("#2c5aa0", "#d7191c", "#7f7f7f")):
+    for index, (method, colour) in enumerate(zip(METHODS, ("#2c5aa0", "#d7191c", "#7f7f7f"))):
         dims = [d for d in sorted(per_dim) if per_dim[d].get(method)]
         if not dims:
             continue
         means = np.array([np.mean(per_dim[d][method]) for d in dims])
         spread = np.array([np.std(per_dim[d][method]) for d in dims])
-        ax.errorbar(dims, means, yerr=spread, marker="o", capsize=3, color=colour, label=LABELS[method])
+        # Side by side at each N, so methods with the same coverage stay visible.
+        ax.errorbar(np.array(dims) + 0.07 * (index - 1), means, yerr=spread, marker="o", capsize=3,
+                    color=colour, label=LABELS[method])
     ax.set_xlabel("dimension N of the goal space")
     ax.set_ylabel("final coverage of the feasible goals")
-    ax.set_xticks(sorted(per_dim))
-    ax.set_ylim(0, 1)
+    ax.set_xticks([2, 3, 4, 5, 6])
+    ax.set_xlim(1.7, 6.3)
+    ax.set_ylim(0, 1.05)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="lower left")
     ax.set_title("N-dim point mass (GoalGAN's): the feasible goals\nfill a vanishing share of the goal box",
                  fontsize=10)
     figure.savefig(args.results / "point_nd.png", bbox_inches="tight")
