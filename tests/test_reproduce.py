@@ -120,3 +120,16 @@ def test_a_run_stopped_before_its_first_coverage_says_so(reproduce):
     table = reproduce.table_markdown({"rows": [done, fresh], "figure": None}, TableArgs)
     assert "s0: 0.200@10, s1: no coverage yet (stopped at 0/10)" in table
     assert "nan@" not in table
+
+
+@pytest.mark.parametrize("generator, store", [("perturbation", "GOID buffer"),
+                                              ("trajectory", "last iteration's visited states"),
+                                              ("goalgan", "GOID goals the GAN trains on")])
+def test_the_curriculum_figure_names_what_each_generator_draws_from(tmp_path, monkeypatch, generator, store):
+    drawn = {}
+    monkeypatch.setattr(plots, "_save", lambda fig, p: drawn.setdefault("fig", fig))
+    stats = {i: {"labels/easy": 200.0, "labels/goid": 50.0, "goid_buffer/size": 2000.0, "easy_buffer/size": 10.0 * i}
+             for i in range(1, 4)}
+    plots.curriculum_figure(stats, tmp_path / "curriculum.png", generator=generator)
+    names = [line.get_label() for line in drawn["fig"].axes[1].get_lines()]
+    assert names == [store, "easy buffer"]

@@ -236,12 +236,20 @@ CURRICULUM_SERIES = {
 }
 
 
-def curriculum_figure(stats: Mapping[int, Mapping[str, float]], path: str | Path, title: str = "") -> Path:
+# What `goid_buffer/size` counts for each generator: the goals it draws from (its /curriculum/goid_buffer).
+GENERATOR_STORES = {"goalgan": "GOID goals the GAN trains on", "trajectory": "last iteration's visited states",
+                    "oracle": "grid goals of intermediate success"}
+
+
+def curriculum_figure(stats: Mapping[int, Mapping[str, float]], path: str | Path, title: str = "",
+                      generator: str = "perturbation") -> Path:
     """Label counts of each labeling and the two buffers' sizes against outer iterations (/curriculum/stats)."""
     iterations = np.array(sorted(stats))
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     for ax, (group, series) in zip(axes, CURRICULUM_SERIES.items()):
         for key, name, colour in series:
+            if key == "goid_buffer/size":
+                name = GENERATOR_STORES.get(generator, name)
             values = np.array([stats[i].get(key, np.nan) for i in iterations])
             if np.any(np.isfinite(values)):
                 ax.plot(iterations, values, color=colour, label=name, lw=1.2)

@@ -214,7 +214,8 @@ def write_run_figures(runs: Sequence[RunData], out_dir: str | Path,
                                         title=f"{run.env or run.name}: /sim/scene and /curriculum/markers"))
         if len(run.curriculum_stats) > 1:
             written.append(curriculum_figure(run.curriculum_stats, out_dir / f"curriculum_{run.name}.png",
-                                             title=f"{run.env}: {run.method or 'goals'} ({run.name})"))
+                                             title=f"{run.env}: {run.method or 'goals'} ({run.name})",
+                                             generator=run.method or "perturbation"))
     by_env: dict[str, dict[str, list]] = {}
     for run in runs:
         if run.coverage_maps:
