@@ -601,7 +601,7 @@ def point_nd(dim: int) -> Task:
 
     As the anchor's goal_point_nd_gan.py sets it up: horizon 200, 20,000 samples per update, the point
     starting at rest at the origin, success within terminal_eps = 0.3 sqrt(N / 2) (L2). The feasible
-    goals fill a 2 x 10 x 0.6^(N-2) box of the 10^N goal box: 2 % at N = 2, 0.0003 % at N = 6.
+    goals fill a 2 x 10 x 0.6^(N-2) box of the 10^N goal box: 20 % at N = 2, 1.2 % at N = 3, 0.0003 % at N = 6.
     """
     high = point_nd_box(dim)
     return Task(
