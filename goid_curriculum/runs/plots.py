@@ -115,8 +115,10 @@ def goal_evolution_figure(arena: Arena, panels: Sequence[EvolutionPanel], path: 
     if not panels:
         raise ValueError("no iterations to draw: the bag has no /curriculum/labels messages")
     n = len(panels)
-    fig, axes = plt.subplots(2, n, figsize=(2.6 * n + 0.8, 5.6), squeeze=False,
-                             gridspec_kw={"wspace": 0.05, "hspace": 0.12})
+    # N-dim goals get a second title line (their distance off the feasible box): room for it between rows.
+    two_lines = arena.feasible_low is not None and any(p.goals.ndim == 2 and p.goals.shape[1] > 2 for p in panels)
+    fig, axes = plt.subplots(2, n, figsize=(2.6 * n + 0.8, 5.9 if two_lines else 5.6), squeeze=False,
+                             gridspec_kw={"wspace": 0.05, "hspace": 0.24 if two_lines else 0.12})
     any_coverage = False
     for column, panel in enumerate(panels):
         top, bottom = axes[0, column], axes[1, column]
