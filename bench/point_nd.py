@@ -117,7 +117,7 @@ def summarize(args: argparse.Namespace) -> None:
     ax.set_xlim(1.7, 6.3)
     ax.set_ylim(0, 1.05)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="lower left")
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
     ax.set_title("N-dim point mass (GoalGAN's): the feasible goals\nfill a vanishing share of the goal box",
                  fontsize=10)
     figure.savefig(args.results / "point_nd.png", bbox_inches="tight")
