@@ -412,13 +412,15 @@ def test_a_recorded_play_session_reads_back_with_rosbags_and_draws_the_paths(fas
 
     recorder = Recorder(fast_graph.client_node, tmp_path / "bag", include=["^/policy/", "^/reach_goal/"])
     recorder.start()
-    deadline = time.monotonic() + 10.0
-    while "/reach_goal/_action/feedback" not in recorder.topics and time.monotonic() < deadline:
-        time.sleep(0.05)
-    for goal in ((4.0, 0.0), (-4.0, 4.0)):
-        fast_graph.goal(*goal).get_result_async().result(timeout=20.0)
-    time.sleep(0.5)
-    recorder.stop()
+    try:
+        deadline = time.monotonic() + 10.0
+        while "/reach_goal/_action/feedback" not in recorder.topics and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for goal in ((4.0, 0.0), (-4.0, 4.0)):
+            fast_graph.goal(*goal).get_result_async().result(timeout=20.0)
+        time.sleep(0.5)
+    finally:
+        recorder.stop()  # a failure above must not leave its threads on the graph for the next tests
     with AnyReader([tmp_path / "bag"]) as reader:  # checks each schema's RIHS01 hash against the recorded one
         connections = [c for c in reader.connections if c.topic == "/reach_goal/_action/feedback"]
         decoded = [reader.deserialize(raw, c.msgtype) for c, _t, raw in reader.messages(connections=connections)]

@@ -121,3 +121,39 @@ def test_the_wire_names_and_the_cancel_types_hash_are_ros2s(graph):
         topics = {e.topic_name for kind in ("publications", "subscriptions") for e in node.context.endpoints(kind)}
         time.sleep(0.05)
     assert wanted <= topics, sorted(wanted - topics)
+
+
+def test_a_result_asked_for_after_succeed_but_before_execute_returns_is_the_real_result(ros_env):
+    # execute() ends the goal with succeed() and returns its result later: a get_result in between waits.
+    ros.init([])
+    server_node, client_node = ros.Node("finishing_server"), ros.Node("finishing_client")
+    result_type = ros.get_type(f"{ACTION}_Result")
+    succeeded, release = threading.Event(), threading.Event()
+
+    def execute(handle):
+        handle.succeed()
+        succeeded.set()
+        release.wait(10.0)
+        return result_type(reached=True, steps=7, final_distance=0.1)
+
+    action.ActionServer(server_node, ACTION, "/reach_goal", execute)
+    executor = ros.MultiThreadedExecutor()
+    for node in (server_node, client_node):
+        executor.add_node(node)
+    threading.Thread(target=executor.spin, daemon=True).start()
+    try:
+        client = action.ActionClient(client_node, ACTION, "/reach_goal")
+        assert client.wait_for_server(timeout_sec=10.0)
+        handle = client.send_goal_async(ros.get_type(f"{ACTION}_Goal")(goal=[1.0, 2.0])).result(timeout=10.0)
+        assert succeeded.wait(10.0)
+        pending = handle.get_result_async()
+        time.sleep(0.3)  # the request reaches the server while the goal is SUCCEEDED without a result
+        assert not pending.done()
+        release.set()
+        answer = pending.result(timeout=10.0)
+        assert answer.status == action.STATUS_SUCCEEDED and answer.result.steps == 7 and answer.result.reached
+    finally:
+        release.set()
+        executor.shutdown()
+        server_node.destroy_node()
+        client_node.destroy_node()

@@ -195,7 +195,8 @@ class ActionServer:
         goal_id = bytes(np.asarray(request.goal_id.uuid, dtype=np.uint8))
         with self.lock:
             handle = self.goals.get(goal_id)
-            if handle is not None and handle.is_active:
+            # Between its terminal status and its stored result a goal is still finishing: wait for it.
+            if handle is not None and (handle.is_active or handle.ended_at is None):
                 handle.result_waiters.append(reply)
                 return
         response = self.get_result_type.Response()
