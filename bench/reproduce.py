@@ -195,13 +195,19 @@ class Session:
         return record
 
 
+def include_file_rows(paths: list[Path]):
+    """(file, row) for every row of the --include results files, in order."""
+    for path in paths:
+        for row in json.loads(path.read_text())["rows"]:
+            yield path, row
+
+
 def recorded_complete(paths: list[Path], iterations: int) -> dict[str, str]:
     """Cell name -> the --include file that holds its complete run (its bag may be gone with its machine)."""
     found = {}
-    for path in paths:
-        for row in json.loads(path.read_text())["rows"]:
-            if row.get("iterations_done", 0) >= iterations:
-                found.setdefault(row["name"], path.name)
+    for path, row in include_file_rows(paths):
+        if row.get("iterations_done", 0) >= iterations:
+            found.setdefault(row["name"], path.name)
     return found
 
 
@@ -417,11 +423,10 @@ def included_rows(paths: list[Path], present: list[dict]) -> list[dict]:
     """Rows of earlier results files (their runs' bags may be gone), minus cells present here."""
     names = {row["name"] for row in present}
     rows = []
-    for path in paths:
-        for row in json.loads(path.read_text())["rows"]:
-            if row["name"] not in names:
-                names.add(row["name"])
-                rows.append({**row, "included_from": path.name})
+    for path, row in include_file_rows(paths):
+        if row["name"] not in names:
+            names.add(row["name"])
+            rows.append({**row, "included_from": path.name})
     return rows
 
 

@@ -298,6 +298,10 @@ def cmd_params(args: argparse.Namespace) -> int:
     return 0
 
 
+# The launch arguments `goid prepare-launch` takes besides OUT and --resume (launch/goid_launch.py passes them).
+PREPARED_FIELDS = ("env", "method", "labeling", "seed", "iterations")
+
+
 def cmd_prepare_launch(args: argparse.Namespace) -> int:
     """What the ROS 2 launch file runs: prepare its run directory, print where things are as one JSON line.
 
@@ -308,7 +312,7 @@ def cmd_prepare_launch(args: argparse.Namespace) -> int:
     """
     from goid_curriculum.runs.launch import prepare_launch_run
 
-    given = {name: getattr(args, name) for name in ("env", "method", "labeling", "seed", "iterations")}
+    given = {name: getattr(args, name) for name in PREPARED_FIELDS}
     try:
         run_dir, params_file, bag_path, resumed = prepare_launch_run(args.out, args.resume, **given)
     except TrainError as error:
@@ -438,7 +442,7 @@ def register(subparsers) -> None:
     prepare.add_argument("out", metavar="OUT", help="run directory")
     prepare.add_argument("--resume", default="auto", metavar="auto|true|false",
                          help="auto (default): continue OUT if it holds a run; true: continue it; false: a new run")
-    for name in ("env", "method", "labeling", "seed", "iterations"):
+    for name in PREPARED_FIELDS:
         prepare.add_argument(f"--{name}", default="", help="as the launch argument (default: not given)")
     prepare.add_argument("--hold", action="store_true",
                          help="keep OUT locked until standard input closes (what the launch process does)")
