@@ -81,11 +81,15 @@ from sim_node.runner import collect
 TARGETS = {"point_mass": 0.5, "ant": 0.8}  # by agent: every point-mass maze, every ant
 
 
-def raw_rate(env: BatchedEnv | ShardedEnv, seconds: float) -> float:
-    """(a) on a BatchedEnv (its pool), (a2) on a ShardedEnv (its shards), for about `seconds`: median of runs."""
+def raw_rate(env: BatchedEnv | ShardedEnv, seconds: float, steps: int = 0) -> float:
+    """(a) on a BatchedEnv (its pool), (a2) on a ShardedEnv (its shards), for about `seconds`: median of runs.
+
+    Each run is `steps` control steps (0: the task's horizon) from the start state.
+    """
+    steps = steps or env.task.horizon
     rates, start = [], time.perf_counter()
     while time.perf_counter() - start < seconds or len(rates) < 3:
-        rates.append(steps_per_s(env, env.task.horizon, lambda _index, shard: raw_rollout(shard, env.task.horizon)))
+        rates.append(steps_per_s(env, steps, lambda _index, shard: raw_rollout(shard, steps)))
     return statistics.median(rates)
 
 

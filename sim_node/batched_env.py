@@ -97,6 +97,8 @@ class BatchedEnv:
         self.was_reset = False
         self.goal_index = np.zeros(num_envs, dtype=np.int64)  # the runner's: row of its goal set per copy
         self.goal_queue = np.zeros(0, dtype=np.int64)  # the runner's: goal rows not yet served this iteration
+        self.env_steps = 0  # control steps of single copies since construction (a 50-copy step counts 50)
+        self.step_calls = 0  # batch steps (rollout calls) since construction
         # Buffers rollout writes into (skip_checks wants every array preallocated and contiguous).
         self.control = np.zeros((num_envs, task.frame_skip, model.nu))
         self.trajectory = np.zeros((num_envs, task.frame_skip, self.nstate))
@@ -186,6 +188,8 @@ class BatchedEnv:
             limit = self.task.velocity_limit
             np.clip(state[:, self.qvel_slice], -limit, limit, out=state[:, self.qvel_slice])
         steps += 1
+        self.env_steps += count
+        self.step_calls += 1
 
         achieved = state[:, x:x + self.task.goal_dim].copy()
         rewards = reward(achieved, self.goals[:count], self.task.success_radius)
@@ -260,6 +264,16 @@ class ShardedEnv:
     def steps(self) -> np.ndarray:
         """(B,) control steps of each copy's running episode, shard after shard (a new array)."""
         return np.concatenate([shard.steps for shard in self.shards])
+
+    @property
+    def env_steps(self) -> int:
+        """Control steps of single copies since construction, all shards."""
+        return sum(shard.env_steps for shard in self.shards)
+
+    @property
+    def step_calls(self) -> int:
+        """Batch steps since construction, summed over the shards."""
+        return sum(shard.step_calls for shard in self.shards)
 
     def map(self, work: Callable[[int, BatchedEnv], Result]) -> list[Result]:
         """[work(i, shard i) for every shard]: thread w runs shards w, w + workers, ... in turn (w = 0: the caller)."""

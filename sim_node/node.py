@@ -9,7 +9,9 @@ Names are relative to the node's namespace (default `/sim`; `-r __ns:=/sim_0` ru
 - topics `agent_pose` (geometry_msgs/PoseStamped) and `goal` (geometry_msgs/PointStamped): the watched
   env (copy 0) at `pose_rate` Hz of simulated time (at most `pose_max_wall_rate` Hz of wall time), frame `map`;
 - topic `scene` (visualization_msgs/MarkerArray, transient_local, depth 1): the task's walls, start, goal-space
-  bounds and success radius (`goid_curriculum.common.scene`), frame `map`, published once at start.
+  bounds and success radius (`goid_curriculum.common.scene`), frame `map`, published once at start;
+- topic `stats` (diagnostic_msgs/DiagnosticArray): after each served collect or evaluate, its env steps
+  (single-copy control steps), batch steps and seconds, and the node's totals per request kind.
 
 Bad requests get ok=false and a one-line reason; the node keeps serving and its state is untouched.
 """
@@ -45,6 +47,7 @@ FRAME_ID = "map"
 # Goals may sit on the goal-space border; float32 round-off must not push them out.
 BOUNDS_TOLERANCE = 1e-5
 MAX_HORIZON = 100_000
+REQUEST_KINDS = ("collect", "evaluate")
 
 
 @dataclass(frozen=True)
@@ -160,6 +163,8 @@ class SimNode(ros.Node):
         self.latest_policy_version = -1
         self.sim_time_since_pose = float("inf")
         self.last_pose_ns = 0
+        # Per request kind: env steps, batch steps and seconds served since start (/sim/stats).
+        self.totals = {kind: {"env_steps": 0, "step_calls": 0, "seconds": 0.0} for kind in REQUEST_KINDS}
 
         self.pose_type = ros.get_type("geometry_msgs/msg/PoseStamped")
         self.point_type = ros.get_type("geometry_msgs/msg/PointStamped")
@@ -173,6 +178,10 @@ class SimNode(ros.Node):
         self.scene_pub = self.create_publisher(ros.get_type("visualization_msgs/msg/MarkerArray"), "scene",
                                                ros.qos.LATCHED)
         self.scene_pub.publish(scene_message(self.task, time.time_ns()))
+        self.diagnostic_status_type = ros.get_type("diagnostic_msgs/msg/DiagnosticStatus")
+        self.key_value_type = ros.get_type("diagnostic_msgs/msg/KeyValue")
+        self.diagnostic_array_type = ros.get_type("diagnostic_msgs/msg/DiagnosticArray")
+        self.stats_pub = self.create_publisher(self.diagnostic_array_type, "stats", ros.qos.DEFAULT)
         self.create_subscription(ros.get_type("std_msgs/msg/UInt8MultiArray"), POLICY_TOPIC,
                                  self.on_policy, ros.qos.LATCHED)
         self.create_service(ros.get_type("goid_interfaces/srv/Collect"), "collect", self.on_collect)
@@ -207,6 +216,7 @@ class SimNode(ros.Node):
         key = (iteration, goals.tobytes())
         reset = not (self.params.continue_episodes and key == self.episodes_key)
         seed = self.request_seed(int(request.seed))
+        counters = self.env.env_steps, self.env.step_calls
         start = time.perf_counter()
         try:
             experience, outcomes = collect(self.env, actor, goals, num_samples, seed, reset=reset,
@@ -225,6 +235,7 @@ class SimNode(ros.Node):
         rows = experience.num_steps * experience.num_envs
         self.get_logger().debug(f"collect: {rows} samples, {len(outcomes.success)} episodes, "
                                 f"{outcomes.success.sum()} reached, {rows / elapsed:.0f} samples/s")
+        self.publish_stats("collect", self.env, counters, elapsed, iteration)
         return response
 
     def on_evaluate(self, request: Any, response: Any) -> Any:
@@ -243,6 +254,8 @@ class SimNode(ros.Node):
                                    f"at most {self.params.max_episodes} episodes in all")
         except RequestError as error:
             return self.refuse(response, f"evaluate: {error}")
+        counters = self.evaluate_env.env_steps, self.evaluate_env.step_calls
+        start = time.perf_counter()
         try:
             with evaluation_horizon(self.evaluate_env, self.evaluate_horizon):
                 success = evaluate(self.evaluate_env, actor, goals, rollouts, self.request_seed(int(request.seed)),
@@ -254,6 +267,7 @@ class SimNode(ros.Node):
         self.forget_episodes_evaluated_on()
         response.success = success
         response.ok, response.error = True, ""
+        self.publish_stats("evaluate", self.evaluate_env, counters, time.perf_counter() - start)
         return response
 
     def forget_episodes_evaluated_on(self) -> None:
@@ -321,6 +335,30 @@ class SimNode(ros.Node):
 
     # -- publishing --------------------------------------------------------------------------------
 
+    def publish_stats(self, kind: str, env: ShardedEnv, counters_before: tuple[int, int], seconds: float,
+                      iteration: int | None = None) -> None:
+        """/sim/stats after a served request: its env steps, batch steps and seconds, and the totals."""
+        env_steps, step_calls = env.env_steps - counters_before[0], env.step_calls - counters_before[1]
+        totals = self.totals[kind]
+        totals["env_steps"] += env_steps
+        totals["step_calls"] += step_calls
+        totals["seconds"] += seconds
+        values = {"request": kind, "env_steps": env_steps, "step_calls": step_calls, "copies": env.num_envs,
+                  "shards": len(env.shards), "nthread": env.nthread, "seconds": f"{seconds:.6f}",
+                  "env_steps_per_s": f"{env_steps / seconds:.0f}" if seconds > 0 else "0"}
+        if iteration is not None:
+            values["iteration"] = iteration
+        for name, total in self.totals.items():
+            values.update({f"total/{name}/{key}": f"{value:.6f}" if isinstance(value, float) else value
+                           for key, value in total.items()})
+        status = self.diagnostic_status_type(
+            level=self.diagnostic_status_type.OK, name="sim", message=f"{kind}: {env_steps} env steps",
+            hardware_id=self.task.name,
+            values=[self.key_value_type(key=key, value=str(value)) for key, value in values.items()])
+        message = self.diagnostic_array_type(status=[status])
+        message.header.stamp.sec, message.header.stamp.nanosec = divmod(time.time_ns(), 1_000_000_000)
+        self.stats_pub.publish(message)
+
     def publish_reports(self, outcomes: Outcomes, iteration: int) -> None:
         """Episode outcomes on /curriculum/reports: goal dims, success, iteration, goal_index."""
         count = len(outcomes.success)
@@ -378,7 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
     return parameter_parser(
         SimParameters, "sim_node",
         "MuJoCo simulation node of goid_curriculum: /sim/collect, /sim/evaluate, /sim/agent_pose, /sim/goal, "
-        "/sim/scene "
+        "/sim/scene, /sim/stats "
         "(names relative to the namespace, /sim by default; -r __ns:=/sim_0 for several).")
 
 

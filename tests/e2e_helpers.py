@@ -27,6 +27,7 @@ GRAPH_TOPICS = {
     "/sim/agent_pose": "geometry_msgs/msg/PoseStamped",
     "/sim/goal": "geometry_msgs/msg/PointStamped",
     "/sim/scene": "visualization_msgs/msg/MarkerArray",
+    "/sim/stats": "diagnostic_msgs/msg/DiagnosticArray",
     "/curriculum/reports": "sensor_msgs/msg/PointCloud2",
     "/curriculum/goals": "sensor_msgs/msg/PointCloud2",
     "/curriculum/labels": "sensor_msgs/msg/PointCloud2",

@@ -51,12 +51,14 @@ def test_collect_evaluate_and_bad_requests_over_dds(ros_env):
     PointCloud2 = ros.get_type("sensor_msgs/msg/PointCloud2")
     PoseStamped = ros.get_type("geometry_msgs/msg/PoseStamped")
     UInt8MultiArray = ros.get_type("std_msgs/msg/UInt8MultiArray")
+    DiagnosticArray = ros.get_type("diagnostic_msgs/msg/DiagnosticArray")
     reliable_all = ros.QoSProfile(depth=1, history=ros.HistoryPolicy.KEEP_ALL)
 
     with sim_node_process(ros_env) as process:
         node = ros.Node("sim_test_client")
-        reports, poses = Inbox(), Inbox()
+        reports, poses, stats = Inbox(), Inbox(), Inbox()
         node.create_subscription(PointCloud2, "/curriculum/reports", reports, reliable_all)
+        node.create_subscription(DiagnosticArray, "/sim_0/stats", stats, ros.qos.DEFAULT)
         node.create_subscription(PoseStamped, "/sim_0/agent_pose", poses, ros.qos.DEFAULT)
         policy_pub = node.create_publisher(UInt8MultiArray, "/learner/policy", ros.qos.LATCHED)
         executor = ros.SingleThreadedExecutor()
@@ -101,6 +103,12 @@ def test_collect_evaluate_and_bad_requests_over_dds(ros_env):
         np.testing.assert_array_equal(attributes["success"], success)
         assert (attributes["iteration"] == 3).all() and received[0].header.frame_id == "map"
         assert poses.wait(1) and poses.messages[0].header.frame_id == "map"
+        # /sim_0/stats: 240 single-copy steps, 30 batch steps in each of the 2 shards of 4 copies.
+        collect_stats = {kv.key: kv.value for kv in stats.wait(1)[0].status[0].values}
+        assert (collect_stats["request"], collect_stats["iteration"]) == ("collect", "3")
+        assert (int(collect_stats["env_steps"]), int(collect_stats["step_calls"])) == (240, 60)
+        assert int(collect_stats["total/collect/env_steps"]) == 240
+        assert int(collect_stats["total/evaluate/env_steps"]) == 0
 
         # -- evaluate with the request's policy, then with the latest /learner/policy --
         eval_goals = goals_to_cloud(np.array([[0.05, -0.05], [3.25, 3.25], [-0.1, 0.1]]))
@@ -242,11 +250,13 @@ def test_collects_time_out_at_the_horizon_and_evaluations_at_theirs(ros_env, eva
     Collect, Evaluate = ros.get_type("goid_interfaces/srv/Collect"), ros.get_type("goid_interfaces/srv/Evaluate")
     policy = constant_push_policy()
     reachable = goals_to_cloud(np.array([[3.0, 0.0]]))
-    outcomes = {}
+    outcomes, evaluation_steps = {}, {}
     for collect_horizon, evaluate_horizon in ((30, 80), (80, 30), (80, 0)):
         node = SimNode(parameter_overrides={"num_envs": 2, "nthread": 1, "horizon": collect_horizon,
                                             "evaluate_horizon": evaluate_horizon, "pose_rate": 0.0,
                                             "evaluate_envs": evaluate_envs, "deterministic_evaluation": True})
+        published = []
+        node.stats_pub.publish = published.append  # what /sim/stats would carry
         try:
             collect = node.on_collect(Collect.Request(policy=policy, iteration=1, goals=reachable, num_samples=120,
                                                       seed=1), Collect.Response())
@@ -258,6 +268,10 @@ def test_collects_time_out_at_the_horizon_and_evaluations_at_theirs(ros_env, eva
             assert evaluation.ok, evaluation.error
             outcomes[collect_horizon, evaluate_horizon] = (int(steps.max()), bool(truncated.any()),
                                                            list(np.asarray(evaluation.success)))
+            served = [{kv.key: kv.value for kv in message.status[0].values} for message in published]
+            assert [(row["request"], int(row["env_steps"])) for row in served][0] == ("collect", 120)
+            evaluation_steps[collect_horizon, evaluate_horizon] = int(served[1]["env_steps"])
+            assert int(served[1]["total/collect/env_steps"]) == 120
             # The collect copies keep their own horizon after an evaluation on them (evaluate_envs 0).
             assert all(shard.horizon == collect_horizon for shard in node.env.shards)
         finally:
@@ -267,3 +281,7 @@ def test_collects_time_out_at_the_horizon_and_evaluations_at_theirs(ros_env, eva
     _steps, any_timeout, success = outcomes[80, 30]
     assert not any_timeout and success == [0.0]
     assert outcomes[80, 0][2] == [1.0]  # 0: the collect horizon
+    # /sim/stats counts the steps evaluations took: two time-outs at 30, two arrivals in the same step count.
+    assert evaluation_steps[80, 30] == 60
+    arrival = evaluation_steps[30, 80]
+    assert evaluation_steps[80, 0] == arrival and arrival % 2 == 0 and 30 < arrival // 2 < 80

@@ -118,6 +118,14 @@ def test_two_iterations_leave_every_topic_a_checkpoint_and_figures(trained_run):
         assert re.fullmatch(r"iteration: \d/2, elapsed [\d:]+, ETA [\d:?]+, coverage (\d\.\d\d|nan) "
                             r"success \d\.\d\d [\d,]+ samples/s", line), line
 
+    # /sim/stats: the sim's collects are the learner's samples, bootstrap included; coverage ran evaluations.
+    sim_stats = [{kv.key: kv.value for kv in m.status[0].values}
+                 for t, m in mcap_decoded(bag_dir, ["/sim/stats"]) if t == "/sim/stats"]
+    collects = [int(s["env_steps"]) for s in sim_stats if s["request"] == "collect"]
+    assert sum(collects) == int(float(learner_stats(bag_dir)[-1]["total_samples"])) + collects[0]
+    assert int(sim_stats[-1]["total/collect/env_steps"]) == sum(collects)
+    assert sum(int(s["env_steps"]) for s in sim_stats if s["request"] == "evaluate") > COVERAGE_GRID_GOALS
+
     # `--param learner.init_log_std` reached the learner: its policy started at std e^-1, not 1.
     first_std = float(learner_stats(bag_dir)[0]["train/std"])
     assert abs(first_std - math.exp(INIT_LOG_STD)) < 0.05, first_std

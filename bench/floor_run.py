@@ -1,0 +1,166 @@
+"""A whole `goid train` run against its physics floor: run time over the same env steps stepped raw.
+
+One `goid train` subprocess (curriculum, sim, learner and recorder on loopback DDS in its own domain),
+at the paper's budget by default, alone on the machine. Its bag's `/sim/stats` give every env step
+the sims took: the collects' (training samples and the bootstrap) and the evaluations' (coverage,
+rollout labels, the oracle). The floor is those steps stepped raw with zero actions on the sim's own
+shards and threads (`bench/throughput.py`'s (a2)), at the width each kind ran at: the collect copies
+(`num_envs`) for collects, the evaluation copies (`evaluate_envs`, 1,024) for evaluations. An
+evaluation's tail steps fewer copies than its width, so its floor is a lower bound (it flatters the
+physics). Raw rates are measured just before and just after the run; their mean is the rate.
+
+    floor_ratio.end_to_end   process start to exit / the floor
+    floor_ratio.collect      the sims' collect seconds / the collects' floor (the policy acting, the
+                             sim's Python, and whatever the learner's value fit takes from them)
+    floor_ratio.evaluate     the sims' evaluate seconds / the evaluations' floor
+
+and the process time split into the sims' collects and evaluations, the learner's TRPO steps (the
+value fits run inside the collects) and the rest (start-up, curriculum, round trips, checkpoints,
+figures). Printed, and written as JSON with the run's `env`.
+
+    .venv/bin/python bench/floor_run.py --env point_mass_multipath --value-baseline linear \\
+        --json results/floor_run_point_mass_linear.json
+    .venv/bin/python bench/floor_run.py --env free_ant --value-baseline mlp --json results/floor_run_free_ant_mlp.json
+
+Extra `goid train` options follow `--`, e.g. `-- --samples-per-update 1000 --num-envs 200` (a smoke run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from throughput import raw_rate  # (a2) of bench/throughput.py on a ShardedEnv
+
+from goid_curriculum.bag.reader import open_bag
+from goid_curriculum.common.cores import available_cores, cpu_times, steal_share
+from goid_curriculum.common.tasks import TASKS, make_task
+from goid_curriculum.ros import loopback_env
+from goid_curriculum.runs.run_data import bag_paths, diagnostic_values
+from learner_node import VALUE_BASELINES
+from sim_node.batched_env import DEFAULT_SHARDS, ShardedEnv
+
+SIM_STATS_TOPIC, LEARNER_STATS_TOPIC = "/sim/stats", "/learner/stats"
+REQUEST_KINDS = ("collect", "evaluate")
+
+
+def run_sums(run_dir: Path) -> dict[str, dict[str, float]]:
+    """Per request kind the sims' env steps and seconds, and the learner's stage seconds, over the run's bags."""
+    sums = {kind: {"env_steps": 0.0, "seconds": 0.0, "requests": 0.0, "copies": 0.0} for kind in REQUEST_KINDS}
+    learner = {"collect_seconds": 0.0, "policy_seconds": 0.0, "value_fit_seconds": 0.0, "updates": 0.0}
+    for bag_path in bag_paths(run_dir):
+        with open_bag(bag_path) as bag:
+            if SIM_STATS_TOPIC not in bag.topics:
+                raise RuntimeError(f"{bag_path}: no {SIM_STATS_TOPIC}; it was recorded by a sim without it")
+            for item in bag.messages([SIM_STATS_TOPIC, LEARNER_STATS_TOPIC]):
+                values = diagnostic_values(item.message)
+                if item.topic == SIM_STATS_TOPIC:
+                    kind = sums[values["request"]]
+                    kind["env_steps"] += float(values["env_steps"])
+                    kind["seconds"] += float(values["seconds"])
+                    kind["requests"] += 1
+                    kind["copies"] = float(values["copies"])
+                elif "collect_seconds" in values:
+                    for key in ("collect_seconds", "policy_seconds", "value_fit_seconds"):
+                        learner[key] += float(values[key])
+                    learner["updates"] += 1
+    return {**sums, "learner": learner}
+
+
+def raw_rates(task_name: str, widths: dict[str, int], nthread: int, seconds: float, steps: int
+              ) -> dict[str, float]:
+    """(a2) per request kind: zero-action env steps/s on shards of that kind's width, `steps` steps a run."""
+    task, rates = make_task(task_name), {}
+    for kind, width in widths.items():
+        env = ShardedEnv(task, width, nthread=nthread, seed=0, shards=DEFAULT_SHARDS)
+        try:
+            raw_rate(env, 0.3, steps)  # warm-up: thread pool, caches
+            rates[kind] = raw_rate(env, seconds, steps)
+        finally:
+            env.close()
+    return rates
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", choices=sorted(TASKS), default="point_mass_multipath")
+    parser.add_argument("--value-baseline", choices=VALUE_BASELINES, default="mlp")
+    parser.add_argument("--iterations", type=int, default=500, help="outer iterations (default: the paper's 500)")
+    parser.add_argument("--threads", type=int, default=0, help="goid train --threads and the raw stepping's "
+                                                                "(0: every core)")
+    parser.add_argument("--raw-seconds", type=float, default=5.0, help="length of each raw stepping measurement")
+    parser.add_argument("--raw-steps", type=int, default=0, help="control steps per raw run (0: the horizon)")
+    parser.add_argument("--domain", type=int, default=208, help="DDS domain id of the run")
+    parser.add_argument("--out", type=Path, help="the run's directory (default: a new temporary one, kept)")
+    parser.add_argument("--json", type=Path, help="also write the numbers here")
+    parser.add_argument("train_args", nargs=argparse.REMAINDER, help="-- then more goid train options")
+    args = parser.parse_args()
+    extra = args.train_args[1:] if args.train_args[:1] == ["--"] else args.train_args
+    task = make_task(args.env)
+    nthread = args.threads or available_cores()
+    num_envs = int(extra[extra.index("--num-envs") + 1]) if "--num-envs" in extra else \
+        max(1, task.samples_per_update // task.horizon)  # the sim node's default
+    widths = {"collect": num_envs, "evaluate": 1024}  # the sim node's evaluate_envs default
+    run_dir = args.out or Path(tempfile.mkdtemp(prefix="goid-floor-run-")) / "run"
+    if run_dir.exists():
+        parser.error(f"--out {run_dir} exists; give a new directory")
+
+    before = raw_rates(args.env, widths, nthread, args.raw_seconds, args.raw_steps)
+    command = [sys.executable, "-m", "goid_curriculum.cli.main", "train", "--env", args.env,
+               "--iterations", str(args.iterations), "--value-baseline", args.value_baseline,
+               "--out", str(run_dir), *(["--threads", str(args.threads)] if args.threads else []), *extra]
+    print(f"floor run: {' '.join(command[3:])}", flush=True)
+    cpu_before = cpu_times()
+    start = time.perf_counter()
+    result = subprocess.run(command, env={**os.environ, **loopback_env(args.domain)}, timeout=6 * 3600)
+    process_s = time.perf_counter() - start
+    stolen = steal_share(cpu_before, cpu_times())
+    if result.returncode != 0:
+        sys.exit(f"floor_run: goid train exited {result.returncode}; its run is in {run_dir}")
+    after = raw_rates(args.env, widths, nthread, args.raw_seconds, args.raw_steps)
+    rates = {kind: (before[kind] + after[kind]) / 2 for kind in widths}
+
+    sums = run_sums(run_dir)
+    floor = {kind: sums[kind]["env_steps"] / rates[kind] for kind in REQUEST_KINDS}
+    floor_s = sum(floor.values())
+    learner = sums["learner"]
+    sim_s = {kind: sums[kind]["seconds"] for kind in REQUEST_KINDS}
+    floor_ratio = {"end_to_end": process_s / floor_s,
+                   **{kind: sim_s[kind] / floor[kind] for kind in REQUEST_KINDS if floor[kind] > 0}}
+    rest_s = process_s - sim_s["collect"] - sim_s["evaluate"] - learner["policy_seconds"]
+    breakdown = {"sim_collect": sim_s["collect"], "sim_evaluate": sim_s["evaluate"],
+                 "learner_policy_step": learner["policy_seconds"],
+                 "learner_value_fit_inside_collects": learner["value_fit_seconds"], "rest": rest_s}
+    print(f"{args.env}, value_baseline {args.value_baseline}: {args.iterations} iterations in "
+          f"{process_s / 60:.1f} min on {nthread} threads"
+          + ("" if stolen is None else f" (the host's CPU steal {100 * stolen:.1f} %)"))
+    for kind in REQUEST_KINDS:
+        print(f"  {kind:8s}: {sums[kind]['env_steps']:14,.0f} env steps in {sums[kind]['requests']:5.0f} requests, "
+              f"{sim_s[kind]:8.1f} s in the sims; floor {floor[kind]:7.1f} s at {rates[kind]:9,.0f} raw steps/s "
+              f"({widths[kind]} copies; before {before[kind]:,.0f}, after {after[kind]:,.0f})")
+    print(f"  floor ratio: end to end {floor_ratio['end_to_end']:.2f} (process {process_s:.0f} s / floor "
+          f"{floor_s:.0f} s); " + ", ".join(f"{kind} {floor_ratio[kind]:.2f}" for kind in REQUEST_KINDS
+                                               if kind in floor_ratio))
+    for label, seconds in breakdown.items():
+        print(f"    {label:36s} {seconds:8.1f} s  {100 * seconds / process_s:5.1f} %")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        record = {"env": args.env, "value_baseline": args.value_baseline, "floor_ratio": floor_ratio,
+                  "iterations": args.iterations, "train_args": extra, "nthread": nthread, "widths": widths,
+                  "process_s": process_s, "floor_s": floor, "raw_steps_per_s": rates,
+                  "raw_before": before, "raw_after": after,
+                  "env_steps": {kind: sums[kind]["env_steps"] for kind in REQUEST_KINDS},
+                  "breakdown_s": breakdown, "learner_updates": learner["updates"], "cpu_steal": stolen,
+                  "load_average": os.getloadavg(), "run_dir": str(run_dir)}
+        args.json.write_text(json.dumps(record, indent=2) + "\n")
+        print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
