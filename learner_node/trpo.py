@@ -338,20 +338,19 @@ def policy_step(actor: GaussianActor, samples: RolloutSamples, config: TRPOConfi
         advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
     params = list(actor.parameters())
 
-    # Surrogate objective L(theta) = E[pi_theta(a|s) / pi_old(a|s) * A] and its gradient.
-    with torch.no_grad():
-        old_dist = actor.distribution(obs)
-        old_log_prob = old_dist.log_prob(actions).sum(-1)
-    old_dist = torch.distributions.Normal(old_dist.loc.detach(), old_dist.scale.detach())
+    # Surrogate objective L(theta) = E[pi_theta(a|s) / pi_old(a|s) * A] and its gradient at theta_old.
+    # One forward pass gives both pi_old (detached) and the graph of the gradient: at theta_old the
+    # ratio is exp(0) = 1 and its gradient that of log pi, the same numbers as a separate no-grad pass.
+    dist = actor.distribution(obs)
+    log_prob = dist.log_prob(actions).sum(-1)
+    old_log_prob = log_prob.detach()
+    old_dist = torch.distributions.Normal(dist.loc.detach(), dist.scale.detach())
     # The sim acted with these weights, so its stored log-probs should match ours (a wiring check).
     log_prob_gap = float((old_log_prob - samples.log_probs).abs().mean())
 
-    def surrogate() -> torch.Tensor:
-        ratio = torch.exp(actor.log_prob(obs, actions) - old_log_prob)
-        return (ratio * advantages).mean()
-
-    objective = surrogate()
+    objective = (torch.exp(log_prob - old_log_prob) * advantages).mean()
     policy_gradient = flat_grad(objective, params)
+    del dist, log_prob  # the graph is spent; free its activations before the Fisher products
     old_objective = float(objective.detach())
     # Log-std first in the flat layout; the Gaussian's Fisher has no mean/log-std cross block, so a zero
     # gradient there keeps the whole natural step off the log-std.
