@@ -4,7 +4,9 @@ For each env: collect one batch of the env's samples per update (20k point mass,
 fresh policy on the sim's default batch (samples_per_update / horizon copies), then time
 `trpo_update` on it (median of --repeats, each on a fresh copy of the networks), also without the
 value fit, and with the settings before they were tuned for speed (Fisher-vector products on every
-sample, value fit in 256-sample minibatches at lr 1e-3), to show where the time goes.
+sample, value fit in 256-sample minibatches at lr 1e-3), to show where the time goes. Also timed: one
+full-batch forward pass of the actor without a graph, the pass the policy step saves by taking pi_old
+from its gradient's own forward pass.
 
     .venv/bin/python bench/trpo_update.py [--envs point_mass_multipath free_ant] [--repeats 3]
 """
@@ -39,6 +41,17 @@ def time_updates(actor: GaussianActor, critic: ValueFunction, batch, config: TRP
         stats = trpo_update(a, c, optimizer, batch, config, torch.Generator().manual_seed(repeat))
         seconds.append(time.perf_counter() - start)
     return statistics.median(seconds), stats
+
+
+def forward_seconds(actor: GaussianActor, obs: torch.Tensor, repeats: int) -> float:
+    """Median seconds of one no-grad forward pass of the actor's distribution over the whole batch."""
+    seconds = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        with torch.no_grad():
+            actor.distribution(obs)
+        seconds.append(time.perf_counter() - start)
+    return statistics.median(seconds)
 
 
 def main() -> None:
@@ -77,6 +90,9 @@ def main() -> None:
         print(f"    policy step only (no value fit)   {no_value:7.2f} s")
         print(f"    value fit ({TRPOConfig().value_epochs} epochs x {TRPOConfig().value_minibatch})  "
               f"{full - no_value:7.2f} s")
+        forward = forward_seconds(actor, torch.from_numpy(batch.observations), args.repeats)
+        print(f"    one forward pass, no graph        {forward:7.3f} s  (saved per step: "
+              f"{100 * forward / (no_value + forward):.0f} % of a policy step that made it)")
         config = TRPOConfig()
         print(f"    (Fisher on every {config.fisher_subsample}th sample; untuned: every sample, value "
               f"minibatch 256 -> {untuned_seconds:.2f} s, {untuned_seconds / full:.1f}x)")
