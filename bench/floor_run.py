@@ -22,7 +22,7 @@ figures). Printed, and written as JSON with the run's `env`.
         --json results/floor_run_point_mass_linear.json
     .venv/bin/python bench/floor_run.py --env free_ant --value-baseline mlp --json results/floor_run_free_ant_mlp.json
 
-Extra `goid train` options follow `--`, e.g. `-- --samples-per-update 1000 --num-envs 200` (a smoke run).
+Extra `goid train` options follow `--`, e.g. `--num-envs 200 -- --samples-per-update 1000` (a smoke run).
 """
 
 from __future__ import annotations
@@ -45,9 +45,9 @@ from goid_curriculum.ros import loopback_env
 from goid_curriculum.runs.run_data import bag_paths, diagnostic_values
 from learner_node import VALUE_BASELINES
 from sim_node.batched_env import DEFAULT_SHARDS, ShardedEnv
+from sim_node.node import REQUEST_KINDS, SimParameters
 
 SIM_STATS_TOPIC, LEARNER_STATS_TOPIC = "/sim/stats", "/learner/stats"
-REQUEST_KINDS = ("collect", "evaluate")
 
 
 def run_sums(run_dir: Path) -> dict[str, dict[str, float]]:
@@ -92,6 +92,7 @@ def main() -> None:
     parser.add_argument("--env", choices=sorted(TASKS), default="point_mass_multipath")
     parser.add_argument("--value-baseline", choices=VALUE_BASELINES, default="mlp")
     parser.add_argument("--iterations", type=int, default=500, help="outer iterations (default: the paper's 500)")
+    parser.add_argument("--num-envs", type=int, default=0, help="goid train --num-envs (0: the sim's default)")
     parser.add_argument("--threads", type=int, default=0, help="goid train --threads and the raw stepping's "
                                                                 "(0: every core)")
     parser.add_argument("--raw-seconds", type=float, default=5.0, help="length of each raw stepping measurement")
@@ -104,9 +105,7 @@ def main() -> None:
     extra = args.train_args[1:] if args.train_args[:1] == ["--"] else args.train_args
     task = make_task(args.env)
     nthread = args.threads or available_cores()
-    num_envs = int(extra[extra.index("--num-envs") + 1]) if "--num-envs" in extra else \
-        max(1, task.samples_per_update // task.horizon)  # the sim node's default
-    widths = {"collect": num_envs, "evaluate": 1024}  # the sim node's evaluate_envs default
+    widths = {"collect": args.num_envs or task.default_num_envs(), "evaluate": SimParameters().evaluate_envs}
     run_dir = args.out or Path(tempfile.mkdtemp(prefix="goid-floor-run-")) / "run"
     if run_dir.exists():
         parser.error(f"--out {run_dir} exists; give a new directory")
@@ -114,7 +113,8 @@ def main() -> None:
     before = raw_rates(args.env, widths, nthread, args.raw_seconds, args.raw_steps)
     command = [sys.executable, "-m", "goid_curriculum.cli.main", "train", "--env", args.env,
                "--iterations", str(args.iterations), "--value-baseline", args.value_baseline,
-               "--out", str(run_dir), *(["--threads", str(args.threads)] if args.threads else []), *extra]
+               "--out", str(run_dir), *(["--threads", str(args.threads)] if args.threads else []),
+               *(["--num-envs", str(args.num_envs)] if args.num_envs else []), *extra]
     print(f"floor run: {' '.join(command[3:])}", flush=True)
     cpu_before = cpu_times()
     start = time.perf_counter()

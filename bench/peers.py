@@ -110,8 +110,7 @@ def copies(env_name: str) -> int:
     """The sim node's default number of copies: one update's samples over the horizon."""
     from goid_curriculum.common.tasks import make_task
 
-    task = make_task(env_name)
-    return max(1, task.samples_per_update // task.horizon)
+    return make_task(env_name).default_num_envs()
 
 
 def gym_loop_rate(env_name: str, num_envs: int, seconds: float) -> float:

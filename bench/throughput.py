@@ -255,7 +255,7 @@ def run_goid_train(env_name: str, iterations: int, updates: int, num_envs: int, 
 def bench_env(name: str, value_baseline: str, args: argparse.Namespace, work: Path, domain: int) -> dict:
     """Interleaved rounds of (a), (b), (c), (a) for one env and critic; prints and returns medians and ratios."""
     task = make_task(name)
-    num_envs = args.num_envs or max(1, task.samples_per_update // task.horizon)  # the sim node's default
+    num_envs = args.num_envs or task.default_num_envs()
     nthread = args.threads or available_cores()  # the sim node's default: every core
     iterations = args.iterations_point_mass if name.startswith("point_mass") else args.iterations_ant
     env = BatchedEnv(task, num_envs, nthread=nthread, seed=0)

@@ -67,7 +67,7 @@ def main() -> None:
           f"load {os.getloadavg()[0]:.2f}")
     for name in args.envs:
         task = make_task(name)
-        num_envs = max(1, task.samples_per_update // task.horizon)
+        num_envs = task.default_num_envs()
         env = BatchedEnv(task, num_envs, seed=0)
         torch.manual_seed(0)
         actor, critic = GaussianActor(task.obs_dim, task.act_dim), ValueFunction(task.obs_dim)

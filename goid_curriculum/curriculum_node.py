@@ -33,6 +33,7 @@ import numpy as np
 from safetensors import SafetensorError
 
 from goid_curriculum import ros
+from goid_curriculum.common.diagnostics import DIAGNOSTIC_ARRAY, diagnostic_array
 from goid_curriculum.common.parameter_fields import non_negative, parameter, positive
 from goid_curriculum.common.pointcloud import cloud_to_goals, goals_to_cloud
 from goid_curriculum.common.tasks import TASKS, make_task
@@ -181,9 +182,6 @@ class CurriculumNode(ros.Node):
         cloud_type = ros.get_type("sensor_msgs/msg/PointCloud2")
         self.marker_type = ros.get_type("visualization_msgs/msg/Marker")
         self.marker_array_type = ros.get_type("visualization_msgs/msg/MarkerArray")
-        self.diagnostic_array_type = ros.get_type("diagnostic_msgs/msg/DiagnosticArray")
-        self.diagnostic_status_type = ros.get_type("diagnostic_msgs/msg/DiagnosticStatus")
-        self.key_value_type = ros.get_type("diagnostic_msgs/msg/KeyValue")
         self.point_type = ros.get_type("geometry_msgs/msg/Point")
         self.color_type = ros.get_type("std_msgs/msg/ColorRGBA")
         self.evaluate_type = ros.get_type("goid_interfaces/srv/Evaluate")
@@ -197,7 +195,7 @@ class CurriculumNode(ros.Node):
             self.marker_array_type, "/curriculum/markers", ros.qos.LATCHED
         )
         self.stats_pub = self.create_publisher(
-            self.diagnostic_array_type, "/curriculum/stats", ros.qos.DEFAULT
+            ros.get_type(DIAGNOSTIC_ARRAY), "/curriculum/stats", ros.qos.DEFAULT
         )
         reports_qos = ros.QoSProfile(
             depth=1, reliability=ros.ReliabilityPolicy.RELIABLE, history=ros.HistoryPolicy.KEEP_ALL
@@ -547,19 +545,9 @@ class CurriculumNode(ros.Node):
         stats["coverage"] = self.last_coverage
         stats["reports/rejected"] = float(self.rejected_reports)
         stats["reports/duplicates"] = float(self.duplicate_reports)
-        values = [self.key_value_type(key=key, value=f"{value:g}") for key, value in stats.items()]
-        values.append(self.key_value_type(key="generator", value=self.params.generator))
-        values.append(self.key_value_type(key="env_revision", value=str(self.task.revision)))
-        status = self.diagnostic_status_type(
-            level=self.diagnostic_status_type.OK,
-            name="curriculum",
-            message=f"iteration {int(stats['iteration'])}",
-            hardware_id=self.task.name,
-            values=values,
-        )
-        message = self.diagnostic_array_type(status=[status])
-        message.header.stamp.sec, message.header.stamp.nanosec = divmod(time.time_ns(), 1_000_000_000)
-        return message
+        values = {key: f"{value:g}" for key, value in stats.items()}
+        values.update(generator=self.params.generator, env_revision=self.task.revision)
+        return diagnostic_array("curriculum", f"iteration {int(stats['iteration'])}", self.task.name, values)
 
 
 def build_parser() -> argparse.ArgumentParser:

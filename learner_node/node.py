@@ -39,6 +39,7 @@ import numpy as np
 
 from goid_curriculum import ros
 from goid_curriculum.common.cores import available_cores
+from goid_curriculum.common.diagnostics import DIAGNOSTIC_ARRAY, diagnostic_array
 from goid_curriculum.common.parameter_fields import non_negative, one_of, parameter, positive
 from goid_curriculum.common.pointcloud import cloud_to_goals, goals_to_cloud
 from goid_curriculum.common.policy import ACTOR_INITS, HIDDEN_SIZES
@@ -207,9 +208,7 @@ class LearnerNode(ros.Node):
 
         self.policy_type = ros.get_type("std_msgs/msg/UInt8MultiArray")
         self.dimension_type = ros.get_type("std_msgs/msg/MultiArrayDimension")
-        self.diagnostic_array_type = ros.get_type("diagnostic_msgs/msg/DiagnosticArray")
-        self.diagnostic_status_type = ros.get_type("diagnostic_msgs/msg/DiagnosticStatus")
-        self.key_value_type = ros.get_type("diagnostic_msgs/msg/KeyValue")
+        self.diagnostic_array_type = ros.get_type(DIAGNOSTIC_ARRAY)
         self.collect_type = ros.get_type("goid_interfaces/srv/Collect")
         self.request_goals_type = ros.get_type("goid_interfaces/srv/RequestGoals")
         self.checkpoint_type = ros.get_type("goid_interfaces/srv/Checkpoint")
@@ -321,15 +320,9 @@ class LearnerNode(ros.Node):
     def publish_update(self, info: dict[str, Any], stats: dict[str, float]) -> None:
         """One DiagnosticStatus "learner" per update with the loop's numbers and every TRPO stat."""
         values = {**info, **stats, "coverage": self._coverage}
-        key_values = [self.key_value_type(key=key, value=f"{value:g}" if isinstance(value, float) else str(value))
-                      for key, value in values.items()]
-        status = self.diagnostic_status_type(
-            level=self.diagnostic_status_type.OK, name="learner",
-            message=f"iteration {info['iteration']} update {info['update']}", hardware_id=self.task.name,
-            values=key_values)
-        msg = self.diagnostic_array_type(status=[status])
-        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(time.time_ns(), 1_000_000_000)
-        self.stats_pub.publish(msg)
+        formatted = {key: f"{value:g}" if isinstance(value, float) else value for key, value in values.items()}
+        self.stats_pub.publish(diagnostic_array("learner", f"iteration {info['iteration']} update {info['update']}",
+                                                self.task.name, formatted))
 
     # -- services ----------------------------------------------------------------------------------
 

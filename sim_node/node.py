@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from goid_curriculum import ros
+from goid_curriculum.common.diagnostics import DIAGNOSTIC_ARRAY, diagnostic_array
 from goid_curriculum.common.experience import ExperienceBatch, Outcomes
 from goid_curriculum.common.parameter_fields import one_of, parameter
 from goid_curriculum.common.pointcloud import KNOWN_ATTRIBUTES, cloud_to_goals, default_dim_names, goals_to_cloud
@@ -145,7 +146,7 @@ class SimNode(ros.Node):
         self.name_stream = zlib.crc32(self.get_fully_qualified_name().encode())
         horizon = self.params.horizon or self.task.horizon
         self.evaluate_horizon = self.params.evaluate_horizon or horizon
-        num_envs = self.params.num_envs or max(1, self.task.samples_per_update // horizon)
+        num_envs = self.params.num_envs or self.task.default_num_envs(horizon)
         env_seed = int(np.random.SeedSequence([self.params.seed, self.name_stream]).generate_state(1)[0])
         self.env = ShardedEnv(self.task, num_envs, nthread=self.params.nthread or None, seed=env_seed,
                               horizon=horizon, shards=self.params.shards)
@@ -178,10 +179,7 @@ class SimNode(ros.Node):
         self.scene_pub = self.create_publisher(ros.get_type("visualization_msgs/msg/MarkerArray"), "scene",
                                                ros.qos.LATCHED)
         self.scene_pub.publish(scene_message(self.task, time.time_ns()))
-        self.diagnostic_status_type = ros.get_type("diagnostic_msgs/msg/DiagnosticStatus")
-        self.key_value_type = ros.get_type("diagnostic_msgs/msg/KeyValue")
-        self.diagnostic_array_type = ros.get_type("diagnostic_msgs/msg/DiagnosticArray")
-        self.stats_pub = self.create_publisher(self.diagnostic_array_type, "stats", ros.qos.DEFAULT)
+        self.stats_pub = self.create_publisher(ros.get_type(DIAGNOSTIC_ARRAY), "stats", ros.qos.DEFAULT)
         self.create_subscription(ros.get_type("std_msgs/msg/UInt8MultiArray"), POLICY_TOPIC,
                                  self.on_policy, ros.qos.LATCHED)
         self.create_service(ros.get_type("goid_interfaces/srv/Collect"), "collect", self.on_collect)
@@ -351,13 +349,7 @@ class SimNode(ros.Node):
         for name, total in self.totals.items():
             values.update({f"total/{name}/{key}": f"{value:.6f}" if isinstance(value, float) else value
                            for key, value in total.items()})
-        status = self.diagnostic_status_type(
-            level=self.diagnostic_status_type.OK, name="sim", message=f"{kind}: {env_steps} env steps",
-            hardware_id=self.task.name,
-            values=[self.key_value_type(key=key, value=str(value)) for key, value in values.items()])
-        message = self.diagnostic_array_type(status=[status])
-        message.header.stamp.sec, message.header.stamp.nanosec = divmod(time.time_ns(), 1_000_000_000)
-        self.stats_pub.publish(message)
+        self.stats_pub.publish(diagnostic_array("sim", f"{kind}: {env_steps} env steps", self.task.name, values))
 
     def publish_reports(self, outcomes: Outcomes, iteration: int) -> None:
         """Episode outcomes on /curriculum/reports: goal dims, success, iteration, goal_index."""

@@ -16,7 +16,7 @@ def test_the_floor_holds_every_collect_and_evaluation_step_of_the_run(ros_env, t
     command = [sys.executable, "bench/floor_run.py", "--iterations", str(ITERATIONS), "--raw-seconds", "0.2",
                "--raw-steps", "20", "--threads", "1", "--domain", ros_env["ROS_DOMAIN_ID"],
                "--out", str(tmp_path / "run"),
-               "--json", str(out), "--", "--samples-per-update", str(SAMPLES), "--num-envs", "200",
+               "--json", str(out), "--num-envs", "200", "--", "--samples-per-update", str(SAMPLES),
                "--updates-per-iteration", str(UPDATES), "--coverage-every", "1", "--coverage-rollouts", "1"]
     result = subprocess.run(command, cwd=ROOT, env=ros_env, capture_output=True, text=True, timeout=240)
     assert result.returncode == 0, result.stderr[-3000:]

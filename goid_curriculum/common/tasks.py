@@ -396,6 +396,10 @@ class Task:
             low, high = np.maximum(low, self.feasible_low), np.minimum(high, self.feasible_high)
         return low, high
 
+    def default_num_envs(self, horizon: int | None = None) -> int:
+        """The sim's default copy count: one update's samples over the horizon, so a collect spans an episode."""
+        return max(1, self.samples_per_update // (horizon or self.horizon))
+
     def coverage_grid(self, spacing: float = 0.5) -> np.ndarray:
         """(G, goal_dim) grid of feasible goals, cell-centred at `spacing` inside the goal bounds.
 
