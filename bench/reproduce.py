@@ -139,7 +139,8 @@ def train_command(cell: Cell, args: argparse.Namespace, state: str) -> list[str]
     """The `goid train` command line for a cell: a new run, or a resume of a partial one."""
     command = [sys.executable, "-m", "goid_curriculum.cli.main", "train"]
     # Cells side by side share the cores: each gets its share for the sims and the policy step.
-    threads = ["--threads", str(max(1, available_cores() // args.jobs))] if args.jobs > 1 else []
+    share = args.threads or (max(1, available_cores() // args.jobs) if args.jobs > 1 else 0)
+    threads = ["--threads", str(share)] if share else []
     if state == "partial":
         return command + ["--resume", str(cell.run_dir), "--iterations", str(args.iterations), *threads]
     command += threads + ["--env", cell.env, "--method", cell.method, "--labeling", cell.labeling,
@@ -477,6 +478,9 @@ def main() -> None:
     parser.add_argument("--param", action="append", default=[], metavar="NODE.NAME=VALUE",
                         help="goid train's --param for every new cell (repeatable)")
     parser.add_argument("--jobs", type=int, default=1, help="cells run at once")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="goid train's --threads per cell (default: the cores shared by --jobs; set it when "
+                             "two invocations run side by side)")
     parser.add_argument("--domain-base", type=int, default=120, help="DDS domain id of the first cell")
     parser.add_argument("--root", type=Path, default=Path("bags/reproduce"), help="run directories")
     parser.add_argument("--results", type=Path, default=Path("results"))

@@ -133,3 +133,22 @@ def test_the_curriculum_figure_names_what_each_generator_draws_from(tmp_path, mo
     plots.curriculum_figure(stats, tmp_path / "curriculum.png", generator=generator)
     names = [line.get_label() for line in drawn["fig"].axes[1].get_lines()]
     assert names == [store, "easy buffer"]
+
+
+def test_each_cell_gets_the_threads_asked_for_or_its_share_of_the_cores(reproduce, tmp_path):
+    cell = reproduce.Cell("pm", "perturbation", "training", 0, 120, tmp_path / "pm_perturbation_training_s0")
+
+    class CellArgs(TableArgs):
+        value_baseline, preset, param, num_envs, threads = "", "", [], 0, 0
+
+    def threads_of(command):
+        return command[command.index("--threads") + 1] if "--threads" in command else None
+
+    CellArgs.jobs, CellArgs.threads = 1, 0
+    assert threads_of(reproduce.train_command(cell, CellArgs, "new")) is None  # goid train's own default
+    CellArgs.jobs, CellArgs.threads = 1, 1  # two invocations side by side, one core each
+    assert threads_of(reproduce.train_command(cell, CellArgs, "new")) == "1"
+    assert threads_of(reproduce.train_command(cell, CellArgs, "partial")) == "1"
+    CellArgs.jobs, CellArgs.threads = 2, 0
+    assert threads_of(reproduce.train_command(cell, CellArgs, "new")) == str(
+        max(1, reproduce.available_cores() // 2))
