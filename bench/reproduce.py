@@ -302,6 +302,25 @@ def session_steal(sessions: list[dict]) -> float | None:
     return round(sum(s["cpu_steal"] * s["wall_s"] for s in recorded) / sum(s["wall_s"] for s in recorded), 3)
 
 
+def run_settings(config: dict) -> str:
+    """A run's settings beyond the paper's defaults, from its run.json: what sets its table row apart."""
+    from goid_curriculum.runs.presets import PRESET_VALUE_BASELINE
+
+    preset = config.get("preset") or "paper"
+    settings = [] if preset == "paper" else [f"preset {preset}"]
+    if config.get("value_baseline", PRESET_VALUE_BASELINE.get(preset)) != PRESET_VALUE_BASELINE.get(preset):
+        settings.append(f"value_baseline {config['value_baseline']}")
+    if config.get("num_envs"):
+        settings.append(f"num_envs {config['num_envs']}")
+    settings += config.get("params", [])
+    return ", ".join(settings)
+
+
+def row_label(row: dict) -> str:
+    """The method as the tables and the figure name it: with the run's settings, where it has any."""
+    return f"{row['method']} ({row['settings']})" if row.get("settings") else row["method"]
+
+
 def summarize(cells: list[Cell], args: argparse.Namespace) -> list[dict]:
     """Per-cell numbers (and coverage curve) from the bags and the session records."""
     from goid_curriculum.runs.run_data import load_run
@@ -317,7 +336,9 @@ def summarize(cells: list[Cell], args: argparse.Namespace) -> list[dict]:
         wall = sum(s["wall_s"] for s in sessions)
         done = completed_iterations(cell.run_dir)
         run_samples = max(run.samples_at.values()) if run.samples_at else float("nan")
+        settings = run_settings(json.loads((cell.run_dir / "run.json").read_text()))
         rows.append({"name": cell.name, "method": cell.method, "labeling": cell.labeling, "seed": cell.seed,
+                     "settings": settings,
                      "iterations_done": done, "iterations_asked": args.iterations,
                      "coverage": coverage, "coverage_iteration": at_iteration, "samples": run_samples,
                      "first_at_paper": first_reaching(series, paper_value(args.env, cell.method, cell.labeling)),
@@ -339,11 +360,12 @@ def figure_series(rows: list[dict]) -> dict[str, list]:
     from goid_curriculum.runs.plots import UNFINISHED_SUFFIX, CoverageSeries
 
     series: dict[str, list] = {}
-    for row in sorted(rows, key=lambda r: (r["method"], r["labeling"], r["seed"])):
+    for row in sorted(rows, key=lambda r: (row_label(r), r["labeling"], r["seed"])):
         curve = row.get("curve")  # older results files have none
         if not curve or not curve["iterations"]:
             continue
-        key = f"{row['method']} (labeling {row['labeling']})"
+        settings = f", {row['settings']}" if row.get("settings") else ""
+        key = f"{row['method']}{settings} (labeling {row['labeling']})"
         if row["iterations_done"] < row["iterations_asked"]:
             key += UNFINISHED_SUFFIX
         series.setdefault(key, []).append(CoverageSeries(*(np.asarray(curve[k], dtype=float)
@@ -379,8 +401,9 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
              "|---|---|---|---|---|---|---|---|---|"]
     groups: dict[tuple[str, str], list[dict]] = {}
     for row in summary["rows"]:
-        groups.setdefault((row["method"], row["labeling"]), []).append(row)
-    for (method, labeling), rows in sorted(groups.items()):
+        groups.setdefault((row_label(row), row["labeling"]), []).append(row)
+    for (label, labeling), rows in sorted(groups.items()):
+        method = rows[0]["method"]
         rows = sorted(rows, key=lambda r: r["seed"])
         # A run stopped early is listed with its last coverage but kept out of the mean and the wall-clock.
         complete = [r for r in rows if r["iterations_done"] >= r["iterations_asked"]]
@@ -398,7 +421,7 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
         rates = [r["s_per_iteration"] for r in rows if r["s_per_iteration"] == r["s_per_iteration"]]
         rate = f"{np.median(rates):.1f}" if rates else "–"
         paper = paper_value(args.env, method, labeling)
-        lines.append(f"| {method} | {labeling} | {mean_std([r['coverage'] for r in complete])} | {seeds} | "
+        lines.append(f"| {label} | {labeling} | {mean_std([r['coverage'] for r in complete])} | {seeds} | "
                      f"{per_seed} | {first} | {wall} | {rate} | {paper if paper is not None else '–'} |")
     for row in summary["rows"]:
         if (row.get("cpu_steal") or 0) >= STEAL_NOTE_SHARE:

@@ -152,3 +152,25 @@ def test_each_cell_gets_the_threads_asked_for_or_its_share_of_the_cores(reproduc
     CellArgs.jobs, CellArgs.threads = 2, 0
     assert threads_of(reproduce.train_command(cell, CellArgs, "new")) == str(
         max(1, reproduce.available_cores() // 2))
+
+
+def test_runs_with_other_settings_get_their_own_row_and_legend_entry(reproduce):
+    assert reproduce.run_settings({"preset": "paper", "value_baseline": "mlp", "num_envs": 0, "params": []}) == ""
+    assert reproduce.run_settings({"preset": "anchor", "value_baseline": "linear", "num_envs": 0,
+                                   "params": []}) == "preset anchor"  # linear is the anchor preset's own
+    assert reproduce.run_settings({"preset": "paper", "value_baseline": "linear", "num_envs": 100,
+                                   "params": ["curriculum.noise_variance=0.25"]}) == \
+        "value_baseline linear, num_envs 100, curriculum.noise_variance=0.25"
+    # Today's rows beside a rerun at the anchor's noise: two rows, two bands, never one mean over both.
+    noise = [{**row("perturbation", seed, 10, [0.1, 0.5, 0.7]), "settings": "curriculum.noise_variance=0.25",
+              "name": f"pm_perturbation_training_s{seed}_noise"} for seed in (0, 1)]
+    rows = [row("perturbation", 0, 10, [0.1, 0.3, 0.5]), row("perturbation", 1, 10, [0.1, 0.2, 0.4]), *noise]
+    for r in rows:
+        r["coverage"], r["coverage_iteration"] = r["curve"]["coverage"][-1], 10
+        r.update(wall_s=60.0, s_per_iteration=6.0)
+    table = reproduce.table_markdown({"rows": rows, "figure": None}, TableArgs)
+    assert "| perturbation | training | 0.450 ± 0.071 |" in table
+    assert "| perturbation (curriculum.noise_variance=0.25) | training | 0.700 ± 0.000 |" in table
+    series = reproduce.figure_series(rows)
+    assert sorted(series) == ["perturbation (labeling training)",
+                              "perturbation, curriculum.noise_variance=0.25 (labeling training)"]
