@@ -203,11 +203,21 @@ def include_file_rows(paths: list[Path]):
             yield path, row
 
 
-def recorded_complete(paths: list[Path], iterations: int) -> dict[str, str]:
-    """Cell name -> the --include file that holds its complete run (its bag may be gone with its machine)."""
+def invocation_settings(args: argparse.Namespace) -> str:
+    """run_settings of the runs this invocation starts."""
+    from goid_curriculum.runs.presets import PRESET_VALUE_BASELINE
+
+    preset = getattr(args, "preset", "") or "paper"
+    return run_settings({"preset": preset,
+                         "value_baseline": getattr(args, "value_baseline", "") or PRESET_VALUE_BASELINE.get(preset),
+                         "num_envs": getattr(args, "num_envs", 0), "params": getattr(args, "param", [])})
+
+
+def recorded_complete(paths: list[Path], iterations: int, settings: str = "") -> dict[str, str]:
+    """Cell name -> the --include file that holds its complete run at these settings (its bag may be gone)."""
     found = {}
     for path, row in include_file_rows(paths):
-        if row.get("iterations_done", 0) >= iterations:
+        if row.get("iterations_done", 0) >= iterations and row.get("settings", "") == settings:
             found.setdefault(row["name"], path.name)
     return found
 
@@ -215,7 +225,7 @@ def recorded_complete(paths: list[Path], iterations: int) -> dict[str, str]:
 def run_grid(cells: list[Cell], args: argparse.Namespace) -> None:
     """Run the cells that need it, at most --jobs at a time."""
     pending = []
-    recorded = recorded_complete(args.include, args.iterations)
+    recorded = recorded_complete(args.include, args.iterations, invocation_settings(args))
     for cell in cells:
         state = cell_state(cell, args.iterations)
         if state == "new" and cell.name in recorded:
@@ -444,12 +454,13 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
 
 
 def included_rows(paths: list[Path], present: list[dict]) -> list[dict]:
-    """Rows of earlier results files (their runs' bags may be gone), minus cells present here."""
-    names = {row["name"] for row in present}
+    """Rows of earlier results files (their runs' bags may be gone), minus runs present here."""
+    # A cell's name says env, method, labeling and seed; a rerun at other settings is another run.
+    runs = {(row["name"], row.get("settings", "")) for row in present}
     rows = []
     for path, row in include_file_rows(paths):
-        if row["name"] not in names:
-            names.add(row["name"])
+        if (row["name"], row.get("settings", "")) not in runs:
+            runs.add((row["name"], row.get("settings", "")))
             rows.append({**row, "included_from": path.name})
     return rows
 

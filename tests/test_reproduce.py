@@ -174,3 +174,17 @@ def test_runs_with_other_settings_get_their_own_row_and_legend_entry(reproduce):
     series = reproduce.figure_series(rows)
     assert sorted(series) == ["perturbation (labeling training)",
                               "perturbation, curriculum.noise_variance=0.25 (labeling training)"]
+
+
+def test_a_complete_run_at_other_settings_neither_skips_a_cell_nor_hides_its_row(reproduce, tmp_path):
+    path = tmp_path / "today.json"
+    path.write_text(json.dumps({"rows": [row("perturbation", 0, 10, [0.1, 0.3, 0.5])]}))
+    assert reproduce.recorded_complete([path], iterations=10) == {"pm_perturbation_training_s0": "today.json"}
+    assert reproduce.recorded_complete([path], 10, "curriculum.noise_variance=0.25") == {}
+
+    class NoiseArgs:
+        preset, value_baseline, num_envs, param = "", "", 0, ["curriculum.noise_variance=0.25"]
+    assert reproduce.invocation_settings(NoiseArgs) == "curriculum.noise_variance=0.25"
+    rerun = {**row("perturbation", 0, 10, [0.1, 0.5, 0.7]), "settings": "curriculum.noise_variance=0.25"}
+    assert [r.get("settings", "") for r in reproduce.included_rows([path], [rerun])] == [""]
+    assert reproduce.included_rows([path], [row("perturbation", 0, 10, [0.1])]) == []
