@@ -434,11 +434,12 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
         lines.append(f"| {label} | {labeling} | {mean_std([r['coverage'] for r in complete])} | {seeds} | "
                      f"{per_seed} | {first} | {wall} | {rate} | {paper if paper is not None else '–'} |")
     for row in summary["rows"]:
+        run = row["name"] + (f" ({row['settings']})" if row.get("settings") else "")
         if (row.get("cpu_steal") or 0) >= STEAL_NOTE_SHARE:
-            lines.append(f"\n{row['name']}: the host took {row['cpu_steal']:.0%} of the machine's CPU time "
+            lines.append(f"\n{run}: the host took {row['cpu_steal']:.0%} of the machine's CPU time "
                          "during its sessions (/proc/stat steal), which lengthens its wall-clock by as much")
         for note in row.get("notes", []):
-            lines.append(f"\n{row['name']}: {note}")
+            lines.append(f"\n{run}: {note}")
     sources = sorted({row["included_from"] for row in summary["rows"] if row.get("included_from")})
     if sources:
         included = sorted(row["name"] for row in summary["rows"] if row.get("included_from"))
