@@ -405,7 +405,8 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
              f"Budget: {args.iterations} iterations x {args.updates_per_iteration} updates x {samples:,} "
              f"samples per run ({reference}); coverage every {args.coverage_every} "
              f"iterations, {args.coverage_rollouts} rollouts per grid goal. `bench/reproduce.py` on "
-             f"{os.cpu_count()} cores, --jobs {args.jobs}.", "",
+             f"{os.cpu_count()} cores, " + ("the table rebuilt from the runs' records (--table-only)" if getattr(
+                                                args, "table_only", False) else f"--jobs {args.jobs}") + ".", "",
              "| method | labeling | final coverage (mean ± std over complete seeds) | seeds | per seed "
              "| first ≥ the paper's value at iteration | wall-clock per complete run (min) | s / iteration | paper |",
              "|---|---|---|---|---|---|---|---|---|"]
