@@ -205,11 +205,7 @@ def include_file_rows(paths: list[Path]):
 
 def invocation_settings(args: argparse.Namespace) -> str:
     """run_settings of the runs this invocation starts."""
-    from goid_curriculum.runs.presets import PRESET_VALUE_BASELINE
-
-    preset = getattr(args, "preset", "") or "paper"
-    return run_settings({"preset": preset,
-                         "value_baseline": getattr(args, "value_baseline", "") or PRESET_VALUE_BASELINE.get(preset),
+    return run_settings({"preset": getattr(args, "preset", ""), "value_baseline": getattr(args, "value_baseline", ""),
                          "num_envs": getattr(args, "num_envs", 0), "params": getattr(args, "param", [])})
 
 
@@ -313,12 +309,12 @@ def session_steal(sessions: list[dict]) -> float | None:
 
 
 def run_settings(config: dict) -> str:
-    """A run's settings beyond the paper's defaults, from its run.json: what sets its table row apart."""
+    """A run's settings beyond the paper's defaults (run.json's fields): what sets its table row apart."""
     from goid_curriculum.runs.presets import PRESET_VALUE_BASELINE
 
     preset = config.get("preset") or "paper"
     settings = [] if preset == "paper" else [f"preset {preset}"]
-    if config.get("value_baseline", PRESET_VALUE_BASELINE.get(preset)) != PRESET_VALUE_BASELINE.get(preset):
+    if config.get("value_baseline") not in ("", None, PRESET_VALUE_BASELINE.get(preset)):
         settings.append(f"value_baseline {config['value_baseline']}")
     if config.get("num_envs"):
         settings.append(f"num_envs {config['num_envs']}")
@@ -326,14 +322,15 @@ def run_settings(config: dict) -> str:
     return ", ".join(settings)
 
 
-def row_label(row: dict) -> str:
-    """The method as the tables and the figure name it: with the run's settings, where it has any."""
-    return f"{row['method']} ({row['settings']})" if row.get("settings") else row["method"]
+def with_settings(text: str, row: dict) -> str:
+    """A method or run name as the tables give it: with the run's settings, where it has any."""
+    return f"{text} ({row['settings']})" if row.get("settings") else text
 
 
 def summarize(cells: list[Cell], args: argparse.Namespace) -> list[dict]:
     """Per-cell numbers (and coverage curve) from the bags and the session records."""
     from goid_curriculum.runs.run_data import load_run
+    from goid_curriculum.runs.train import stored_options
 
     rows = []
     for cell in cells:
@@ -346,7 +343,7 @@ def summarize(cells: list[Cell], args: argparse.Namespace) -> list[dict]:
         wall = sum(s["wall_s"] for s in sessions)
         done = completed_iterations(cell.run_dir)
         run_samples = max(run.samples_at.values()) if run.samples_at else float("nan")
-        settings = run_settings(json.loads((cell.run_dir / "run.json").read_text()))
+        settings = run_settings(stored_options(cell.run_dir))
         rows.append({"name": cell.name, "method": cell.method, "labeling": cell.labeling, "seed": cell.seed,
                      "settings": settings,
                      "iterations_done": done, "iterations_asked": args.iterations,
@@ -370,7 +367,7 @@ def figure_series(rows: list[dict]) -> dict[str, list]:
     from goid_curriculum.runs.plots import UNFINISHED_SUFFIX, CoverageSeries
 
     series: dict[str, list] = {}
-    for row in sorted(rows, key=lambda r: (row_label(r), r["labeling"], r["seed"])):
+    for row in sorted(rows, key=lambda r: (with_settings(r["method"], r), r["labeling"], r["seed"])):
         curve = row.get("curve")  # older results files have none
         if not curve or not curve["iterations"]:
             continue
@@ -412,7 +409,7 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
              "|---|---|---|---|---|---|---|---|---|"]
     groups: dict[tuple[str, str], list[dict]] = {}
     for row in summary["rows"]:
-        groups.setdefault((row_label(row), row["labeling"]), []).append(row)
+        groups.setdefault((with_settings(row["method"], row), row["labeling"]), []).append(row)
     for (label, labeling), rows in sorted(groups.items()):
         method = rows[0]["method"]
         rows = sorted(rows, key=lambda r: r["seed"])
@@ -435,7 +432,7 @@ def table_markdown(summary: dict, args: argparse.Namespace) -> str:
         lines.append(f"| {label} | {labeling} | {mean_std([r['coverage'] for r in complete])} | {seeds} | "
                      f"{per_seed} | {first} | {wall} | {rate} | {paper if paper is not None else '–'} |")
     for row in summary["rows"]:
-        run = row["name"] + (f" ({row['settings']})" if row.get("settings") else "")
+        run = with_settings(row["name"], row)
         if (row.get("cpu_steal") or 0) >= STEAL_NOTE_SHARE:
             lines.append(f"\n{run}: the host took {row['cpu_steal']:.0%} of the machine's CPU time "
                          "during its sessions (/proc/stat steal), which lengthens its wall-clock by as much")
