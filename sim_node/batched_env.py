@@ -17,6 +17,8 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import nullcontext
+from threading import Lock
 from typing import TypeVar
 
 import mujoco
@@ -99,6 +101,8 @@ class BatchedEnv:
         self.goal_queue = np.zeros(0, dtype=np.int64)  # the runner's: goal rows not yet served this iteration
         self.env_steps = 0  # control steps of single copies since construction (a 50-copy step counts 50)
         self.step_calls = 0  # batch steps (rollout calls) since construction
+        # ShardedEnv.map's, set while this shard's loop holds it: handed to the other shards during rollout.
+        self.python_turn: Lock | None = None
         # Buffers rollout writes into (skip_checks wants every array preallocated and contiguous).
         self.control = np.zeros((num_envs, task.frame_skip, model.nu))
         self.trajectory = np.zeros((num_envs, task.frame_skip, self.nstate))
@@ -174,9 +178,16 @@ class BatchedEnv:
         undo = self.task.undo_wall_steps
         x = self.qpos_slice.start
         position_before = state[:, x:x + 2].copy() if undo else None
-        self.pool.rollout(self.batch_models[:count], self.thread_data, state, control,
-                          skip_checks=True, nstep=self.task.frame_skip,
-                          state=self.trajectory[:count], sensordata=self.sensordata[:count])
+        turn = self.python_turn
+        if turn is not None:
+            turn.release()
+        try:
+            self.pool.rollout(self.batch_models[:count], self.thread_data, state, control,
+                              skip_checks=True, nstep=self.task.frame_skip,
+                              state=self.trajectory[:count], sensordata=self.sensordata[:count])
+        finally:
+            if turn is not None:
+                turn.acquire()
         state[:] = self.trajectory[:count, -1]
         if undo:
             in_wall = ~maze_free_mask(self.task.maze, self.task.cell_size, state[:, x:x + 2])
@@ -241,6 +252,11 @@ class ShardedEnv:
     random stream (shard i is seeded with [seed, i]), so the samples depend on the number of shards,
     never on `nthread`. `runner.collect` and `runner.evaluate` take either class (both have
     `shards` and `map`).
+
+    The shards' loops take turns at Python: a loop holds `python_turn` except inside `rollout`. Why:
+    numpy's matmul, tanh and random draws release the GIL too, and at each release the other shard's
+    Python cut in, so both loops' Python phases stretched and their physics started late (the point
+    mass's collect ran 1.66 times its raw stepping; with turns, bench/sim_step_profile.py).
     """
 
     def __init__(self, task: Task, num_envs: int, nthread: int | None = None, seed: int = 0,
@@ -259,6 +275,7 @@ class ShardedEnv:
         self.horizon, self.model = self.shards[0].horizon, self.shards[0].model
         self.workers = min(count, self.nthread)  # threads running shard loops, the caller's included
         self.executor = ThreadPoolExecutor(self.workers - 1, thread_name_prefix="shard") if self.workers > 1 else None
+        self.python_turn = Lock() if self.workers > 1 else None
 
     @property
     def steps(self) -> np.ndarray:
@@ -278,7 +295,16 @@ class ShardedEnv:
     def map(self, work: Callable[[int, BatchedEnv], Result]) -> list[Result]:
         """[work(i, shard i) for every shard]: thread w runs shards w, w + workers, ... in turn (w = 0: the caller)."""
         def run_group(first: int) -> list[Result]:
-            return [work(i, self.shards[i]) for i in range(first, len(self.shards), self.workers)]
+            group = []
+            with self.python_turn or nullcontext():
+                for i in range(first, len(self.shards), self.workers):
+                    shard = self.shards[i]
+                    shard.python_turn = self.python_turn  # only while its loop holds the turn
+                    try:
+                        group.append(work(i, shard))
+                    finally:
+                        shard.python_turn = None
+            return group
 
         futures = [self.executor.submit(run_group, w) for w in range(1, self.workers)] if self.executor else []
         try:

@@ -1,5 +1,8 @@
 """The episode runner: goals from the given set, consistent experience, outcomes agree with rewards."""
 
+import threading
+import time
+
 import numpy as np
 import pytest
 import torch
@@ -186,6 +189,77 @@ def test_sharded_samples_do_not_depend_on_the_threads(shards):
         for x, y in zip(a + a_out, b + b_out):
             np.testing.assert_array_equal(x, y)
         np.testing.assert_array_equal(a_success, b_success)
+
+
+class SlowPool:
+    """A shard's rollout pool that also sleeps 2 ms per call and counts the calls running at once."""
+
+    def __init__(self, pool, counts, count_lock):
+        self.pool, self.counts, self.count_lock = pool, counts, count_lock
+
+    def rollout(self, *args, **kwargs):
+        with self.count_lock:
+            self.counts["rollouts"] += 1
+            self.counts["most rollouts"] = max(self.counts["most rollouts"], self.counts["rollouts"])
+        time.sleep(0.002)
+        self.pool.rollout(*args, **kwargs)
+        with self.count_lock:
+            self.counts["rollouts"] -= 1
+
+
+def most_at_once(env, steps=15):
+    """The most shard loops at the same moment in their Python (outside rollout), and in rollout, during one map."""
+    counts = {"python": 0, "most python": 0, "rollouts": 0, "most rollouts": 0}
+    count_lock = threading.Lock()
+    pools = [shard.pool for shard in env.shards]
+    for shard in env.shards:
+        shard.pool = SlowPool(shard.pool, counts, count_lock)
+
+    def work(index, shard):
+        shard.reset(np.zeros((shard.num_envs, shard.task.goal_dim)))
+        for _ in range(steps):
+            with count_lock:
+                counts["python"] += 1
+                counts["most python"] = max(counts["most python"], counts["python"])
+            time.sleep(0.001)  # releases the GIL, as numpy's matmul, tanh and random draws do
+            with count_lock:
+                counts["python"] -= 1
+            shard.step(np.zeros((shard.num_envs, shard.task.act_dim)))
+
+    env.map(work)
+    for shard, pool in zip(env.shards, pools):
+        shard.pool = pool
+    return counts["most python"], counts["most rollouts"]
+
+
+def test_shard_loops_take_turns_at_python_and_hand_the_turn_over_in_rollout():
+    task = make_task("point_mass_multipath")
+    env = ShardedEnv(task, 4, nthread=2, shards=2)
+    assert env.python_turn is not None
+    # Turns: never two loops' Python at once, while their rollouts overlap (and nothing deadlocks).
+    assert most_at_once(env) == (1, 2)
+    env.python_turn = None
+    assert most_at_once(env)[0] == 2  # without them the other loop cuts in at every release of the GIL
+    env.close()
+
+
+def test_a_failing_shard_loop_gives_the_turn_back():
+    task = make_task("point_mass_multipath")
+    env = ShardedEnv(task, 4, nthread=2, shards=2)
+
+    def fail_in_shard_one(index, shard):
+        shard.reset(np.zeros((shard.num_envs, 2)))
+        shard.step(np.zeros((shard.num_envs, 2)))
+        if index == 1:
+            raise ValueError("shard one fails")
+        return index
+
+    with pytest.raises(ValueError, match="shard one fails"):
+        env.map(fail_in_shard_one)
+    assert not env.python_turn.locked() and all(shard.python_turn is None for shard in env.shards)
+    assert env.map(lambda index, shard: index) == [0, 1]
+    env.shards[0].step(np.zeros((2, 2)))  # a shard stepped outside map takes no turn
+    env.close()
 
 
 def pushing_right_actor(task):
