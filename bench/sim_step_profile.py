@@ -80,8 +80,7 @@ def raw_seconds(env: BatchedEnv, steps: int) -> float:
     trajectory = np.zeros_like(env.trajectory)
     start = time.perf_counter()
     for _ in range(steps):
-        env.pool.rollout(env.batch_models, env.thread_data, state, control, skip_checks=True,
-                         nstep=env.task.frame_skip, state=trajectory, sensordata=env.sensordata)
+        env.rollout(state, control, trajectory, env.sensordata)
         state[:] = trajectory[:, -1]
     return time.perf_counter() - start
 

@@ -57,8 +57,7 @@ def raw_rollout(env: BatchedEnv, steps: int) -> float:
     trajectory = np.zeros_like(env.trajectory)
     start = time.perf_counter()
     for _ in range(steps):
-        env.pool.rollout(env.batch_models, env.thread_data, state, control, skip_checks=True,
-                         nstep=env.task.frame_skip, state=trajectory, sensordata=env.sensordata)
+        env.rollout(state, control, trajectory, env.sensordata)  # hands the shards' Python turn over
         state[:] = trajectory[:, -1]
     return steps * env.num_envs / (time.perf_counter() - start)
 

@@ -44,6 +44,7 @@ runs next to it); (c)/(a), (c)/(a2) and (c)/(a3) are printed too. Targets: >= 0.
     .venv/bin/python bench/throughput.py [--envs point_mass_multipath free_ant] [--rounds 2]
         [--iterations-point-mass 3] [--iterations-ant 2] [--updates-per-iteration 5]
         [--num-envs 0] [--threads 0] [--domain 200] [--keep DIR] [--json results/throughput.json]
+        [--value-baselines mlp linear] [--shard-layouts threads processes]
 """
 
 from __future__ import annotations
@@ -119,8 +120,7 @@ def replay_controls(env: BatchedEnv, observations: np.ndarray, actions: np.ndarr
 def replay(env: BatchedEnv, states: np.ndarray, controls: np.ndarray) -> None:
     """One rollout call per recorded step, each from the recorded states with the recorded controls."""
     for step_states, step_controls in zip(states, controls):
-        env.pool.rollout(env.batch_models, env.thread_data, step_states, step_controls, skip_checks=True,
-                         nstep=env.task.frame_skip, state=env.trajectory, sensordata=env.sensordata)
+        env.rollout(step_states, step_controls, env.trajectory, env.sensordata)
 
 
 def run_batch(run_dir: Path) -> tuple[np.ndarray, np.ndarray]:
@@ -233,12 +233,14 @@ def read_train_run(bag_path: Path, iterations: int, started_ns: int, end_to_end_
 
 
 def run_goid_train(env_name: str, iterations: int, updates: int, num_envs: int, threads: int, domain: int,
-                   out: Path, log: Path, value_baseline: str) -> TrainRun:
+                   out: Path, log: Path, value_baseline: str, shard_processes: bool = False) -> TrainRun:
     """(c): one `goid train` subprocess on loopback DDS; its numbers from the bag."""
     command = [sys.executable, "-m", "goid_curriculum.cli.main", "train", "--env", env_name,
                "--iterations", str(iterations), "--updates-per-iteration", str(updates),
                "--num-envs", str(num_envs), "--coverage-every", str(iterations + 1), "--out", str(out),
                "--value-baseline", value_baseline]
+    if shard_processes:
+        command += ["--param", "sim.shard_processes=true"]
     if threads:
         command += ["--threads", str(threads)]
     env = {**os.environ, **loopback_env(domain)}
@@ -252,27 +254,34 @@ def run_goid_train(env_name: str, iterations: int, updates: int, num_envs: int, 
     return read_train_run(out / "bag", iterations, started_ns, end_to_end)
 
 
-def bench_env(name: str, value_baseline: str, args: argparse.Namespace, work: Path, domain: int) -> dict:
-    """Interleaved rounds of (a), (b), (c), (a) for one env and critic; prints and returns medians and ratios."""
+def bench_env(name: str, value_baseline: str, args: argparse.Namespace, work: Path, domain: int,
+              shard_layout: str = "threads") -> dict:
+    """Interleaved rounds of (a), (b), (c), (a) for one env and critic; prints and returns medians and ratios.
+
+    shard_layout "processes": (b) and (c) with the sim's shards in processes of their own (sim
+    parameter shard_processes); (a2) stays raw stepping in threads, the same floor.
+    """
     task = make_task(name)
     num_envs = args.num_envs or task.default_num_envs()
     nthread = args.threads or available_cores()  # the sim node's default: every core
     iterations = args.iterations_point_mass if name.startswith("point_mass") else args.iterations_ant
+    processes = shard_layout == "processes"
     env = BatchedEnv(task, num_envs, nthread=nthread, seed=0)
     sharded = ShardedEnv(task, num_envs, nthread=nthread, seed=0)  # the sim node's defaults
+    collecting = ShardedEnv(task, num_envs, nthread=nthread, seed=0, processes=True) if processes else sharded
     actor = GaussianActor(task.obs_dim, task.act_dim)
     goals = task.sample_feasible(300, np.random.default_rng(0))
     raw_rate(env, 0.5)  # warm-up: thread pool, caches
     raw_rate(sharded, 0.5)
-    direct_collect_rate(sharded, actor, goals, num_envs * 5, seed=0)
+    direct_collect_rate(collecting, actor, goals, num_envs * 5, seed=0)
     rows = []
     for r in range(args.rounds):
         cpu_before = cpu_times()
         pooled_before, split_before = raw_rate(env, args.raw_seconds), raw_rate(sharded, args.raw_seconds)
-        direct = direct_collect_rate(sharded, actor, goals, task.samples_per_update, seed=r)
-        run_name = f"{name}_{value_baseline}_r{r}"
+        direct = direct_collect_rate(collecting, actor, goals, task.samples_per_update, seed=r)
+        run_name = f"{name}_{value_baseline}_{shard_layout}_r{r}"
         run = run_goid_train(name, iterations, args.updates_per_iteration, num_envs, args.threads, domain + r,
-                             work / run_name, work / f"{run_name}.log", value_baseline)
+                             work / run_name, work / f"{run_name}.log", value_baseline, processes)
         pooled_after, split_after = raw_rate(env, args.raw_seconds), raw_rate(sharded, args.raw_seconds)
         observations, actions = run_batch(work / run_name)
         replayed = replay_rate(sharded, observations, actions)
@@ -294,6 +303,7 @@ def bench_env(name: str, value_baseline: str, args: argparse.Namespace, work: Pa
               + ("" if stolen is None else f", the host's CPU steal {100 * stolen:.1f} %"), flush=True)
     env.close()
     sharded.close()
+    collecting.close()
 
     def median(key: str) -> float:
         return float(np.median([row[key] for row in rows]))
@@ -310,7 +320,8 @@ def bench_env(name: str, value_baseline: str, args: argparse.Namespace, work: Pa
     target = TARGETS["point_mass" if name.startswith("point_mass") else "ant"]
     ratio = median("ratio")
     load = os.getloadavg()
-    print(f"{name}, value_baseline {value_baseline}: num_envs {num_envs} in {len(sharded.shards)} shards, "
+    print(f"{name}, value_baseline {value_baseline}: num_envs {num_envs} in {len(sharded.shards)} shards "
+          f"({shard_layout}), "
           f"nthread {nthread}, {iterations} iterations x "
           f"{args.updates_per_iteration} updates x {task.samples_per_update:,} samples, rounds {args.rounds}, "
           f"load {load[0]:.1f}/{load[1]:.1f} (1/5 min) on {os.cpu_count()} cores")
@@ -343,7 +354,8 @@ def bench_env(name: str, value_baseline: str, args: argparse.Namespace, work: Pa
                            ("TRPO policy step + advantages", policy_s),
                            ("curriculum, last fit, round trips, ckpts", rest_s)):
         print(f"    {label:40s} {seconds:7.2f} s  {100 * seconds / window:5.1f} %")
-    return {"env": name, "value_baseline": value_baseline, "floor_ratio": floor_ratio, "num_envs": num_envs,
+    return {"env": name, "value_baseline": value_baseline, "shard_layout": shard_layout, "floor_ratio": floor_ratio,
+            "num_envs": num_envs,
             "nthread": nthread,
             "iterations": iterations,
             "updates_per_iteration": args.updates_per_iteration, "samples_per_update": task.samples_per_update,
@@ -380,14 +392,18 @@ def main() -> None:
     parser.add_argument("--value-baselines", nargs="+", choices=VALUE_BASELINES,
                         default=[TrainOptions().value_baseline],
                         help="the learner's critics to run (c) with, each against its own raw stepping")
+    parser.add_argument("--shard-layouts", nargs="+", choices=("threads", "processes"), default=["threads"],
+                        help="the sim's shards in threads (its default) or in processes of their own "
+                             "(sim parameter shard_processes), each measured in turn")
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="goid-throughput-")) if args.keep is None else args.keep
     work.mkdir(parents=True, exist_ok=True)
     results = []
     try:
-        entries = [(name, baseline) for name in args.envs for baseline in args.value_baselines]
-        for index, (name, baseline) in enumerate(entries):
-            results.append(bench_env(name, baseline, args, work, args.domain + index * args.rounds))
+        entries = [(name, baseline, layout) for name in args.envs for baseline in args.value_baselines
+                   for layout in args.shard_layouts]
+        for index, (name, baseline, layout) in enumerate(entries):
+            results.append(bench_env(name, baseline, args, work, args.domain + index * args.rounds, layout))
     finally:
         if args.keep is None:
             shutil.rmtree(work, ignore_errors=True)

@@ -15,6 +15,8 @@ which is what the sim node runs.
 
 from __future__ import annotations
 
+import multiprocessing
+import signal
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
@@ -178,16 +180,7 @@ class BatchedEnv:
         undo = self.task.undo_wall_steps
         x = self.qpos_slice.start
         position_before = state[:, x:x + 2].copy() if undo else None
-        turn = self.python_turn
-        if turn is not None:
-            turn.release()
-        try:
-            self.pool.rollout(self.batch_models[:count], self.thread_data, state, control,
-                              skip_checks=True, nstep=self.task.frame_skip,
-                              state=self.trajectory[:count], sensordata=self.sensordata[:count])
-        finally:
-            if turn is not None:
-                turn.acquire()
+        self.rollout(state, control, self.trajectory[:count], self.sensordata[:count])
         state[:] = self.trajectory[:count, -1]
         if undo:
             in_wall = ~maze_free_mask(self.task.maze, self.task.cell_size, state[:, x:x + 2])
@@ -214,6 +207,23 @@ class BatchedEnv:
         truncated &= ~terminated
         return self.observations(count), rewards, terminated, truncated, achieved
 
+    def rollout(self, state: np.ndarray, control: np.ndarray, trajectory: np.ndarray, sensordata: np.ndarray) -> None:
+        """One `mujoco.rollout` call of len(state) copies, the Python turn handed to the other shards meanwhile.
+
+        From `state` (n, nstate) under `control` (n, frame skip, nu), into `trajectory` and
+        `sensordata`. `step` calls it; so do the benchmarks' raw stepping loops, which then overlap
+        as the sim's do.
+        """
+        turn = self.python_turn
+        if turn is not None:
+            turn.release()
+        try:
+            self.pool.rollout(self.batch_models[:len(state)], self.thread_data, state, control, skip_checks=True,
+                              nstep=self.task.frame_skip, state=trajectory, sensordata=sensordata)
+        finally:
+            if turn is not None:
+                turn.acquire()
+
     def keep(self, rows: np.ndarray) -> None:
         """Move the copies at `rows` (increasing) to the front, in order: copy rows[i] becomes copy i.
 
@@ -232,6 +242,11 @@ class BatchedEnv:
     def map(self, work: Callable[[int, BatchedEnv], Result]) -> list[Result]:
         """[work(0, self)], as ShardedEnv.map for a single shard."""
         return [work(0, self)]
+
+    def run(self, job: Callable[..., Result], kwargs: dict, on_step: Callable[[BatchedEnv], None] | None = None,
+            should_stop: Callable[[], bool] | None = None) -> list[Result]:
+        """[job(0, self, on_step=, should_stop=, **kwargs)], as ShardedEnv.run for a single shard."""
+        return [job(0, self, on_step=on_step, should_stop=should_stop, **kwargs)]
 
     def close(self) -> None:
         """Stop the thread pool."""
@@ -260,7 +275,7 @@ class ShardedEnv:
     """
 
     def __init__(self, task: Task, num_envs: int, nthread: int | None = None, seed: int = 0,
-                 horizon: int | None = None, shards: int = DEFAULT_SHARDS):
+                 horizon: int | None = None, shards: int = DEFAULT_SHARDS, processes: bool = False):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if shards < 1:
@@ -269,13 +284,38 @@ class ShardedEnv:
         self.nthread = available_cores() if nthread is None else max(1, int(nthread))
         shard_threads = self.nthread // count if self.nthread // count > 1 else 0
         bounds = [num_envs * i // count for i in range(count + 1)]
-        self.shards = [BatchedEnv(task, high - low, nthread=shard_threads, seed=[int(seed), i], horizon=horizon)
-                       for i, (low, high) in enumerate(zip(bounds[:-1], bounds[1:]))]
+        widths = [high - low for low, high in zip(bounds[:-1], bounds[1:])]
+        self.processes = bool(processes) and count > 1
+        self.stop_flag = None
+        if self.processes:  # shard 0 stays here (the pose the node publishes, its should_stop); the others go
+            context = multiprocessing.get_context("spawn")  # no fork: the node's DDS threads are running
+            self.stop_flag = context.RawValue("b", 0)
+            self.shards: list[BatchedEnv | ShardProcess] = []
+            try:  # the processes start side by side and build their envs while shard 0 is built here
+                others = []
+                for i, width in enumerate(widths[1:], start=1):
+                    others.append(ShardProcess(context, task, width, shard_threads, [int(seed), i], horizon,
+                                               self.stop_flag))
+                self.shards = [BatchedEnv(task, widths[0], nthread=shard_threads, seed=[int(seed), 0],
+                                          horizon=horizon)] + others
+                for shard in others:
+                    shard.wait_ready()
+            except BaseException:
+                for shard in others:
+                    shard.close()
+                self.close()
+                raise
+        else:
+            self.shards = [BatchedEnv(task, width, nthread=shard_threads, seed=[int(seed), i], horizon=horizon)
+                           for i, width in enumerate(widths)]
         self.task, self.num_envs = task, num_envs
         self.horizon, self.model = self.shards[0].horizon, self.shards[0].model
-        self.workers = min(count, self.nthread)  # threads running shard loops, the caller's included
-        self.executor = ThreadPoolExecutor(self.workers - 1, thread_name_prefix="shard") if self.workers > 1 else None
-        self.python_turn = Lock() if self.workers > 1 else None
+        # Threads running shard loops, the caller's included (processes: every shard runs at once).
+        self.workers = count if self.processes else min(count, self.nthread)
+        self.executor = None
+        if self.workers > 1 and not self.processes:
+            self.executor = ThreadPoolExecutor(self.workers - 1, thread_name_prefix="shard")
+        self.python_turn = Lock() if self.executor is not None else None
 
     @property
     def steps(self) -> np.ndarray:
@@ -292,8 +332,40 @@ class ShardedEnv:
         """Batch steps since construction, summed over the shards."""
         return sum(shard.step_calls for shard in self.shards)
 
+    def run(self, job: Callable[..., Result], kwargs: dict, on_step: Callable[[BatchedEnv], None] | None = None,
+            should_stop: Callable[[], bool] | None = None) -> list[Result]:
+        """[job(i, shard i, on_step=, should_stop=, **kwargs) for every shard], on_step for shard 0 only.
+
+        `job` is a module-level function and kwargs picklable, so that process shards can run it too;
+        there `should_stop` reaches them through a shared flag, and a shard's error is raised here
+        once every shard has stopped.
+        """
+        if not self.processes:
+            return self.map(lambda i, shard: job(i, shard, on_step=on_step if i == 0 else None,
+                                                 should_stop=should_stop, **kwargs))
+        self.stop_flag.value = 0
+        for i, shard in enumerate(self.shards[1:], start=1):
+            shard.start(job, i, kwargs)
+        try:
+            results = [job(0, self.shards[0], on_step=on_step, should_stop=should_stop, **kwargs)]
+        except BaseException:
+            self.stop_flag.value = 1  # the others stop at their next step; their results are dropped
+            for shard in self.shards[1:]:
+                shard.finish(None, self.stop_flag)
+            raise
+        outcomes = [shard.finish(should_stop, self.stop_flag) for shard in self.shards[1:]]
+        for ok, value in outcomes:
+            if not ok:
+                raise value
+        return results + [value for _, value in outcomes]
+
     def map(self, work: Callable[[int, BatchedEnv], Result]) -> list[Result]:
-        """[work(i, shard i) for every shard]: thread w runs shards w, w + workers, ... in turn (w = 0: the caller)."""
+        """[work(i, shard i) for every shard]: thread w runs shards w, w + workers, ... in turn (w = 0: the caller).
+
+        Thread shards only (a closure does not cross into a process): process shards take `run`.
+        """
+        if self.processes:
+            raise TypeError("process shards run module-level jobs: use ShardedEnv.run")
         def run_group(first: int) -> list[Result]:
             group = []
             with self.python_turn or nullcontext():
@@ -321,9 +393,126 @@ class ShardedEnv:
         return results
 
     def close(self) -> None:
-        """Stop the shards' threads and pools."""
-        if self.executor is not None:
+        """Stop the shards' threads, processes and pools."""
+        if getattr(self, "executor", None) is not None:
             self.executor.shutdown()
             self.executor = None
-        for shard in self.shards:
+        for shard in getattr(self, "shards", []):
             shard.close()
+
+
+class ShardProcess:
+    """One shard of a ShardedEnv(processes=True): a BatchedEnv in a process of its own, run over a pipe.
+
+    Why: its Python then has a GIL of its own; in threads the shards hand one GIL back and forth at
+    every step (bench/sim_step_profile.py: the point mass's 2-shard collect 1.22-1.32 times its raw
+    stepping in processes, 1.42-1.84 in threads). The process ignores Ctrl-C (the node's process
+    handles it and closes the shards) and exits when its pipe closes.
+    """
+
+    def __init__(self, context, task: Task, num_envs: int, nthread: int, seed: list[int], horizon: int | None,
+                 stop_flag):
+        self.num_envs = num_envs
+        self.env_steps = self.step_calls = 0
+        self.connection, child_end = context.Pipe()
+        self.process = context.Process(target=serve_shard, name=f"shard {seed[-1]}", daemon=True,
+                                       args=(child_end, task, num_envs, nthread, seed, horizon, stop_flag))
+        self.process.start()
+        child_end.close()
+        self._horizon = horizon
+
+    def wait_ready(self) -> None:
+        """Wait until the process has built its env; raises its error if it could not."""
+        ok, value = self.receive()
+        if not ok:
+            raise value
+        self._horizon = value
+
+    @property
+    def horizon(self) -> int:
+        """The shard's episode horizon; setting it sets the process's."""
+        return self._horizon
+
+    @horizon.setter
+    def horizon(self, value: int) -> None:
+        self.connection.send(("horizon", int(value)))
+        self._horizon = int(value)
+
+    def start(self, job: Callable[..., Result], index: int, kwargs: dict) -> None:
+        """Send `job(index, the shard, **kwargs)` to the process; `finish` waits for it."""
+        self.connection.send(("job", job, index, kwargs))
+
+    def finish(self, should_stop: Callable[[], bool] | None, stop_flag) -> tuple[bool, Result | BaseException]:
+        """(True, the job's result) or (False, its error), asking `should_stop()` every 20 ms while waiting."""
+        while self.process.is_alive() and not self.connection.poll(0.02):
+            if should_stop is not None and should_stop():
+                stop_flag.value = 1
+        return self.receive()
+
+    def receive(self) -> tuple[bool, object]:
+        """The process's next reply, (ok, the value or the error), its counters kept; an error if it died."""
+        try:
+            ok, value, self.env_steps, self.step_calls = self.connection.recv()
+        except (EOFError, OSError):
+            self.process.join(timeout=1)
+            return False, RuntimeError(f"the sim's {self.process.name!r} process exited (exit code "
+                                       f"{self.process.exitcode}); restart the sim node")
+        return ok, value
+
+    def close(self) -> None:
+        """Ask the process to stop, then wait for it (and kill it if it does not)."""
+        if self.process is None:
+            return
+        try:
+            self.connection.send(("close",))
+        except (BrokenPipeError, OSError):
+            pass
+        self.process.join(timeout=5)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join()
+        self.connection.close()
+        self.process = None
+
+
+def serve_shard(connection, task: Task, num_envs: int, nthread: int, seed: list[int], horizon: int | None,
+                stop_flag) -> None:
+    """A shard process's loop: build the BatchedEnv, then run jobs and set horizons until told to close."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the node's to handle; it closes us
+
+    def should_stop() -> bool:
+        return stop_flag.value != 0
+
+    def reply(ok: bool, value: object, env: BatchedEnv | None) -> None:
+        counters = (env.env_steps, env.step_calls) if env is not None else (0, 0)
+        try:
+            connection.send((ok, value, *counters))
+        except Exception as error:  # an error that does not pickle goes back as its text
+            connection.send((False, RuntimeError(f"{type(value).__name__}: {value} ({error})"), *counters))
+
+    try:
+        env = BatchedEnv(task, num_envs, nthread=nthread, seed=seed, horizon=horizon)
+    except Exception as error:
+        reply(False, error, None)
+        return
+    reply(True, env.horizon, env)
+    try:
+        while True:
+            try:
+                message = connection.recv()
+            except EOFError:  # the node's process is gone
+                break
+            if message[0] == "close":
+                break
+            if message[0] == "horizon":
+                env.horizon = message[1]
+                continue
+            _, job, index, kwargs = message
+            try:
+                result = job(index, env, on_step=None, should_stop=should_stop, **kwargs)
+            except Exception as error:
+                reply(False, error, env)
+            else:
+                reply(True, result, env)
+    finally:
+        env.close()

@@ -67,6 +67,10 @@ class SimParameters:
     shards: int = parameter(DEFAULT_SHARDS, "groups of envs stepped side by side in their own threads, each with "
                                             "its own random stream: the samples depend on it, not on nthread",
                          lambda v: 1 <= v <= 256 or "must be in 1..256")
+    shard_processes: bool = parameter(True, "run every shard but the first in a process of its own, so the "
+                                            "shards share no GIL (with each other, nor with the other nodes of a "
+                                            "`goid train`); false: threads of the node's process. The samples are "
+                                            "the same")
     seed: int = parameter(0, "base seed; mixed with the node's full name (so /sim_0 and /sim_1 differ) and "
                           "with each request's seed",
                        lambda v: v >= 0 or "must be >= 0")
@@ -149,14 +153,14 @@ class SimNode(ros.Node):
         num_envs = self.params.num_envs or self.task.default_num_envs(horizon)
         env_seed = int(np.random.SeedSequence([self.params.seed, self.name_stream]).generate_state(1)[0])
         self.env = ShardedEnv(self.task, num_envs, nthread=self.params.nthread or None, seed=env_seed,
-                              horizon=horizon, shards=self.params.shards)
+                              horizon=horizon, shards=self.params.shards, processes=self.params.shard_processes)
         # Evaluations get their own, wider copies: they leave the collect's running episodes alone.
         self.evaluate_env = self.env
         if self.params.evaluate_envs:
             evaluate_seed = int(np.random.SeedSequence([self.params.seed, self.name_stream, 1]).generate_state(1)[0])
             self.evaluate_env = ShardedEnv(self.task, self.params.evaluate_envs, nthread=self.params.nthread or None,
                                            seed=evaluate_seed, horizon=self.evaluate_horizon,
-                                           shards=self.params.shards)
+                                           shards=self.params.shards, processes=self.params.shard_processes)
         self.control_dt = self.task.frame_skip * self.env.model.opt.timestep
         # Which (iteration, goals) the copies' running episodes belong to; None: restart next collect.
         self.episodes_key: tuple[int, bytes] | None = None
@@ -185,7 +189,8 @@ class SimNode(ros.Node):
         self.create_service(ros.get_type("goid_interfaces/srv/Collect"), "collect", self.on_collect)
         self.create_service(ros.get_type("goid_interfaces/srv/Evaluate"), "evaluate", self.on_evaluate)
         self.get_logger().info(
-            f"{self.task.name}: {num_envs} envs in {len(self.env.shards)} shards "
+            f"{self.task.name}: {num_envs} envs in {len(self.env.shards)} shards"
+            f"{' (processes)' if self.env.processes else ''} "
             f"({self.evaluate_env.num_envs} for evaluations), horizon {horizon} "
             f"(evaluations {self.evaluate_horizon}), "
             f"{self.env.nthread} threads, "

@@ -69,15 +69,22 @@ def collect(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarra
     if goal_order not in GOAL_ORDERS:
         raise ValueError(f"goal_order must be one of {', '.join(GOAL_ORDERS)}, got {goal_order!r}")
     num_steps = math.ceil(num_samples / env.num_envs)
-    policy = NumpyActor(actor)
-
-    def run(index: int, shard: BatchedEnv) -> tuple[ExperienceBatch, Outcomes]:
-        goal_rng, action_rng = shard_streams(seed, index)
-        return collect_shard(shard, policy, goals, num_steps, goal_rng, action_rng, reset,
-                             on_step if index == 0 else None, should_stop, goal_order)
-
-    parts = env.map(run)
+    kwargs = dict(policy=NumpyActor(actor), goals=goals, num_steps=num_steps, seed=seed, reset=reset,
+                  goal_order=goal_order)
+    parts = env.run(collect_job, kwargs, on_step=on_step, should_stop=should_stop)
     return parts[0] if len(parts) == 1 else merge_shards(parts)
+
+
+def collect_job(index: int, shard: BatchedEnv, policy: NumpyActor, goals: np.ndarray, num_steps: int, seed: int,
+                reset: bool, goal_order: str, on_step: Callable[[BatchedEnv], None] | None,
+                should_stop: Callable[[], bool] | None) -> tuple[ExperienceBatch, Outcomes]:
+    """Shard `index`'s part of `collect`, with its own streams of the request's seed.
+
+    A module-level function, so that a shard in a process of its own runs it too.
+    """
+    goal_rng, action_rng = shard_streams(seed, index)
+    return collect_shard(shard, policy, goals, num_steps, goal_rng, action_rng, reset, on_step, should_stop,
+                         goal_order)
 
 
 def collect_shard(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, num_steps: int,
@@ -215,16 +222,19 @@ def evaluate(env: BatchedEnv | ShardedEnv, actor: GaussianActor, goals: np.ndarr
         raise ValueError(f"rollouts_per_goal must be >= 1, got {rollouts_per_goal}")
     # Episode e is conditioned on goal episode_goal[e]; shuffled so no goal waits for the tail.
     episode_goal = np.random.default_rng(seed).permutation(np.repeat(np.arange(len(goals)), rollouts_per_goal))
-    policy = NumpyActor(actor)
-    num_shards = len(env.shards)
-
-    def run(index: int, shard: BatchedEnv) -> np.ndarray:
-        _, action_rng = shard_streams(seed, index)
-        return evaluate_queue(shard, policy, goals, episode_goal[index::num_shards], action_rng, deterministic,
-                              on_step if index == 0 else None, should_stop)
-
-    successes = np.sum(env.map(run), axis=0)
+    kwargs = dict(policy=NumpyActor(actor), goals=goals, episode_goal=episode_goal, num_shards=len(env.shards),
+                  seed=seed, deterministic=deterministic)
+    successes = np.sum(env.run(evaluate_job, kwargs, on_step=on_step, should_stop=should_stop), axis=0)
     return (successes / rollouts_per_goal).astype(np.float32)
+
+
+def evaluate_job(index: int, shard: BatchedEnv, policy: NumpyActor, goals: np.ndarray, episode_goal: np.ndarray,
+                 num_shards: int, seed: int, deterministic: bool, on_step: Callable[[BatchedEnv], None] | None,
+                 should_stop: Callable[[], bool] | None) -> np.ndarray:
+    """Shard `index`'s part of `evaluate`: every num_shards-th queued episode, from the index-th on."""
+    _, action_rng = shard_streams(seed, index)
+    return evaluate_queue(shard, policy, goals, episode_goal[index::num_shards], action_rng, deterministic,
+                          on_step, should_stop)
 
 
 def evaluate_queue(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, episode_goal: np.ndarray,

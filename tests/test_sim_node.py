@@ -285,3 +285,30 @@ def test_collects_time_out_at_the_horizon_and_evaluations_at_theirs(ros_env, eva
     assert evaluation_steps[80, 30] == 60
     arrival = evaluation_steps[30, 80]
     assert evaluation_steps[80, 0] == arrival and arrival % 2 == 0 and 30 < arrival // 2 < 80
+
+
+def test_shard_processes_serve_the_samples_of_thread_shards(ros_env):
+    """shard_processes: the collect copies and the evaluation copies in processes, the same answers as in threads."""
+    Collect, Evaluate = ros.get_type("goid_interfaces/srv/Collect"), ros.get_type("goid_interfaces/srv/Evaluate")
+    policy = constant_push_policy(0.5)
+    goals = goals_to_cloud(np.array([[3.0, 0.0], [0.1, 0.1], [-3.0, 3.0]]))
+    answers = []
+    for processes in (False, True):
+        node = SimNode(parameter_overrides={"num_envs": 6, "nthread": 2, "shards": 2, "horizon": 40,
+                                            "evaluate_envs": 8, "evaluate_horizon": 20, "pose_rate": 0.0,
+                                            "shard_processes": processes})
+        try:
+            assert node.env.processes == processes and node.evaluate_env.processes == processes
+            collect = node.on_collect(Collect.Request(policy=policy, iteration=1, goals=goals, num_samples=240,
+                                                      seed=3), Collect.Response())
+            evaluation = node.on_evaluate(Evaluate.Request(policy=policy, goals=goals, rollouts_per_goal=4,
+                                                           seed=4), Evaluate.Response())
+            assert collect.ok and evaluation.ok, (collect.error, evaluation.error)
+            answers.append((np.asarray(collect.batch.observations), np.asarray(collect.batch.rewards),
+                            np.asarray(collect.outcomes.lengths), np.asarray(evaluation.success)))
+            children = [shard.process for shard in node.env.shards[1:] + node.evaluate_env.shards[1:] if processes]
+        finally:
+            node.destroy_node()
+        assert not any(child.is_alive() for child in children)  # destroying the node stops its shard processes
+    for threads, processes in zip(*answers):
+        np.testing.assert_array_equal(threads, processes)
