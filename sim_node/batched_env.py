@@ -291,15 +291,15 @@ class ShardedEnv:
             context = multiprocessing.get_context("spawn")  # no fork: the node's DDS threads are running
             self.stop_flag = context.RawValue("b", 0)
             self.shards: list[BatchedEnv | ShardProcess] = []
-            try:  # the processes start side by side and build their envs while shard 0 is built here
-                others = []
+            # The processes build their envs in the background (the first job waits for them), so a
+            # node's two envs and its DDS entities are set up while they start.
+            others = []
+            try:
                 for i, width in enumerate(widths[1:], start=1):
                     others.append(ShardProcess(context, task, width, shard_threads, [int(seed), i], horizon,
                                                self.stop_flag))
                 self.shards = [BatchedEnv(task, widths[0], nthread=shard_threads, seed=[int(seed), 0],
                                           horizon=horizon)] + others
-                for shard in others:
-                    shard.wait_ready()
             except BaseException:
                 for shard in others:
                     shard.close()
@@ -344,6 +344,8 @@ class ShardedEnv:
             return self.map(lambda i, shard: job(i, shard, on_step=on_step if i == 0 else None,
                                                  should_stop=should_stop, **kwargs))
         self.stop_flag.value = 0
+        for shard in self.shards[1:]:  # all built (or the error raised) before any job is sent
+            shard.wait_ready()
         for i, shard in enumerate(self.shards[1:], start=1):
             shard.start(job, i, kwargs)
         try:
@@ -419,14 +421,17 @@ class ShardProcess:
                                        args=(child_end, task, num_envs, nthread, seed, horizon, stop_flag))
         self.process.start()
         child_end.close()
-        self._horizon = horizon
+        self.ready = False
+        self._horizon = task.horizon if horizon is None else int(horizon)  # as BatchedEnv sets it
 
     def wait_ready(self) -> None:
-        """Wait until the process has built its env; raises its error if it could not."""
+        """Wait until the process has built its env (its first reply); raises its error if it could not."""
+        if self.ready:
+            return
         ok, value = self.receive()
         if not ok:
             raise value
-        self._horizon = value
+        self.ready = True
 
     @property
     def horizon(self) -> int:
@@ -439,7 +444,7 @@ class ShardProcess:
         self._horizon = int(value)
 
     def start(self, job: Callable[..., Result], index: int, kwargs: dict) -> None:
-        """Send `job(index, the shard, **kwargs)` to the process; `finish` waits for it."""
+        """Send `job(index, the shard, **kwargs)` to the process (built: `wait_ready`); `finish` waits for it."""
         self.connection.send(("job", job, index, kwargs))
 
     def finish(self, should_stop: Callable[[], bool] | None, stop_flag) -> tuple[bool, Result | BaseException]:

@@ -99,3 +99,11 @@ def test_process_shards_ignore_ctrl_c_and_stop_when_closed():
     assert experience.num_envs == 4 and child.is_alive()
     processes.close()
     assert not child.is_alive() and child.exitcode == 0
+
+
+def test_process_shards_closed_before_their_first_job_exit_cleanly():
+    task = make_task("point_mass_multipath")
+    env = ShardedEnv(task, 6, nthread=2, shards=3, processes=True)  # the processes are still starting
+    children = [shard.process for shard in env.shards[1:]]
+    env.close()
+    assert all(child.exitcode == 0 for child in children)
