@@ -419,7 +419,13 @@ class ShardProcess:
         self.connection, child_end = context.Pipe()
         self.process = context.Process(target=serve_shard, name=f"shard {seed[-1]}", daemon=True,
                                        args=(child_end, task, num_envs, nthread, seed, horizon, stop_flag))
-        self.process.start()
+        # Ctrl-C is the node's: the child starts with SIGINT blocked (the mask is inherited), so a
+        # Ctrl-C while it is still importing cannot kill it before serve_shard ignores SIGINT.
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            self.process.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         child_end.close()
         self.ready = False
         self._horizon = task.horizon if horizon is None else int(horizon)  # as BatchedEnv sets it
