@@ -5,7 +5,8 @@ the free ant: the default copies over 2 shards, no pool of its own), one thread,
 `collect_shard` loop runs unchanged; the policy's `act`, the env's `step` and the `rollout` call
 inside it are wrapped with timers, so per control step:
 
-- physics: the `mujoco.rollout` call;
+- physics: the `mujoco.rollout` call (`BatchedEnv.rollout`, with threads taking turns its wait
+  for the turn back too);
 - policy: `NumpyActor.act` (forward pass, noise, log-probabilities);
 - env Python: the rest of `BatchedEnv.step` (clipping, wall undo, rewards, terminations, observations);
 - runner: the rest of the loop (recording the experience, bootstraps, outcomes, resets);
@@ -33,6 +34,7 @@ import time
 
 import numpy as np
 import torch
+from sim_throughput import raw_rollout  # (a) of bench/sim_throughput.py
 
 from goid_curriculum.common.policy import GaussianActor, NumpyActor
 from goid_curriculum.common.tasks import make_task
@@ -44,73 +46,45 @@ COPIES_PER_SHARD = {"point_mass_multipath": 25, "free_ant": 100}
 STAGES = ("raw", "physics", "policy", "env_python", "runner", "wall", "raw_wall")
 
 
-class TimedPool:
-    """A `mujoco.rollout.Rollout` whose `rollout` calls add their seconds to `seconds`."""
+class CallTimer:
+    """Times every call of `owner.name` (an instance attribute shadowing the method) until `restore()`."""
 
-    def __init__(self, pool):
-        self.pool, self.seconds = pool, 0.0
+    def __init__(self, owner, name: str):
+        self.owner, self.name, self.seconds = owner, name, 0.0
+        plain = getattr(owner, name)
 
-    def rollout(self, *args, **kwargs):
-        start = time.perf_counter()
-        result = self.pool.rollout(*args, **kwargs)
-        self.seconds += time.perf_counter() - start
-        return result
+        def timed(*args, **kwargs):
+            start = time.perf_counter()
+            try:
+                return plain(*args, **kwargs)
+            finally:
+                self.seconds += time.perf_counter() - start
 
-    def close(self) -> None:
-        self.pool.close()
+        setattr(owner, name, timed)
 
-
-class TimedPolicy:
-    """A NumpyActor whose `act` calls add their seconds to `seconds`."""
-
-    def __init__(self, policy: NumpyActor):
-        self.policy, self.seconds = policy, 0.0
-
-    def act(self, *args, **kwargs):
-        start = time.perf_counter()
-        result = self.policy.act(*args, **kwargs)
-        self.seconds += time.perf_counter() - start
-        return result
+    def restore(self) -> None:
+        delattr(self.owner, self.name)
 
 
 def raw_seconds(env: BatchedEnv, steps: int) -> float:
     """Seconds of `steps` zero-action rollout calls on the shard's copies from its start state."""
-    state = np.tile(env.initial_state, (env.num_envs, 1))
-    control = np.zeros_like(env.control)
-    trajectory = np.zeros_like(env.trajectory)
-    start = time.perf_counter()
-    for _ in range(steps):
-        env.rollout(state, control, trajectory, env.sensordata)
-        state[:] = trajectory[:, -1]
-    return time.perf_counter() - start
+    return steps * env.num_envs / raw_rollout(env, steps)
 
 
-def profile_shard(env: BatchedEnv, policy: TimedPolicy, goals: np.ndarray, steps: int, seed: int,
+def profile_shard(env: BatchedEnv, policy: NumpyActor, goals: np.ndarray, steps: int, seed: int,
                   index: int) -> dict[str, float]:
     """Seconds of each stage over one `collect_shard` of `steps` steps on shard `index`."""
-    pool = env.pool
-    timed_pool = env.pool = TimedPool(pool)
-    step_seconds = 0.0
-    plain_step = env.step
-
-    def timed_step(*args, **kwargs):
-        nonlocal step_seconds
-        start = time.perf_counter()
-        result = plain_step(*args, **kwargs)
-        step_seconds += time.perf_counter() - start
-        return result
-
-    env.step = timed_step
-    policy.seconds = 0.0
+    timers = [CallTimer(env, "step"), CallTimer(env, "rollout"), CallTimer(policy, "act")]
     goal_rng, action_rng = shard_streams(seed, index)
     start = time.perf_counter()
     try:
         collect_shard(env, policy, goals, steps, goal_rng, action_rng, reset=True, on_step=None)
     finally:
         total = time.perf_counter() - start
-        env.pool, env.step = pool, plain_step
-    return {"physics": timed_pool.seconds, "policy": policy.seconds, "env_python": step_seconds - timed_pool.seconds,
-            "runner": total - step_seconds - policy.seconds}
+        for timer in timers:
+            timer.restore()
+    step, physics, act = (timer.seconds for timer in timers)
+    return {"physics": physics, "policy": act, "env_python": step - physics, "runner": total - step - act}
 
 
 def side_by_side(work, count: int) -> tuple[list, float]:
@@ -129,7 +103,7 @@ def side_by_side(work, count: int) -> tuple[list, float]:
     return results, time.perf_counter() - start
 
 
-def profile_round(env: ShardedEnv, policies: list[TimedPolicy], goals: np.ndarray, steps: int,
+def profile_round(env: ShardedEnv, policies: list[NumpyActor], goals: np.ndarray, steps: int,
                   seed: int) -> dict[str, float]:
     """Microseconds per control step: each stage (mean over the shards), raw stepping, and the wall-clock of both."""
     raws, raw_wall = side_by_side(lambda i: raw_seconds(env.shards[i], steps), len(env.shards))
@@ -141,12 +115,12 @@ def profile_round(env: ShardedEnv, policies: list[TimedPolicy], goals: np.ndarra
     return {stage: 1e6 * value / steps for stage, value in seconds.items()}
 
 
-def shard_setup(name: str, copies: int, index: int) -> tuple[BatchedEnv, TimedPolicy, np.ndarray]:
+def shard_setup(name: str, copies: int, index: int) -> tuple[BatchedEnv, NumpyActor, np.ndarray]:
     """Shard `index` of `name` (`copies`, seed [0, index], no pool), a fresh policy (seed 0) and 256 goals."""
     task = make_task(name)
     env = BatchedEnv(task, copies, nthread=0, seed=[0, index])
     torch.manual_seed(0)
-    policy = TimedPolicy(NumpyActor(GaussianActor(task.obs_dim, task.act_dim)))
+    policy = NumpyActor(GaussianActor(task.obs_dim, task.act_dim))
     goals = np.random.default_rng(0).uniform(task.goal_low, task.goal_high, size=(256, task.goal_dim))
     return env, policy, goals
 
@@ -162,7 +136,7 @@ class ThreadShards:
             self.env.python_turn = None
         torch.manual_seed(0)
         actor = GaussianActor(task.obs_dim, task.act_dim)
-        self.policies = [TimedPolicy(NumpyActor(actor)) for _ in range(shards)]
+        self.policies = [NumpyActor(actor) for _ in range(shards)]
         self.goals = np.random.default_rng(0).uniform(task.goal_low, task.goal_high, size=(256, task.goal_dim))
 
     def round(self, steps: int, seed: int) -> dict[str, float]:

@@ -266,12 +266,13 @@ class ShardedEnv:
     shard gets a pool of nthread / shards threads when that is 2 or more. Each shard has its own
     random stream (shard i is seeded with [seed, i]), so the samples depend on the number of shards,
     never on `nthread`. `runner.collect` and `runner.evaluate` take either class (both have
-    `shards` and `map`).
+    `shards`, `map` and `run`).
 
-    The shards' loops take turns at Python: a loop holds `python_turn` except inside `rollout`. Why:
-    numpy's matmul, tanh and random draws release the GIL too, and at each release the other shard's
-    Python cut in, so both loops' Python phases stretched and their physics started late (the point
-    mass's collect ran 1.66 times its raw stepping; with turns, bench/sim_step_profile.py).
+    processes=True runs every shard but the first in a process of its own (`ShardProcess`): no GIL
+    is shared, and jobs go through `run`. In threads the shards' loops take turns at Python: a loop
+    holds `python_turn` except inside `rollout`, because numpy's matmul, tanh and random draws
+    release the GIL too and the other shard's Python cut in there (the free ant's 2-shard collect
+    1.43 times its raw stepping without turns, 1.36 with them: bench/sim_step_profile.py).
     """
 
     def __init__(self, task: Task, num_envs: int, nthread: int | None = None, seed: int = 0,
@@ -285,33 +286,30 @@ class ShardedEnv:
         shard_threads = self.nthread // count if self.nthread // count > 1 else 0
         bounds = [num_envs * i // count for i in range(count + 1)]
         widths = [high - low for low, high in zip(bounds[:-1], bounds[1:])]
+        horizon = task.horizon if horizon is None else int(horizon)
         self.processes = bool(processes) and count > 1
-        self.stop_flag = None
         if self.processes:  # shard 0 stays here (the pose the node publishes, its should_stop); the others go
             context = multiprocessing.get_context("spawn")  # no fork: the node's DDS threads are running
-            self.stop_flag = context.RawValue("b", 0)
-            self.shards: list[BatchedEnv | ShardProcess] = []
+            stop_flag = context.RawValue("b", 0)
             # The processes build their envs in the background (the first job waits for them), so a
             # node's two envs and its DDS entities are set up while they start.
-            others = []
+            others: list[ShardProcess] = []
             try:
                 for i, width in enumerate(widths[1:], start=1):
                     others.append(ShardProcess(context, task, width, shard_threads, [int(seed), i], horizon,
-                                               self.stop_flag))
-                self.shards = [BatchedEnv(task, widths[0], nthread=shard_threads, seed=[int(seed), 0],
-                                          horizon=horizon)] + others
+                                               stop_flag))
+                first = BatchedEnv(task, widths[0], nthread=shard_threads, seed=[int(seed), 0], horizon=horizon)
             except BaseException:
                 for shard in others:
                     shard.close()
-                self.close()
                 raise
+            self.shards: list[BatchedEnv | ShardProcess] = [first, *others]
         else:
             self.shards = [BatchedEnv(task, width, nthread=shard_threads, seed=[int(seed), i], horizon=horizon)
                            for i, width in enumerate(widths)]
         self.task, self.num_envs = task, num_envs
         self.horizon, self.model = self.shards[0].horizon, self.shards[0].model
-        # Threads running shard loops, the caller's included (processes: every shard runs at once).
-        self.workers = count if self.processes else min(count, self.nthread)
+        self.workers = min(count, self.nthread)  # threads running shard loops, the caller's included
         self.executor = None
         if self.workers > 1 and not self.processes:
             self.executor = ThreadPoolExecutor(self.workers - 1, thread_name_prefix="shard")
@@ -343,19 +341,19 @@ class ShardedEnv:
         if not self.processes:
             return self.map(lambda i, shard: job(i, shard, on_step=on_step if i == 0 else None,
                                                  should_stop=should_stop, **kwargs))
-        self.stop_flag.value = 0
-        for shard in self.shards[1:]:  # all built (or the error raised) before any job is sent
+        others = self.shards[1:]
+        for shard in others:  # all built (or the error raised) before any job is sent
             shard.wait_ready()
-        for i, shard in enumerate(self.shards[1:], start=1):
+        for i, shard in enumerate(others, start=1):
             shard.start(job, i, kwargs)
         try:
             results = [job(0, self.shards[0], on_step=on_step, should_stop=should_stop, **kwargs)]
         except BaseException:
-            self.stop_flag.value = 1  # the others stop at their next step; their results are dropped
-            for shard in self.shards[1:]:
-                shard.finish(None, self.stop_flag)
+            for shard in others:  # they stop at their next step; their results are dropped
+                shard.stop()
+                shard.finish(None)
             raise
-        outcomes = [shard.finish(should_stop, self.stop_flag) for shard in self.shards[1:]]
+        outcomes = [shard.finish(should_stop) for shard in others]
         for ok, value in outcomes:
             if not ok:
                 raise value
@@ -396,10 +394,10 @@ class ShardedEnv:
 
     def close(self) -> None:
         """Stop the shards' threads, processes and pools."""
-        if getattr(self, "executor", None) is not None:
+        if self.executor is not None:
             self.executor.shutdown()
             self.executor = None
-        for shard in getattr(self, "shards", []):
+        for shard in self.shards:
             shard.close()
 
 
@@ -412,9 +410,9 @@ class ShardProcess:
     handles it and closes the shards) and exits when its pipe closes.
     """
 
-    def __init__(self, context, task: Task, num_envs: int, nthread: int, seed: list[int], horizon: int | None,
+    def __init__(self, context, task: Task, num_envs: int, nthread: int, seed: list[int], horizon: int,
                  stop_flag):
-        self.num_envs = num_envs
+        self.num_envs, self.stop_flag = num_envs, stop_flag
         self.env_steps = self.step_calls = 0
         self.connection, child_end = context.Pipe()
         self.process = context.Process(target=serve_shard, name=f"shard {seed[-1]}", daemon=True,
@@ -428,7 +426,7 @@ class ShardProcess:
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         child_end.close()
         self.ready = False
-        self._horizon = task.horizon if horizon is None else int(horizon)  # as BatchedEnv sets it
+        self._horizon = horizon
 
     def wait_ready(self) -> None:
         """Wait until the process has built its env (its first reply); raises its error if it could not."""
@@ -451,13 +449,18 @@ class ShardProcess:
 
     def start(self, job: Callable[..., Result], index: int, kwargs: dict) -> None:
         """Send `job(index, the shard, **kwargs)` to the process (built: `wait_ready`); `finish` waits for it."""
+        self.stop_flag.value = 0  # no job of the env's runs now: the last one's stop is over
         self.connection.send(("job", job, index, kwargs))
 
-    def finish(self, should_stop: Callable[[], bool] | None, stop_flag) -> tuple[bool, Result | BaseException]:
+    def stop(self) -> None:
+        """Make the running job stop at its next step (the flag is shared by the env's processes)."""
+        self.stop_flag.value = 1
+
+    def finish(self, should_stop: Callable[[], bool] | None) -> tuple[bool, Result | BaseException]:
         """(True, the job's result) or (False, its error), asking `should_stop()` every 20 ms while waiting."""
         while self.process.is_alive() and not self.connection.poll(0.02):
             if should_stop is not None and should_stop():
-                stop_flag.value = 1
+                self.stop()
         return self.receive()
 
     def receive(self) -> tuple[bool, object]:
@@ -486,7 +489,7 @@ class ShardProcess:
         self.process = None
 
 
-def serve_shard(connection, task: Task, num_envs: int, nthread: int, seed: list[int], horizon: int | None,
+def serve_shard(connection, task: Task, num_envs: int, nthread: int, seed: list[int], horizon: int,
                 stop_flag) -> None:
     """A shard process's loop: build the BatchedEnv, then run jobs and set horizons until told to close."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the node's to handle; it closes us

@@ -64,7 +64,7 @@ class SimParameters:
                               "shards run on min(shards, nthread) threads, each shard with a pool of "
                               "nthread / shards threads when that is 2 or more",
                           lambda v: 0 <= v <= 1024 or "must be in 0..1024")
-    shards: int = parameter(DEFAULT_SHARDS, "groups of envs stepped side by side in their own threads, each with "
+    shards: int = parameter(DEFAULT_SHARDS, "groups of envs stepped side by side (see shard_processes), each with "
                                             "its own random stream: the samples depend on it, not on nthread",
                          lambda v: 1 <= v <= 256 or "must be in 1..256")
     shard_processes: bool = parameter(True, "run every shard but the first in a process of its own, so the "

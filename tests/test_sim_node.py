@@ -309,6 +309,6 @@ def test_shard_processes_serve_the_samples_of_thread_shards(ros_env):
             children = [shard.process for shard in node.env.shards[1:] + node.evaluate_env.shards[1:] if processes]
         finally:
             node.destroy_node()
-        assert not any(child.is_alive() for child in children)  # destroying the node stops its shard processes
+        assert all(child.exitcode == 0 for child in children)  # destroying the node stops its shard processes
     for threads, processes in zip(*answers):
         np.testing.assert_array_equal(threads, processes)
