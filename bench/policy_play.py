@@ -69,7 +69,8 @@ def main() -> int:
 
     from goid_curriculum import ros
     from goid_curriculum.bag.recorder import Recorder
-    from goid_curriculum.common.policy import NumpyActor, actor_from_bytes
+    from goid_curriculum.common.numpy_actor import NumpyActor
+    from goid_curriculum.common.policy import actor_from_bytes
     from goid_curriculum.common.tasks import make_task
     from goid_curriculum.ros.action import ActionClient
     from goid_curriculum.runs.play_data import driven_paths

@@ -36,7 +36,8 @@ import numpy as np
 import torch
 from sim_throughput import raw_rollout  # (a) of bench/sim_throughput.py
 
-from goid_curriculum.common.policy import GaussianActor, NumpyActor
+from goid_curriculum.common.numpy_actor import NumpyActor
+from goid_curriculum.common.policy import GaussianActor
 from goid_curriculum.common.tasks import make_task
 from sim_node.batched_env import BatchedEnv, ShardedEnv
 from sim_node.runner import collect_shard, shard_streams

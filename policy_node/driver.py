@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from goid_curriculum.common.policy import NumpyActor
+from goid_curriculum.common.numpy_actor import NumpyActor
 from goid_curriculum.common.tasks import Task, format_goal
 from sim_node.batched_env import BatchedEnv
 

@@ -29,8 +29,9 @@ from typing import Any
 import numpy as np
 
 from goid_curriculum import ros
+from goid_curriculum.common.numpy_actor import NumpyActor
 from goid_curriculum.common.parameter_fields import one_of, parameter
-from goid_curriculum.common.policy import NumpyActor, actor_from_bytes
+from goid_curriculum.common.policy import actor_from_bytes
 from goid_curriculum.common.scene_message import fill_pose, fill_stamp, goal_marker, scene_message
 from goid_curriculum.common.tasks import TASKS, format_goal, make_task
 from goid_curriculum.ros.action import STATUS_NAMES, ActionServer

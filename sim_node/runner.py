@@ -13,12 +13,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from goid_curriculum.common.experience import ExperienceBatch, Outcomes
-from goid_curriculum.common.policy import GaussianActor, NumpyActor
+from goid_curriculum.common.numpy_actor import NumpyActor
 from sim_node.batched_env import BatchedEnv, ShardedEnv
+
+if TYPE_CHECKING:  # torch stays out of the shard processes, which import this module for its jobs
+    from goid_curriculum.common.policy import GaussianActor
 
 # How a collect's episodes pick their goals: "uniform" draws each uniformly from the set (with replacement);
 # "each_once_first" is the anchor code's UniformListStateGenerator(with_replacement=False): a shard serves

@@ -21,7 +21,8 @@ from e2e_helpers import terminate
 from goid_curriculum import ros
 from goid_curriculum.bag.writer import BagWriter
 from goid_curriculum.cli.main import main as goid_main
-from goid_curriculum.common.policy import GaussianActor, NumpyActor, actor_from_bytes, actor_to_bytes
+from goid_curriculum.common.numpy_actor import NumpyActor
+from goid_curriculum.common.policy import GaussianActor, actor_from_bytes, actor_to_bytes
 from goid_curriculum.common.tasks import make_task
 from goid_curriculum.ros import action
 from goid_curriculum.runs.policy_source import load_played_policy
@@ -250,8 +251,14 @@ def test_goal_pose_in_the_map_frame_drives_and_another_frame_is_refused(fast_gra
     while not any(p.pose.position.x > 3.6 for p in poses) and time.monotonic() < deadline:
         time.sleep(0.02)
     assert any(p.pose.position.x > 3.6 and p.header.frame_id == "map" for p in poses)
-    ended = [s.status for array in fast_graph.statuses for s in array.status_list]
-    assert action.STATUS_SUCCEEDED in ended  # the topic's goal is a goal of the action like any other
+
+    def ended():
+        return [s.status for array in fast_graph.statuses for s in array.status_list]
+
+    deadline = time.monotonic() + 5.0  # the status array may arrive after the log line
+    while action.STATUS_SUCCEEDED not in ended() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert action.STATUS_SUCCEEDED in ended()  # the topic's goal is a goal of the action like any other
 
 
 def test_tf_scene_path_and_goal_marker_show_the_agent_and_where_it_goes(fast_graph):

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from goid_curriculum.common.policy import GaussianActor, NumpyActor
+from goid_curriculum.common.numpy_actor import NumpyActor
+from goid_curriculum.common.policy import GaussianActor
 from goid_curriculum.common.tasks import make_task
 from sim_node.batched_env import BatchedEnv, ShardedEnv
 from sim_node.runner import collect, collect_shard, evaluate, shard_streams

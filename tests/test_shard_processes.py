@@ -107,3 +107,15 @@ def test_process_shards_closed_before_their_first_job_exit_cleanly():
     children = [shard.process for shard in env.shards[1:]]
     env.close()
     assert all(child.exitcode == 0 for child in children)
+
+
+def test_a_shard_process_runs_without_torch():
+    # torch's import is most of a child's start-up (1.5 s of 2); the sims only need numpy and MuJoCo.
+    from shard_jobs import loaded_modules
+
+    env = ShardedEnv(make_task("point_mass_multipath"), 4, nthread=2, seed=0, horizon=5, shards=2, processes=True)
+    try:
+        _, in_child = env.run(loaded_modules, {})
+    finally:
+        env.close()
+    assert "mujoco" in in_child and "torch" not in in_child

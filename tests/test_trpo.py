@@ -8,13 +8,8 @@ import torch
 from torch.func import functional_call
 
 from goid_curriculum.common.experience import ExperienceBatch, as_experience_batch, stack_envs
-from goid_curriculum.common.policy import (
-    ANCHOR_HIDDEN_SIZES,
-    GaussianActor,
-    NumpyActor,
-    actor_from_bytes,
-    actor_to_bytes,
-)
+from goid_curriculum.common.numpy_actor import NumpyActor
+from goid_curriculum.common.policy import ANCHOR_HIDDEN_SIZES, GaussianActor, actor_from_bytes, actor_to_bytes
 from learner_node.critic import ValueFunction
 from learner_node.kernels import make_fisher_vector_product, squared_error_grads, tanh_mlp_linears
 from learner_node.trpo import (

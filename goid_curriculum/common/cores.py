@@ -8,8 +8,6 @@ import threading
 from collections.abc import Iterator
 from pathlib import Path
 
-import torch
-
 # torch's thread count is per process: blocks running at once in one process (`goid train`) share
 # one saved value, restored when the last of them finishes.
 _torch_threads_lock = threading.Lock()
@@ -28,6 +26,8 @@ def available_cores() -> int:
 @contextlib.contextmanager
 def torch_threads(count: int) -> Iterator[None]:
     """Run the block with `count` torch threads (a second thread only slows small batches down)."""
+    import torch  # here, so the shard processes (which need only available_cores) start without torch
+
     global _torch_threads_users, _torch_threads_saved
     with _torch_threads_lock:
         if _torch_threads_users == 0:

@@ -126,7 +126,8 @@ def iteration_ranges(iterations: Sequence[int]) -> str:
 
 def policy_of_iteration(path: str | Path, iteration: int, env: str | None = None) -> LoggedPolicy:
     """The policy the learner logged after `iteration` outer iterations (version iteration * K)."""
-    from goid_curriculum.common.policy import NumpyActor, PolicyFormatError, actor_from_bytes
+    from goid_curriculum.common.numpy_actor import NumpyActor
+    from goid_curriculum.common.policy import PolicyFormatError, actor_from_bytes
     from goid_curriculum.runs.evaluation import logged_policies, updates_per_iteration
     from goid_curriculum.runs.run_data import POLICY_TOPIC
 
