@@ -14,9 +14,18 @@ physics). Raw rates are measured just before and just after the run; their mean 
                              sim's Python, and whatever the learner's value fit takes from them)
     floor_ratio.evaluate     the sims' evaluate seconds / the evaluations' floor
 
-and the process time split into the sims' collects and evaluations, the learner's TRPO steps (the
+The process time is split into the sims' collects and evaluations, the learner's TRPO steps (the
 value fits run inside the collects) and the rest (start-up, curriculum, round trips, checkpoints,
-figures). Printed, and written as JSON with the run's `env`.
+figures). The run's last training batch, replayed raw (the final policy's states and actions,
+`bench/throughput.py`'s (a3)), gives the physics a trained policy costs against zero actions'
+(its wall contacts): `final_policy_floor_ratio`. And the run's own physics: the sim runs with
+`physics_timing` on and its `/sim/stats` carry the CPU seconds its shards spent inside
+`mujoco.rollout`; over the threads that step them side by side that is `in_run_floor_s`, the
+physics as the run did it (its policy's contacts included) on the machine as it was during the
+run, and `in_run_floor_ratio` the run against it, immune to the machine's drift. Where the raw
+rates before and after differ by more than 10 % (the machine's speed drifts) it warns and records
+the end-to-end ratio at each rate alone (`end_to_end_at`). Printed, and written as JSON with the
+run's `env`.
 
     .venv/bin/python bench/floor_run.py --env point_mass_multipath --value-baseline linear \\
         --json results/floor_run_point_mass_linear.json
@@ -36,7 +45,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from throughput import raw_rate  # (a2) of bench/throughput.py on a ShardedEnv
+from throughput import raw_rate, replay_rate, run_batch  # (a2), (a3) of bench/throughput.py on a ShardedEnv
 
 from goid_curriculum.bag.reader import open_bag
 from goid_curriculum.common.cores import available_cores, cpu_times, steal_share
@@ -48,11 +57,13 @@ from sim_node.batched_env import DEFAULT_SHARDS, ShardedEnv
 from sim_node.node import REQUEST_KINDS, SimParameters
 
 SIM_STATS_TOPIC, LEARNER_STATS_TOPIC = "/sim/stats", "/learner/stats"
+DRIFT_WARNING = 0.10  # raw stepping before and after a run further apart than this: the ratio is uncertain
 
 
 def run_sums(run_dir: Path) -> dict[str, dict[str, float]]:
     """Per request kind the sims' env steps and seconds, and the learner's stage seconds, over the run's bags."""
-    sums = {kind: {"env_steps": 0.0, "seconds": 0.0, "requests": 0.0, "copies": 0.0} for kind in REQUEST_KINDS}
+    sums = {kind: {"env_steps": 0.0, "seconds": 0.0, "requests": 0.0, "copies": 0.0, "physics_seconds": 0.0}
+            for kind in REQUEST_KINDS}
     learner = {"collect_seconds": 0.0, "policy_seconds": 0.0, "value_fit_seconds": 0.0, "updates": 0.0}
     for bag_path in bag_paths(run_dir):
         with open_bag(bag_path) as bag:
@@ -64,6 +75,7 @@ def run_sums(run_dir: Path) -> dict[str, dict[str, float]]:
                     kind = sums[values["request"]]
                     kind["env_steps"] += float(values["env_steps"])
                     kind["seconds"] += float(values["seconds"])
+                    kind["physics_seconds"] += float(values.get("physics_seconds", 0.0))
                     kind["requests"] += 1
                     kind["copies"] = float(values["copies"])
                 elif "collect_seconds" in values:
@@ -85,6 +97,19 @@ def raw_rates(task_name: str, widths: dict[str, int], nthread: int, seconds: flo
         finally:
             env.close()
     return rates
+
+
+def final_policy_rate(run_dir: Path, task_name: str, width: int, nthread: int) -> float:
+    """(a3): env steps/s of the run's last training batch (the final policy's states and actions) replayed raw.
+
+    Zero actions keep the agent at its start, away from the walls; a trained policy presses on them,
+    and its contacts cost physics that the floor does not hold. This rate says how much.
+    """
+    env = ShardedEnv(make_task(task_name), width, nthread=nthread, seed=0, shards=DEFAULT_SHARDS)
+    try:
+        return replay_rate(env, *run_batch(run_dir))
+    finally:
+        env.close()
 
 
 def main() -> None:
@@ -114,7 +139,8 @@ def main() -> None:
     command = [sys.executable, "-m", "goid_curriculum.cli.main", "train", "--env", args.env,
                "--iterations", str(args.iterations), "--value-baseline", args.value_baseline,
                "--out", str(run_dir), *(["--threads", str(args.threads)] if args.threads else []),
-               *(["--num-envs", str(args.num_envs)] if args.num_envs else []), *extra]
+               *(["--num-envs", str(args.num_envs)] if args.num_envs else []),
+               "--param", "sim.physics_timing=true", *extra]
     print(f"floor run: {' '.join(command[3:])}", flush=True)
     cpu_before = cpu_times()
     start = time.perf_counter()
@@ -125,6 +151,7 @@ def main() -> None:
         sys.exit(f"floor_run: goid train exited {result.returncode}; its run is in {run_dir}")
     after = raw_rates(args.env, widths, nthread, args.raw_seconds, args.raw_steps)
     rates = {kind: (before[kind] + after[kind]) / 2 for kind in widths}
+    final_policy = final_policy_rate(run_dir, args.env, widths["collect"], nthread)
 
     sums = run_sums(run_dir)
     floor = {kind: sums[kind]["env_steps"] / rates[kind] for kind in REQUEST_KINDS}
@@ -133,6 +160,22 @@ def main() -> None:
     sim_s = {kind: sums[kind]["seconds"] for kind in REQUEST_KINDS}
     floor_ratio = {"end_to_end": process_s / floor_s,
                    **{kind: sim_s[kind] / floor[kind] for kind in REQUEST_KINDS if floor[kind] > 0}}
+    # The machine's speed can drift during a run: the end-to-end ratio at the rate before and after alone.
+    ratio_at = {name: process_s / sum(sums[kind]["env_steps"] / measured[kind] for kind in REQUEST_KINDS)
+                for name, measured in (("raw_before", before), ("raw_after", after))}
+    drift = max(abs(after[kind] / before[kind] - 1) for kind in widths)
+    # The floor as the run stepped it: its shards' CPU seconds inside rollout, over the threads that
+    # step them side by side (as (a2) does), on the machine as it was during the run.
+    workers = min(DEFAULT_SHARDS, nthread)
+    in_run_floor = {kind: sums[kind]["physics_seconds"] / workers for kind in REQUEST_KINDS}
+    in_run_ratio = ({"end_to_end": process_s / sum(in_run_floor.values()),
+                     **{kind: sim_s[kind] / in_run_floor[kind] for kind in REQUEST_KINDS if in_run_floor[kind] > 0}}
+                    if sum(in_run_floor.values()) > 0 else None)
+    # The collects against the final policy's own physics instead of zero actions' (a bound: early
+    # policies touch the walls less).
+    final_policy_floor = {"collect": sums["collect"]["env_steps"] / final_policy, "evaluate": floor["evaluate"]}
+    final_policy_ratio = {"collect": sim_s["collect"] / final_policy_floor["collect"],
+                          "end_to_end": process_s / sum(final_policy_floor.values())}
     rest_s = process_s - sim_s["collect"] - sim_s["evaluate"] - learner["policy_seconds"]
     breakdown = {"sim_collect": sim_s["collect"], "sim_evaluate": sim_s["evaluate"],
                  "learner_policy_step": learner["policy_seconds"],
@@ -149,12 +192,27 @@ def main() -> None:
                                                if kind in floor_ratio))
     for label, seconds in breakdown.items():
         print(f"    {label:36s} {seconds:8.1f} s  {100 * seconds / process_s:5.1f} %")
+    if in_run_ratio is not None:
+        print(f"  in the run, its physics (rollout CPU seconds / {workers} threads): collect "
+              f"{in_run_floor['collect']:.1f} s, evaluate {in_run_floor['evaluate']:.1f} s; against it the run is "
+              f"{in_run_ratio['end_to_end']:.2f}, " + ", ".join(f"{kind} {in_run_ratio[kind]:.2f}"
+                                                           for kind in REQUEST_KINDS if kind in in_run_ratio))
+    print(f"  the final policy's last batch replayed raw: {final_policy:,.0f} steps/s "
+          f"({final_policy / rates['collect']:.2f} of zero actions'); against it the collects are "
+          f"{final_policy_ratio['collect']:.2f} times their physics, the run {final_policy_ratio['end_to_end']:.2f}")
+    if drift > DRIFT_WARNING:
+        print(f"  warning: raw stepping moved {100 * drift:.0f} % between before and after the run; the end-to-end "
+              f"ratio is {ratio_at['raw_before']:.2f} at the before-rate, {ratio_at['raw_after']:.2f} at the "
+              f"after-rate. Run it again with nothing else on the machine.")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         record = {"env": args.env, "value_baseline": args.value_baseline, "floor_ratio": floor_ratio,
                   "iterations": args.iterations, "train_args": extra, "nthread": nthread, "widths": widths,
                   "process_s": process_s, "floor_s": floor, "raw_steps_per_s": rates,
-                  "raw_before": before, "raw_after": after,
+                  "raw_before": before, "raw_after": after, "raw_drift": drift,
+                  "end_to_end_at": ratio_at, "in_run_floor_s": in_run_floor, "in_run_floor_ratio": in_run_ratio,
+                  "final_policy_steps_per_s": final_policy,
+                  "final_policy_floor_ratio": final_policy_ratio,
                   "env_steps": {kind: sums[kind]["env_steps"] for kind in REQUEST_KINDS},
                   "breakdown_s": breakdown, "learner_updates": learner["updates"], "cpu_steal": stolen,
                   "load_average": os.getloadavg(), "run_dir": str(run_dir)}

@@ -233,14 +233,18 @@ def read_train_run(bag_path: Path, iterations: int, started_ns: int, end_to_end_
 
 
 def run_goid_train(env_name: str, iterations: int, updates: int, num_envs: int, threads: int, domain: int,
-                   out: Path, log: Path, value_baseline: str, shard_processes: bool = False) -> TrainRun:
-    """(c): one `goid train` subprocess on loopback DDS; its numbers from the bag."""
+                   out: Path, log: Path, value_baseline: str, shard_processes: bool | None = None) -> TrainRun:
+    """(c): one `goid train` subprocess on loopback DDS; its numbers from the bag.
+
+    shard_processes: the sim's shards in processes of their own (True) or threads (False); None leaves
+    the sim parameter at its default.
+    """
     command = [sys.executable, "-m", "goid_curriculum.cli.main", "train", "--env", env_name,
                "--iterations", str(iterations), "--updates-per-iteration", str(updates),
                "--num-envs", str(num_envs), "--coverage-every", str(iterations + 1), "--out", str(out),
                "--value-baseline", value_baseline]
-    if shard_processes:
-        command += ["--param", "sim.shard_processes=true"]
+    if shard_processes is not None:
+        command += ["--param", f"sim.shard_processes={str(shard_processes).lower()}"]
     if threads:
         command += ["--threads", str(threads)]
     env = {**os.environ, **loopback_env(domain)}
@@ -255,7 +259,7 @@ def run_goid_train(env_name: str, iterations: int, updates: int, num_envs: int, 
 
 
 def bench_env(name: str, value_baseline: str, args: argparse.Namespace, work: Path, domain: int,
-              shard_layout: str = "threads") -> dict:
+              shard_layout: str = "processes") -> dict:
     """Interleaved rounds of (a), (b), (c), (a) for one env and critic; prints and returns medians and ratios.
 
     shard_layout "processes": (b) and (c) with the sim's shards in processes of their own (sim
@@ -392,8 +396,8 @@ def main() -> None:
     parser.add_argument("--value-baselines", nargs="+", choices=VALUE_BASELINES,
                         default=[TrainOptions().value_baseline],
                         help="the learner's critics to run (c) with, each against its own raw stepping")
-    parser.add_argument("--shard-layouts", nargs="+", choices=("threads", "processes"), default=["threads"],
-                        help="the sim's shards in threads (its default) or in processes of their own "
+    parser.add_argument("--shard-layouts", nargs="+", choices=("threads", "processes"), default=["processes"],
+                        help="the sim's shards in processes of their own (its default) or in threads "
                              "(sim parameter shard_processes), each measured in turn")
     args = parser.parse_args()
     work = Path(tempfile.mkdtemp(prefix="goid-throughput-")) if args.keep is None else args.keep

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import multiprocessing
 import signal
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
@@ -103,6 +104,10 @@ class BatchedEnv:
         self.goal_queue = np.zeros(0, dtype=np.int64)  # the runner's: goal rows not yet served this iteration
         self.env_steps = 0  # control steps of single copies since construction (a 50-copy step counts 50)
         self.step_calls = 0  # batch steps (rollout calls) since construction
+        # CPU seconds of the rollout calls since construction, counted while time_physics is on (it costs
+        # two clock reads a step, ~1.4 µs): the physics as the run did it, on the machine as it was then.
+        self.time_physics = False
+        self.physics_seconds = 0.0
         # ShardedEnv.map's, set while this shard's loop holds it: handed to the other shards during rollout.
         self.python_turn: Lock | None = None
         # Buffers rollout writes into (skip_checks wants every array preallocated and contiguous).
@@ -217,12 +222,22 @@ class BatchedEnv:
         turn = self.python_turn
         if turn is not None:
             turn.release()
+        started = self.physics_clock() if self.time_physics else 0.0
         try:
             self.pool.rollout(self.batch_models[:len(state)], self.thread_data, state, control, skip_checks=True,
                               nstep=self.task.frame_skip, state=trajectory, sensordata=sensordata)
         finally:
+            if self.time_physics:
+                self.physics_seconds += (self.physics_clock() - started) * max(1, self.nthread)
             if turn is not None:
                 turn.acquire()
+
+    def physics_clock(self) -> float:
+        """The calling thread's CPU seconds where it steps the copies itself (nthread 0), else wall seconds.
+
+        A pool's threads are not the caller's: its wall seconds times its threads bound their CPU.
+        """
+        return time.thread_time() if self.nthread == 0 else time.perf_counter()
 
     def keep(self, rows: np.ndarray) -> None:
         """Move the copies at `rows` (increasing) to the front, in order: copy rows[i] becomes copy i.
@@ -330,6 +345,21 @@ class ShardedEnv:
         """Batch steps since construction, summed over the shards."""
         return sum(shard.step_calls for shard in self.shards)
 
+    @property
+    def physics_seconds(self) -> float:
+        """CPU seconds inside the shards' rollout calls while time_physics was on, summed over the shards."""
+        return sum(shard.physics_seconds for shard in self.shards)
+
+    @property
+    def time_physics(self) -> bool:
+        """Whether the shards count their rollout calls' CPU seconds (`BatchedEnv.time_physics`)."""
+        return self.shards[0].time_physics
+
+    @time_physics.setter
+    def time_physics(self, value: bool) -> None:
+        for shard in self.shards:
+            shard.time_physics = bool(value)
+
     def run(self, job: Callable[..., Result], kwargs: dict, on_step: Callable[[BatchedEnv], None] | None = None,
             should_stop: Callable[[], bool] | None = None) -> list[Result]:
         """[job(i, shard i, on_step=, should_stop=, **kwargs) for every shard], on_step for shard 0 only.
@@ -414,6 +444,8 @@ class ShardProcess:
                  stop_flag):
         self.num_envs, self.stop_flag = num_envs, stop_flag
         self.env_steps = self.step_calls = 0
+        self.physics_seconds = 0.0
+        self._time_physics = False
         self.connection, child_end = context.Pipe()
         self.process = context.Process(target=serve_shard, name=f"shard {seed[-1]}", daemon=True,
                                        args=(child_end, task, num_envs, nthread, seed, horizon, stop_flag))
@@ -447,6 +479,16 @@ class ShardProcess:
         self.connection.send(("horizon", int(value)))
         self._horizon = int(value)
 
+    @property
+    def time_physics(self) -> bool:
+        """Whether the process's env counts its rollout calls' CPU seconds; setting it sets the process's."""
+        return self._time_physics
+
+    @time_physics.setter
+    def time_physics(self, value: bool) -> None:
+        self.connection.send(("time_physics", bool(value)))
+        self._time_physics = bool(value)
+
     def start(self, job: Callable[..., Result], index: int, kwargs: dict) -> None:
         """Send `job(index, the shard, **kwargs)` to the process (built: `wait_ready`); `finish` waits for it."""
         self.stop_flag.value = 0  # no job of the env's runs now: the last one's stop is over
@@ -466,7 +508,7 @@ class ShardProcess:
     def receive(self) -> tuple[bool, object]:
         """The process's next reply, (ok, the value or the error), its counters kept; an error if it died."""
         try:
-            ok, value, self.env_steps, self.step_calls = self.connection.recv()
+            ok, value, self.env_steps, self.step_calls, self.physics_seconds = self.connection.recv()
         except (EOFError, OSError):
             self.process.join(timeout=1)
             return False, RuntimeError(f"the sim's {self.process.name!r} process exited (exit code "
@@ -498,7 +540,7 @@ def serve_shard(connection, task: Task, num_envs: int, nthread: int, seed: list[
         return stop_flag.value != 0
 
     def reply(ok: bool, value: object, env: BatchedEnv | None) -> None:
-        counters = (env.env_steps, env.step_calls) if env is not None else (0, 0)
+        counters = (env.env_steps, env.step_calls, env.physics_seconds) if env is not None else (0, 0, 0.0)
         try:
             connection.send((ok, value, *counters))
         except Exception as error:  # an error that does not pickle goes back as its text
@@ -520,6 +562,9 @@ def serve_shard(connection, task: Task, num_envs: int, nthread: int, seed: list[
                 break
             if message[0] == "horizon":
                 env.horizon = message[1]
+                continue
+            if message[0] == "time_physics":
+                env.time_physics = message[1]
                 continue
             _, job, index, kwargs = message
             try:

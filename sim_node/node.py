@@ -71,6 +71,9 @@ class SimParameters:
                                             "shards share no GIL (with each other, nor with the other nodes of a "
                                             "`goid train`); false: threads of the node's process. The samples are "
                                             "the same")
+    physics_timing: bool = parameter(False, "count the CPU seconds of every mujoco.rollout call and report "
+                                            "them in /sim/stats (physics_seconds): the physics as the run did "
+                                            "it, for bench/floor_run.py; costs two clock reads a step (~1.4 µs)")
     seed: int = parameter(0, "base seed; mixed with the node's full name (so /sim_0 and /sim_1 differ) and "
                           "with each request's seed",
                        lambda v: v >= 0 or "must be >= 0")
@@ -161,6 +164,8 @@ class SimNode(ros.Node):
             self.evaluate_env = ShardedEnv(self.task, self.params.evaluate_envs, nthread=self.params.nthread or None,
                                            seed=evaluate_seed, horizon=self.evaluate_horizon,
                                            shards=self.params.shards, processes=self.params.shard_processes)
+        for env in {id(self.env): self.env, id(self.evaluate_env): self.evaluate_env}.values():
+            env.time_physics = self.params.physics_timing
         self.control_dt = self.task.frame_skip * self.env.model.opt.timestep
         # Which (iteration, goals) the copies' running episodes belong to; None: restart next collect.
         self.episodes_key: tuple[int, bytes] | None = None
@@ -219,7 +224,7 @@ class SimNode(ros.Node):
         key = (iteration, goals.tobytes())
         reset = not (self.params.continue_episodes and key == self.episodes_key)
         seed = self.request_seed(int(request.seed))
-        counters = self.env.env_steps, self.env.step_calls
+        counters = self.env.env_steps, self.env.step_calls, self.env.physics_seconds
         start = time.perf_counter()
         try:
             experience, outcomes = collect(self.env, actor, goals, num_samples, seed, reset=reset,
@@ -257,7 +262,7 @@ class SimNode(ros.Node):
                                    f"at most {self.params.max_episodes} episodes in all")
         except RequestError as error:
             return self.refuse(response, f"evaluate: {error}")
-        counters = self.evaluate_env.env_steps, self.evaluate_env.step_calls
+        counters = self.evaluate_env.env_steps, self.evaluate_env.step_calls, self.evaluate_env.physics_seconds
         start = time.perf_counter()
         try:
             with evaluation_horizon(self.evaluate_env, self.evaluate_horizon):
@@ -338,9 +343,12 @@ class SimNode(ros.Node):
 
     # -- publishing --------------------------------------------------------------------------------
 
-    def publish_stats(self, kind: str, env: ShardedEnv, counters_before: tuple[int, int], seconds: float,
+    def publish_stats(self, kind: str, env: ShardedEnv, counters_before: tuple[int, int, float], seconds: float,
                       iteration: int | None = None) -> None:
-        """/sim/stats after a served request: its env steps, batch steps and seconds, and the totals."""
+        """/sim/stats after a served request: its env steps, batch steps and seconds, and the totals.
+
+        With physics_timing on, also the CPU seconds its shards spent inside `mujoco.rollout`.
+        """
         env_steps, step_calls = env.env_steps - counters_before[0], env.step_calls - counters_before[1]
         totals = self.totals[kind]
         totals["env_steps"] += env_steps
@@ -351,6 +359,8 @@ class SimNode(ros.Node):
                   "env_steps_per_s": f"{env_steps / seconds:.0f}" if seconds > 0 else "0"}
         if iteration is not None:
             values["iteration"] = iteration
+        if self.params.physics_timing:
+            values["physics_seconds"] = f"{env.physics_seconds - counters_before[2]:.6f}"
         for name, total in self.totals.items():
             values.update({f"total/{name}/{key}": f"{value:.6f}" if isinstance(value, float) else value
                            for key, value in total.items()})

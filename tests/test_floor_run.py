@@ -32,3 +32,17 @@ def test_the_floor_holds_every_collect_and_evaluation_step_of_the_run(ros_env, t
     # The run does more than step physics: start-up, the learner and the figures are on top of it.
     assert record["floor_ratio"]["end_to_end"] > 1 and record["env"] == "point_mass_multipath"
     assert "floor ratio: end to end" in result.stdout
+    # The ratio at each raw rate alone (the machine's speed can drift), and a drift past 10 % is said.
+    for name, at in record["end_to_end_at"].items():
+        floor_at = sum(record["env_steps"][k] / record[name][k] for k in ("collect", "evaluate"))
+        assert abs(at - record["process_s"] / floor_at) < 1e-9
+    drift = max(abs(record["raw_after"][k] / record["raw_before"][k] - 1) for k in ("collect", "evaluate"))
+    # The final policy's batch replayed: a rate, and the collects' ratio against it.
+    replayed_floor = record["env_steps"]["collect"] / record["final_policy_steps_per_s"]
+    assert abs(record["final_policy_floor_ratio"]["collect"] * replayed_floor
+               - record["breakdown_s"]["sim_collect"]) < 1e-6
+    # The run's own physics, as its sims timed it: there, and less than the sims' seconds.
+    for kind in ("collect", "evaluate"):
+        assert record["in_run_floor_s"][kind] > 0 and record["in_run_floor_ratio"][kind] > 0.5
+    assert record["in_run_floor_ratio"]["end_to_end"] > record["in_run_floor_ratio"]["collect"]
+    assert record["raw_drift"] == drift and ("warning: raw stepping moved" in result.stdout) == (drift > 0.10)

@@ -312,3 +312,37 @@ def test_shard_processes_serve_the_samples_of_thread_shards(ros_env):
         assert all(child.exitcode == 0 for child in children)  # destroying the node stops its shard processes
     for threads, processes in zip(*answers):
         np.testing.assert_array_equal(threads, processes)
+
+
+@pytest.mark.parametrize("processes", [False, True])
+def test_physics_timing_reports_the_cpu_seconds_inside_rollout(ros_env, processes):
+    """physics_timing: /sim/stats' physics_seconds, each shard's rollout CPU (in processes too), within the request."""
+    Collect, Evaluate = ros.get_type("goid_interfaces/srv/Collect"), ros.get_type("goid_interfaces/srv/Evaluate")
+    policy = constant_push_policy(0.5)
+    goals = goals_to_cloud(np.array([[3.0, 0.0], [-3.0, 3.0]]))
+    for timing in (True, False):
+        node = SimNode(parameter_overrides={"num_envs": 40, "nthread": 2, "shards": 2, "evaluate_envs": 40,
+                                            "pose_rate": 0.0, "shard_processes": processes,
+                                            "physics_timing": timing})
+        published = []
+        node.stats_pub.publish = published.append
+        try:
+            for _ in range(2):  # the second request's seconds are its own, not the totals
+                assert node.on_collect(Collect.Request(policy=policy, iteration=1, goals=goals, num_samples=40 * 200,
+                                                       seed=3), Collect.Response()).ok
+            assert node.on_evaluate(Evaluate.Request(policy=policy, goals=goals, rollouts_per_goal=4, seed=4),
+                                    Evaluate.Response()).ok
+            shard_seconds = [shard.physics_seconds for shard in node.env.shards]
+        finally:
+            node.destroy_node()
+        served = [{kv.key: kv.value for kv in message.status[0].values} for message in published]
+        if not timing:
+            assert all("physics_seconds" not in row for row in served) and shard_seconds == [0.0, 0.0]
+            continue
+        physics = [float(row["physics_seconds"]) for row in served]
+        # Both shards stepped (the process's seconds came back), and on 2 threads the two shards' CPU
+        # inside rollout fits in twice the request's wall time but is most of it (no Python in it).
+        assert all(seconds > 0 for seconds in shard_seconds)
+        assert abs(sum(physics[:2]) - sum(shard_seconds)) < 1e-5
+        for row, seconds in list(zip(served, physics))[1:]:  # the first may wait for a process to start
+            assert 0.1 * float(row["seconds"]) < seconds < 2 * float(row["seconds"])
