@@ -173,7 +173,10 @@ def main() -> None:
                     if sum(in_run_floor.values()) > 0 else None)
     # The collects against the final policy's own physics instead of zero actions' (a bound: early
     # policies touch the walls less).
-    final_policy_floor = {"collect": sums["collect"]["env_steps"] / final_policy, "evaluate": floor["evaluate"]}
+    # Replayed right after the after-rate was measured: its ratio to that, applied to the run's rate.
+    final_policy_factor = final_policy / after["collect"]
+    final_policy_floor = {"collect": sums["collect"]["env_steps"] / (final_policy_factor * rates["collect"]),
+                          "evaluate": floor["evaluate"]}
     final_policy_ratio = {"collect": sim_s["collect"] / final_policy_floor["collect"],
                           "end_to_end": process_s / sum(final_policy_floor.values())}
     rest_s = process_s - sim_s["collect"] - sim_s["evaluate"] - learner["policy_seconds"]
@@ -197,9 +200,9 @@ def main() -> None:
               f"{in_run_floor['collect']:.1f} s, evaluate {in_run_floor['evaluate']:.1f} s; against it the run is "
               f"{in_run_ratio['end_to_end']:.2f}, " + ", ".join(f"{kind} {in_run_ratio[kind]:.2f}"
                                                            for kind in REQUEST_KINDS if kind in in_run_ratio))
-    print(f"  the final policy's last batch replayed raw: {final_policy:,.0f} steps/s "
-          f"({final_policy / rates['collect']:.2f} of zero actions'); against it the collects are "
-          f"{final_policy_ratio['collect']:.2f} times their physics, the run {final_policy_ratio['end_to_end']:.2f}")
+    print(f"  the final policy's last batch replayed raw: {final_policy:,.0f} steps/s, {final_policy_factor:.2f} of "
+          f"zero actions' just before it; against it the collects are {final_policy_ratio['collect']:.2f} times "
+          f"their physics, the run {final_policy_ratio['end_to_end']:.2f}")
     if drift > DRIFT_WARNING:
         print(f"  warning: raw stepping moved {100 * drift:.0f} % between before and after the run; the end-to-end "
               f"ratio is {ratio_at['raw_before']:.2f} at the before-rate, {ratio_at['raw_after']:.2f} at the "
@@ -211,7 +214,7 @@ def main() -> None:
                   "process_s": process_s, "floor_s": floor, "raw_steps_per_s": rates,
                   "raw_before": before, "raw_after": after, "raw_drift": drift,
                   "end_to_end_at": ratio_at, "in_run_floor_s": in_run_floor, "in_run_floor_ratio": in_run_ratio,
-                  "final_policy_steps_per_s": final_policy,
+                  "final_policy_steps_per_s": final_policy, "final_policy_over_raw_after": final_policy_factor,
                   "final_policy_floor_ratio": final_policy_ratio,
                   "env_steps": {kind: sums[kind]["env_steps"] for kind in REQUEST_KINDS},
                   "breakdown_s": breakdown, "learner_updates": learner["updates"], "cpu_steal": stolen,

@@ -38,7 +38,9 @@ def test_the_floor_holds_every_collect_and_evaluation_step_of_the_run(ros_env, t
         assert abs(at - record["process_s"] / floor_at) < 1e-9
     drift = max(abs(record["raw_after"][k] / record["raw_before"][k] - 1) for k in ("collect", "evaluate"))
     # The final policy's batch replayed: a rate, and the collects' ratio against it.
-    replayed_floor = record["env_steps"]["collect"] / record["final_policy_steps_per_s"]
+    factor = record["final_policy_steps_per_s"] / record["raw_after"]["collect"]
+    assert factor == record["final_policy_over_raw_after"]
+    replayed_floor = record["env_steps"]["collect"] / (factor * record["raw_steps_per_s"]["collect"])
     assert abs(record["final_policy_floor_ratio"]["collect"] * replayed_floor
                - record["breakdown_s"]["sim_collect"]) < 1e-6
     # The run's own physics, as its sims timed it: there, and less than the sims' seconds.
