@@ -476,8 +476,8 @@ class ShardProcess:
 
     @horizon.setter
     def horizon(self, value: int) -> None:
-        self.connection.send(("horizon", int(value)))
         self._horizon = int(value)
+        self.set_env_attribute("horizon", self._horizon)
 
     @property
     def time_physics(self) -> bool:
@@ -486,8 +486,12 @@ class ShardProcess:
 
     @time_physics.setter
     def time_physics(self, value: bool) -> None:
-        self.connection.send(("time_physics", bool(value)))
         self._time_physics = bool(value)
+        self.set_env_attribute("time_physics", self._time_physics)
+
+    def set_env_attribute(self, name: str, value: object) -> None:
+        """Set the process's BatchedEnv attribute `name` (between jobs; there is no reply)."""
+        self.connection.send(("set", name, value))
 
     def start(self, job: Callable[..., Result], index: int, kwargs: dict) -> None:
         """Send `job(index, the shard, **kwargs)` to the process (built: `wait_ready`); `finish` waits for it."""
@@ -560,11 +564,8 @@ def serve_shard(connection, task: Task, num_envs: int, nthread: int, seed: list[
                 break
             if message[0] == "close":
                 break
-            if message[0] == "horizon":
-                env.horizon = message[1]
-                continue
-            if message[0] == "time_physics":
-                env.time_physics = message[1]
+            if message[0] == "set":
+                setattr(env, message[1], message[2])
                 continue
             _, job, index, kwargs = message
             try:
