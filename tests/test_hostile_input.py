@@ -455,6 +455,35 @@ def test_a_second_goid_train_on_the_same_domain_refuses_in_one_line_and_the_firs
         finish(first)
 
 
+def test_only_the_younger_of_two_same_named_nodes_refuses(ros_env):
+    """Two nodes of one name that find each other: the one announced after the other was made stops."""
+    from types import SimpleNamespace
+
+    from goid_curriculum.ros import cdr
+    from goid_curriculum.ros.context import DISCOVERY_TYPE
+    from goid_curriculum.ros.typesys import get_type
+
+    node = ros.Node("twin")
+    refused = []
+    node.refuse_as_duplicate = refused.append  # the real one stops this test process's graph
+    entities, entity, gid_type = (get_type(DISCOVERY_TYPE), get_type("rmw_dds_common/msg/NodeEntitiesInfo"),
+                                  get_type("rmw_dds_common/msg/Gid"))
+
+    def announce(peer: int, source_timestamp: int) -> None:
+        gid = gid_type(data=[peer] * len(node.context.gid))
+        twin = entity(node_namespace="/", node_name="twin", reader_gid_seq=[], writer_gid_seq=[])
+        data = bytes(cdr.serialize_to_buffer(entities(gid=gid, node_entities_info_seq=[twin])))
+        node.context._on_discovery(data, SimpleNamespace(source_timestamp=source_timestamp))
+
+    announce(1, node.created_wall_ns + 1_000_000)  # a newcomer's: this node was first and serves on
+    assert refused == []
+    announce(2, node.created_wall_ns - 1_000_000)  # announced before this node was made: this one stops
+    assert refused == [bytes([2] * len(node.context.gid))]
+    announce(1, node.created_wall_ns + 5_000_000)  # the newcomer again (an endpoint it added): still the newcomer
+    assert len(refused) == 1
+    node.destroy_node()
+
+
 def test_a_second_node_of_a_name_on_the_graph_refuses_to_start(ros_env):
     command = [sys.executable, "-m", "goid_curriculum.curriculum_node", "--ros-args", "-p", "coverage_every:=0"]
     holder = subprocess.Popen(command, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

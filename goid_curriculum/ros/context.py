@@ -112,6 +112,7 @@ class Context:
         self._waitset.attach(self._wakeup)
         self._discovery_writer: DataWriter | None = None
         self._discovery_samples: dict[bytes, Any] = {}
+        self._announced_since: dict[bytes, dict[tuple[str, str], int]] = {}  # GID -> node -> first source time
         self._graph_readers: dict[str, BuiltinDataReader] = {}
         # Per builtin reader: (condition on samples not read yet, condition on live instances).
         self._graph_conditions: dict[str, tuple[ReadCondition, ReadCondition]] = {}
@@ -203,32 +204,43 @@ class Context:
                 ReadCondition(reader, SampleState.NotRead | ViewState.Any | InstanceState.Any),
                 ReadCondition(reader, SampleState.Any | ViewState.Any | InstanceState.Alive))
 
-    def _on_discovery(self, data: bytes, _info: Any) -> None:
+    def _on_discovery(self, data: bytes, info: Any) -> None:
         try:
             sample = cdr.deserialize(data, get_type(DISCOVERY_TYPE))
         except cdr.SerializationError:
             return  # a peer's broken announcement: its nodes stay out of the graph
         gid = bytes(sample.gid.data)
-        with self.lock:
-            self._discovery_samples[gid] = sample
-            nodes = list(self.nodes)
         if gid == bytes(self.gid):
             return
-        # A node of ours that started moments ago under a name another participant already has stops.
         announced = {(n.node_namespace, n.node_name) for n in sample.node_entities_info_seq}
+        with self.lock:
+            self._discovery_samples[gid] = sample
+            earlier = self._announced_since.get(gid, {})
+            since = self._announced_since[gid] = {key: earlier.get(key, info.source_timestamp) for key in announced}
+            nodes = list(self.nodes)
+        # A node of ours that started moments ago under a name another participant already had stops.
+        # An announcement is written after every node it lists was made, so one written before our
+        # node was made proves theirs the older; a later one (a newcomer's) leaves ours serving.
         now = time.monotonic()
         for node in nodes:
+            key = (node.get_namespace(), node.get_name())
             young = now - node.created_at < DUPLICATE_WINDOW_S
-            if young and not node.get_name().startswith("_") and (node.get_namespace(), node.get_name()) in announced:
+            if young and not key[1].startswith("_") and since.get(key, node.created_wall_ns) < node.created_wall_ns:
                 node.refuse_as_duplicate(gid)
 
-    def node_elsewhere(self, namespace: str, name: str) -> bytes | None:
-        """The GID of another live participant that announces the node `namespace`/`name`, None if none does."""
+    def node_elsewhere(self, namespace: str, name: str, announced_before_ns: int | None = None) -> bytes | None:
+        """The GID of another live participant that announces the node `namespace`/`name`, None if none does.
+
+        With `announced_before_ns`, only a participant that announced it before that wall time counts.
+        """
         if name.startswith("_"):
             return None  # hidden nodes (the ros2 daemon's) may repeat
-        for gid, sample in self._live_announcements():
-            if gid != bytes(self.gid) and any((n.node_namespace, n.node_name) == (namespace, name)
-                                              for n in sample.node_entities_info_seq):
+        key = (namespace, name)
+        for gid, _sample in self._live_announcements():
+            since = self._announced_since.get(gid, {}).get(key)
+            if gid == bytes(self.gid) or since is None:
+                continue
+            if announced_before_ns is None or since < announced_before_ns:
                 return gid
         return None
 

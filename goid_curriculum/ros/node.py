@@ -576,6 +576,7 @@ class Node(metaclass=_NodeType):
         self._name = validate_node_name(name)
         self._namespace = validate_namespace(ns)
         self.created_at = time.monotonic()
+        self.created_wall_ns = time.time_ns()  # compared with other participants' announcement times
         self.refusal: str | None = None  # why this node stopped: a node of its name was already on the graph
         holder = self.context.node_elsewhere(self._namespace, self._name)
         if holder is not None:
@@ -607,7 +608,13 @@ class Node(metaclass=_NodeType):
             self.destroy_node()  # its endpoints must not stay on the graph
             raise
         with self.context.lock:
-            self.context.nodes.append(self)
+            # An announcement that arrived while this node was being made was seen by neither check.
+            holder = self.context.node_elsewhere(self._namespace, self._name, announced_before_ns=self.created_wall_ns)
+            if holder is None:
+                self.context.nodes.append(self)
+        if holder is not None:
+            self.destroy_node()
+            raise DuplicateNodeError(self.context.duplicate_message(self.get_fully_qualified_name(), holder))
         self.context.publish_discovery_info()
 
     def refuse_as_duplicate(self, holder: bytes) -> None:
