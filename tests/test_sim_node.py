@@ -333,8 +333,10 @@ def test_physics_timing_reports_the_cpu_seconds_inside_rollout(ros_env, processe
             assert node.on_evaluate(Evaluate.Request(policy=policy, goals=goals, rollouts_per_goal=4, seed=4),
                                     Evaluate.Response()).ok
             shard_seconds = [shard.physics_seconds for shard in node.env.shards]
+            children = [shard.process for shard in node.env.shards[1:] + node.evaluate_env.shards[1:] if processes]
         finally:
             node.destroy_node()
+        assert all(child.exitcode == 0 for child in children)  # the timed shards' processes stop cleanly too
         served = [{kv.key: kv.value for kv in message.status[0].values} for message in published]
         if not timing:
             assert all("physics_seconds" not in row for row in served) and shard_seconds == [0.0, 0.0]
