@@ -88,7 +88,7 @@ def test_the_pause_clock_counts_only_stops_of_the_poll_loop(reproduce):
 
 
 def test_steal_is_read_from_proc_stat_and_named_in_the_table(reproduce):
-    from goid_curriculum.common.cores import cpu_times, steal_share
+    from goid_curriculum.common.cores import cpu_idle_times, cpu_times, steal_share, tick_share
 
     # Two /proc/stat first lines 10 s apart on 2 vCPUs (100 ticks/s), as read on a shared host.
     before = cpu_times("cpu  483163 729 26315 53210 124 0 58 30106 0 0\ncpu0 1 2 3 4 5 6 7 8 0 0\n")
@@ -98,6 +98,11 @@ def test_steal_is_read_from_proc_stat_and_named_in_the_table(reproduce):
     assert cpu_times("intr 1 2 3") is None and steal_share(None, after) is None
     real = cpu_times()  # this machine's, where there is a /proc/stat
     assert real is None or 0 <= real[1] <= real[0]
+    # bench/idle_share.py's reading of the same lines: idle + iowait ticks, 110 + 0 of 2030.
+    idle_before = cpu_idle_times("cpu  483163 729 26315 53210 124 0 58 30106 0 0\n")
+    idle_after = cpu_idle_times("cpu  484386 729 26405 53320 124 0 58 30713 0 0\n")
+    assert idle_before == (593705, 53334) and tick_share(idle_before, idle_after) == pytest.approx(110 / 2030)
+    assert cpu_idle_times("") is None
 
     sessions = [{"wall_s": 3000.0, "cpu_steal": 0.30}, {"wall_s": 1000.0, "cpu_steal": 0.10},
                 {"wall_s": 500.0}]  # a session recorded before steal was

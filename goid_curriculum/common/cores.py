@@ -43,12 +43,8 @@ def torch_threads(count: int) -> Iterator[None]:
                 torch.set_num_threads(_torch_threads_saved)
 
 
-def cpu_times(stat_text: str | None = None) -> tuple[int, int] | None:
-    """(all, steal) CPU time in clock ticks from /proc/stat's first line; None where there is none.
-
-    Steal is time the hypervisor gave this machine's vCPUs to someone else: on a shared host it
-    stretches wall-clock without any change in the code.
-    """
+def cpu_ticks(stat_text: str | None = None) -> list[int] | None:
+    """/proc/stat's first line: user, nice, system, idle, iowait, irq, softirq, steal ticks (None: none)."""
     if stat_text is None:
         try:
             stat_text = Path("/proc/stat").read_text()
@@ -57,12 +53,32 @@ def cpu_times(stat_text: str | None = None) -> tuple[int, int] | None:
     fields = stat_text.split("\n", 1)[0].split()
     if len(fields) < 9 or fields[0] != "cpu":
         return None
-    ticks = [int(value) for value in fields[1:9]]  # user nice system idle iowait irq softirq steal
-    return sum(ticks), ticks[7]
+    return [int(value) for value in fields[1:9]]
+
+
+def cpu_times(stat_text: str | None = None) -> tuple[int, int] | None:
+    """(all, steal) CPU time in clock ticks from /proc/stat's first line; None where there is none.
+
+    Steal is time the hypervisor gave this machine's vCPUs to someone else: on a shared host it
+    stretches wall-clock without any change in the code.
+    """
+    ticks = cpu_ticks(stat_text)
+    return None if ticks is None else (sum(ticks), ticks[7])
+
+
+def cpu_idle_times(stat_text: str | None = None) -> tuple[int, int] | None:
+    """(all, idle + iowait) CPU time in clock ticks from /proc/stat's first line; None where there is none."""
+    ticks = cpu_ticks(stat_text)
+    return None if ticks is None else (sum(ticks), ticks[3] + ticks[4])
+
+
+def tick_share(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
+    """The share of all CPU ticks between two (all, part) readings that were the part's."""
+    if before is None or after is None or after[0] <= before[0]:
+        return None
+    return (after[1] - before[1]) / (after[0] - before[0])
 
 
 def steal_share(before: tuple[int, int] | None, after: tuple[int, int] | None) -> float | None:
     """The share of CPU time stolen by the hypervisor between two cpu_times() readings."""
-    if before is None or after is None or after[0] <= before[0]:
-        return None
-    return (after[1] - before[1]) / (after[0] - before[0])
+    return tick_share(before, after)
