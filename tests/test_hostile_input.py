@@ -484,6 +484,28 @@ def test_only_the_younger_of_two_same_named_nodes_refuses(ros_env):
     node.destroy_node()
 
 
+def test_of_two_same_named_nodes_started_together_exactly_one_stops(ros_env):
+    """Two processes that make /curriculum at once and see each other only then: the later stops, the other serves."""
+    from e2e_helpers import terminate
+
+    command = [sys.executable, "-m", "goid_curriculum.curriculum_node", "--ros-args", "-p", "coverage_every:=0"]
+    both = [subprocess.Popen(command, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            for _ in range(2)]
+    try:
+        deadline = time.monotonic() + 60
+        while all(process.poll() is None for process in both):
+            assert time.monotonic() < deadline, "neither of two same-named nodes stopped"
+            time.sleep(0.05)
+        time.sleep(2.0)  # long after both have seen each other's announcement
+        stopped = [process for process in both if process.poll() is not None]
+        assert len(stopped) == 1, "both same-named nodes stopped"
+        _out, err = stopped[0].communicate(timeout=10)
+        assert stopped[0].returncode == 2 and "node /curriculum is already on the graph" in err, err
+    finally:
+        statuses = [terminate(process) for process in both]
+    assert sorted(statuses) == [0, 2]  # the one that served stops cleanly on SIGTERM
+
+
 def test_a_second_node_of_a_name_on_the_graph_refuses_to_start(ros_env):
     command = [sys.executable, "-m", "goid_curriculum.curriculum_node", "--ros-args", "-p", "coverage_every:=0"]
     holder = subprocess.Popen(command, env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

@@ -112,7 +112,7 @@ class Context:
         self._waitset.attach(self._wakeup)
         self._discovery_writer: DataWriter | None = None
         self._discovery_samples: dict[bytes, Any] = {}
-        self._announced_since: dict[bytes, dict[tuple[str, str], int]] = {}  # GID -> node -> first source time
+        self._announced_since: dict[bytes, dict[tuple[str, str], int]] = {}  # GID -> node -> oldest stamp
         self._graph_readers: dict[str, BuiltinDataReader] = {}
         # Per builtin reader: (condition on samples not read yet, condition on live instances).
         self._graph_conditions: dict[str, tuple[ReadCondition, ReadCondition]] = {}
@@ -215,12 +215,13 @@ class Context:
         announced = {(n.node_namespace, n.node_name) for n in sample.node_entities_info_seq}
         with self.lock:
             self._discovery_samples[gid] = sample
-            earlier = self._announced_since.get(gid, {})
-            since = self._announced_since[gid] = {key: earlier.get(key, info.source_timestamp) for key in announced}
+            earlier, stamp = self._announced_since.get(gid, {}), info.source_timestamp
+            since = self._announced_since[gid] = {key: min(earlier.get(key, stamp), stamp) for key in announced}
             nodes = list(self.nodes)
         # A node of ours that started moments ago under a name another participant already had stops.
-        # An announcement is written after every node it lists was made, so one written before our
-        # node was made proves theirs the older; a later one (a newcomer's) leaves ours serving.
+        # An announcement's stamp is never older than the nodes it lists (ours: the newest one's making;
+        # rmw's: the write), so one stamped before our node was made proves theirs the older, and a
+        # newcomer's leaves ours serving.
         now = time.monotonic()
         for node in nodes:
             key = (node.get_namespace(), node.get_name())
@@ -228,19 +229,13 @@ class Context:
             if young and not key[1].startswith("_") and since.get(key, node.created_wall_ns) < node.created_wall_ns:
                 node.refuse_as_duplicate(gid)
 
-    def node_elsewhere(self, namespace: str, name: str, announced_before_ns: int | None = None) -> bytes | None:
-        """The GID of another live participant that announces the node `namespace`/`name`, None if none does.
-
-        With `announced_before_ns`, only a participant that announced it before that wall time counts.
-        """
+    def node_elsewhere(self, namespace: str, name: str) -> bytes | None:
+        """The GID of another live participant that announces the node `namespace`/`name`, None if none does."""
         if name.startswith("_"):
             return None  # hidden nodes (the ros2 daemon's) may repeat
         key = (namespace, name)
         for gid, _sample in self._live_announcements():
-            since = self._announced_since.get(gid, {}).get(key)
-            if gid == bytes(self.gid) or since is None:
-                continue
-            if announced_before_ns is None or since < announced_before_ns:
+            if gid != bytes(self.gid) and key in self._announced_since.get(gid, {}):
                 return gid
         return None
 
@@ -292,7 +287,10 @@ class Context:
             # Our own nodes are in the graph at once, not when our sample comes back through DDS.
             self._discovery_samples[bytes(self.gid)] = sample
             if self._discovery_writer is not None:
-                write_raw(self._discovery_writer, cdr.serialize_to_buffer(sample))
+                # Stamped with the newest listed node's making, not the write: a later endpoint must not
+                # make an old node look new to a participant that sees only this latest sample.
+                made = max((node.created_wall_ns for node in self.nodes), default=None)
+                write_raw(self._discovery_writer, cdr.serialize_to_buffer(sample), made)
 
     def _alive(self, name: str) -> list[Any]:
         """The live samples of a builtin topic, read again only when it holds samples not read before.

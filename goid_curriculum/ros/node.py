@@ -578,9 +578,6 @@ class Node(metaclass=_NodeType):
         self.created_at = time.monotonic()
         self.created_wall_ns = time.time_ns()  # compared with other participants' announcement times
         self.refusal: str | None = None  # why this node stopped: a node of its name was already on the graph
-        holder = self.context.node_elsewhere(self._namespace, self._name)
-        if holder is not None:
-            raise DuplicateNodeError(self.context.duplicate_message(self.get_fully_qualified_name(), holder))
         self._lock = threading.RLock()
         self._queue: deque[Callable[[], None]] = deque()
         self._entities: list[Any] = []
@@ -593,6 +590,16 @@ class Node(metaclass=_NodeType):
         self._serving = False  # True once the constructor returned: services get their reply writers
         self._logger = Logger(self._logger_name(), self._log_level())
         self._rosout = None
+        # On the graph before its first entity, as rmw's nodes: a node made a moment after another of its
+        # name then finds that one's announcement older than itself (Context._on_discovery).
+        with self.context.lock:
+            holder = self.context.node_elsewhere(self._namespace, self._name)
+            if holder is None:
+                self.context.nodes.append(self)
+        if holder is not None:
+            self._destroyed = True
+            raise DuplicateNodeError(self.context.duplicate_message(self.get_fully_qualified_name(), holder))
+        self.context.publish_discovery_info()
         if enable_rosout:
             self._rosout = self.create_publisher(get_type("rcl_interfaces/msg/Log"), "/rosout", ROSOUT)
             self._logger = Logger(self._logger_name(), self._log_level(), self._publish_log)
@@ -607,15 +614,6 @@ class Node(metaclass=_NodeType):
         except ParameterError:
             self.destroy_node()  # its endpoints must not stay on the graph
             raise
-        with self.context.lock:
-            # An announcement that arrived while this node was being made was seen by neither check.
-            holder = self.context.node_elsewhere(self._namespace, self._name, announced_before_ns=self.created_wall_ns)
-            if holder is None:
-                self.context.nodes.append(self)
-        if holder is not None:
-            self.destroy_node()
-            raise DuplicateNodeError(self.context.duplicate_message(self.get_fully_qualified_name(), holder))
-        self.context.publish_discovery_info()
 
     def refuse_as_duplicate(self, holder: bytes) -> None:
         """Another participant announced this node's name first: say so once and stop the process's graph."""
