@@ -431,6 +431,26 @@ class ShardedEnv:
             shard.close()
 
 
+class ProcessEnvAttribute:
+    """A ShardProcess attribute that mirrors its process's BatchedEnv's: setting it sends the value there.
+
+    The value is kept here too, so reading it needs no round trip; the process applies it between jobs.
+    """
+
+    def __init__(self, convert: Callable[[object], object], doc: str):
+        self.convert, self.__doc__ = convert, doc
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, shard: ShardProcess | None, owner: type | None = None):
+        return self if shard is None else shard.__dict__[self.name]
+
+    def __set__(self, shard: ShardProcess, value: object) -> None:
+        shard.__dict__[self.name] = self.convert(value)
+        shard.connection.send(("set", self.name, shard.__dict__[self.name]))
+
+
 class ShardProcess:
     """One shard of a ShardedEnv(processes=True): a BatchedEnv in a process of its own, run over a pipe.
 
@@ -445,7 +465,6 @@ class ShardProcess:
         self.num_envs, self.stop_flag = num_envs, stop_flag
         self.env_steps = self.step_calls = 0
         self.physics_seconds = 0.0
-        self._time_physics = False
         self.connection, child_end = context.Pipe()
         self.process = context.Process(target=serve_shard, name=f"shard {seed[-1]}", daemon=True,
                                        args=(child_end, task, num_envs, nthread, seed, horizon, stop_flag))
@@ -458,7 +477,7 @@ class ShardProcess:
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         child_end.close()
         self.ready = False
-        self._horizon = horizon
+        self.__dict__.update(horizon=int(horizon), time_physics=False)  # what the process's env starts with
 
     def wait_ready(self) -> None:
         """Wait until the process has built its env (its first reply); raises its error if it could not."""
@@ -469,29 +488,8 @@ class ShardProcess:
             raise value
         self.ready = True
 
-    @property
-    def horizon(self) -> int:
-        """The shard's episode horizon; setting it sets the process's."""
-        return self._horizon
-
-    @horizon.setter
-    def horizon(self, value: int) -> None:
-        self._horizon = int(value)
-        self.set_env_attribute("horizon", self._horizon)
-
-    @property
-    def time_physics(self) -> bool:
-        """Whether the process's env counts its rollout calls' CPU seconds; setting it sets the process's."""
-        return self._time_physics
-
-    @time_physics.setter
-    def time_physics(self, value: bool) -> None:
-        self._time_physics = bool(value)
-        self.set_env_attribute("time_physics", self._time_physics)
-
-    def set_env_attribute(self, name: str, value: object) -> None:
-        """Set the process's BatchedEnv attribute `name` (between jobs; there is no reply)."""
-        self.connection.send(("set", name, value))
+    horizon = ProcessEnvAttribute(int, "the shard's episode horizon")
+    time_physics = ProcessEnvAttribute(bool, "whether the process's env counts its rollout calls' CPU seconds")
 
     def start(self, job: Callable[..., Result], index: int, kwargs: dict) -> None:
         """Send `job(index, the shard, **kwargs)` to the process (built: `wait_ready`); `finish` waits for it."""

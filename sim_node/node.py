@@ -164,7 +164,7 @@ class SimNode(ros.Node):
             self.evaluate_env = ShardedEnv(self.task, self.params.evaluate_envs, nthread=self.params.nthread or None,
                                            seed=evaluate_seed, horizon=self.evaluate_horizon,
                                            shards=self.params.shards, processes=self.params.shard_processes)
-        for env in {id(self.env): self.env, id(self.evaluate_env): self.evaluate_env}.values():
+        for env in (self.env, self.evaluate_env):  # one env twice when evaluations share it: no harm
             env.time_physics = self.params.physics_timing
         self.control_dt = self.task.frame_skip * self.env.model.opt.timestep
         # Which (iteration, goals) the copies' running episodes belong to; None: restart next collect.

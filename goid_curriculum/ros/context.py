@@ -222,10 +222,10 @@ class Context:
         # An announcement's stamp is never older than the nodes it lists (ours: the newest one's making;
         # rmw's: the write), so one stamped before our node was made proves theirs the older, and a
         # newcomer's leaves ours serving.
-        now = time.monotonic()
+        now = time.time_ns()
         for node in nodes:
             key = (node.get_namespace(), node.get_name())
-            young = now - node.created_at < DUPLICATE_WINDOW_S
+            young = now - node.created_wall_ns < DUPLICATE_WINDOW_S * 1e9
             if young and not key[1].startswith("_") and since.get(key, node.created_wall_ns) < node.created_wall_ns:
                 node.refuse_as_duplicate(gid)
 

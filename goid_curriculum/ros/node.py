@@ -575,8 +575,7 @@ class Node(metaclass=_NodeType):
             ns = "/" + ns  # as rclpy's Node: a relative namespace is taken from the root
         self._name = validate_node_name(name)
         self._namespace = validate_namespace(ns)
-        self.created_at = time.monotonic()
-        self.created_wall_ns = time.time_ns()  # compared with other participants' announcement times
+        self.created_wall_ns = time.time_ns()  # its age, and compared with other participants' announcement stamps
         self.refusal: str | None = None  # why this node stopped: a node of its name was already on the graph
         self._lock = threading.RLock()
         self._queue: deque[Callable[[], None]] = deque()
@@ -597,7 +596,6 @@ class Node(metaclass=_NodeType):
             if holder is None:
                 self.context.nodes.append(self)
         if holder is not None:
-            self._destroyed = True
             raise DuplicateNodeError(self.context.duplicate_message(self.get_fully_qualified_name(), holder))
         self.context.publish_discovery_info()
         if enable_rosout:
